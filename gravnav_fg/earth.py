@@ -1,0 +1,190 @@
+"""WGS-84 Earth model shared by the simulator and every estimator.
+
+Radii of curvature, Somigliana normal gravity with a second-order height term, Earth and
+transport rates in the ENU frame, the Eotvos effect with its partial derivatives (the paper's
+Eq. (4)-(5) need them), and geodetic/ECEF/ENU conversions.
+
+The scalar formulas are numba-jitted so that the SINS kernels can call them; called from
+Python they accept floats or numpy arrays (elementwise).
+
+References
+----------
+- NIMA TR8350.2 (2000), *Department of Defense World Geodetic System 1984*, 3rd ed.
+  (constants, Somigliana's formula, Eq. 4-1).
+- Hofmann-Wellenhof, B. & Moritz, H. (2006), *Physical Geodesy*, 2nd ed., Eq. (2-215)
+  (second-order height expansion of normal gravity).
+- Groves, P. D. (2013), *Principles of GNSS, Inertial, and Multisensor Integrated Navigation
+  Systems*, 2nd ed., Eqs. (2.105)-(2.112), (5.44) (radii, transport rate, ECEF).
+- Harlan, R. B. (1968), Eotvos corrections for airborne gravimetry, *JGR* 73(14), 4675-4679.
+"""
+
+import numpy as np
+from numba import njit
+
+#: WGS-84 semi-major axis (m).
+A = 6378137.0
+#: WGS-84 flattening.
+F = 1.0 / 298.257223563
+#: First eccentricity squared.
+E2 = F * (2.0 - F)
+#: Semi-minor axis (m).
+B = A * (1.0 - F)
+#: Earth rotation rate (rad/s).
+OMEGA_IE = 7.292115e-5
+#: Geocentric gravitational constant (m^3/s^2).
+GM = 3.986004418e14
+#: Normal gravity at the equator and at the poles (m/s^2), TR8350.2 Table 3.4.
+GAMMA_E = 9.7803253359
+GAMMA_P = 9.8321849378
+#: Somigliana's constant k = b gamma_p / (a gamma_e) - 1.
+K_SOMIGLIANA = B * GAMMA_P / (A * GAMMA_E) - 1.0
+#: m = omega^2 a^2 b / GM.
+M_RATIO = OMEGA_IE**2 * A**2 * B / GM
+#: One milligal in m/s^2.
+MGAL = 1e-5
+
+
+@njit(cache=True)
+def radii(lat):
+    """Meridian and prime-vertical radii of curvature R_M, R_N (m) at geodetic latitude (rad)."""
+    s2 = np.sin(lat) ** 2
+    w = 1.0 - E2 * s2
+    return A * (1.0 - E2) / w**1.5, A / np.sqrt(w)
+
+
+@njit(cache=True)
+def normal_gravity(lat, h):
+    """Normal gravity magnitude gamma(phi, h) (m/s^2).
+
+    Somigliana's closed formula on the ellipsoid (TR8350.2 Eq. 4-1) times the second-order
+    height expansion 1 - 2/a (1 + f + m - 2 f sin^2 phi) h + 3 h^2 / a^2 (Hofmann-Wellenhof &
+    Moritz 2006, Eq. 2-215). This is the paper's g_b.
+    """
+    s2 = np.sin(lat) ** 2
+    gamma0 = GAMMA_E * (1.0 + K_SOMIGLIANA * s2) / np.sqrt(1.0 - E2 * s2)
+    height = 1.0 - 2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * s2) * h + 3.0 * h**2 / A**2
+    return gamma0 * height
+
+
+@njit(cache=True)
+def normal_gravity_dlat(lat, h):
+    """Partial derivative d gamma / d phi (m/s^2 per rad) of :func:`normal_gravity`.
+
+    The paper's dg_b/dphi in H_g, Eq. (5).
+    """
+    s = np.sin(lat)
+    c = np.cos(lat)
+    s2 = s * s
+    d = np.sqrt(1.0 - E2 * s2)
+    gamma0 = GAMMA_E * (1.0 + K_SOMIGLIANA * s2) / d
+    dgamma0 = GAMMA_E * s * c * (2.0 * K_SOMIGLIANA * d * d + E2 * (1.0 + K_SOMIGLIANA * s2)) / d**3
+    height = 1.0 - 2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * s2) * h + 3.0 * h**2 / A**2
+    dheight = 8.0 * F * h * s * c / A
+    return dgamma0 * height + gamma0 * dheight
+
+
+@njit(cache=True)
+def earth_rate_enu(lat):
+    """Earth rate in ENU, (omega_E, omega_N, omega_U) = (0, W cos phi, W sin phi) (rad/s)."""
+    return 0.0 * lat, OMEGA_IE * np.cos(lat), OMEGA_IE * np.sin(lat)
+
+
+@njit(cache=True)
+def transport_rate_enu(lat, h, v_e, v_n):
+    """Transport rate omega_en^n in ENU (rad/s) for ground velocity (v_e, v_n) in m/s.
+
+    (-v_N/(R_M+h), v_E/(R_N+h), v_E tan(phi)/(R_N+h)), Groves (2013) Eq. (5.44).
+    """
+    r_m, r_n = radii(lat)
+    return -v_n / (r_m + h), v_e / (r_n + h), v_e * np.tan(lat) / (r_n + h)
+
+
+@njit(cache=True)
+def eotvos(lat, h, v_e, v_n):
+    """Eotvos effect E_c (m/s^2), exact form for level motion.
+
+    E_c = 2 W v_E cos(phi) + v_E^2/(R_N+h) + v_N^2/(R_M+h): the vertical component of
+    (2 omega_ie + omega_en) x v in the ENU velocity equation, so that a gravimeter on the
+    moving vessel reads gamma + dg - E_c (Harlan 1968; paper Eq. (3)).
+    """
+    r_m, r_n = radii(lat)
+    return 2.0 * OMEGA_IE * v_e * np.cos(lat) + v_e**2 / (r_n + h) + v_n**2 / (r_m + h)
+
+
+@njit(cache=True)
+def eotvos_partials(lat, h, v_e, v_n):
+    """Partial derivatives of :func:`eotvos`: (dE/dv_E, dE/dv_N, dE/dphi).
+
+    Units: s^-1, s^-1 and m/s^2 per rad. These are the paper's dE_c/dv_E, dE_c/dv_N and
+    dE_c/dphi in H_g, Eq. (5).
+    """
+    s = np.sin(lat)
+    c = np.cos(lat)
+    w = 1.0 - E2 * s * s
+    r_m, r_n = radii(lat)
+    dr_n = r_n * E2 * s * c / w
+    dr_m = 3.0 * r_m * E2 * s * c / w
+    d_ve = 2.0 * OMEGA_IE * c + 2.0 * v_e / (r_n + h)
+    d_vn = 2.0 * v_n / (r_m + h)
+    d_lat = (-2.0 * OMEGA_IE * v_e * s
+             - v_e**2 * dr_n / (r_n + h) ** 2
+             - v_n**2 * dr_m / (r_m + h) ** 2)
+    return d_ve, d_vn, d_lat
+
+
+@njit(cache=True)
+def geodetic_to_ecef(lat, lon, h):
+    """Geodetic (rad, rad, m) to ECEF (x, y, z) in m, Groves (2013) Eq. (2.112)."""
+    _, r_n = radii(lat)
+    c = np.cos(lat)
+    return ((r_n + h) * c * np.cos(lon),
+            (r_n + h) * c * np.sin(lon),
+            (r_n * (1.0 - E2) + h) * np.sin(lat))
+
+
+def ecef_to_geodetic(x, y, z):
+    """ECEF (m) to geodetic latitude, longitude (rad) and height (m).
+
+    Fixed-point iteration on latitude, converged to < 1e-13 rad (below 1 micrometre) for any
+    point farther than 1 km from the Earth's centre.
+    """
+    x, y, z = np.asarray(x, float), np.asarray(y, float), np.asarray(z, float)
+    lon = np.arctan2(y, x)
+    p = np.hypot(x, y)
+    lat = np.arctan2(z, p * (1.0 - E2))
+    for _ in range(10):
+        r_n = A / np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
+        h = p * np.cos(lat) + z * np.sin(lat) - A * A / r_n
+        lat = np.arctan2(z, p * (1.0 - E2 * r_n / (r_n + h)))
+    r_n = A / np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
+    h = p * np.cos(lat) + z * np.sin(lat) - A * A / r_n
+    return lat, lon, h
+
+
+def enu_to_ecef_matrix(lat, lon):
+    """Rotation C_n^e whose columns are the East, North, Up unit vectors in ECEF.
+
+    Vectorized: returns shape ``lat.shape + (3, 3)``. Its transpose maps ECEF to ENU.
+    """
+    lat, lon = np.broadcast_arrays(np.asarray(lat, float), np.asarray(lon, float))
+    sl, cl = np.sin(lat), np.cos(lat)
+    so, co = np.sin(lon), np.cos(lon)
+    zero = np.zeros_like(lat)
+    return np.stack([np.stack([-so, -sl * co, cl * co], -1),
+                     np.stack([co, -sl * so, cl * so], -1),
+                     np.stack([zero, cl, sl], -1)], -2)
+
+
+def gravitation_ecef(lat, lon, h):
+    """Mass-attraction (gravitation) vector in ECEF (m/s^2), consistent with normal gravity.
+
+    Normal gravity points along the downward ellipsoid normal with magnitude
+    :func:`normal_gravity`; gravitation is gravity minus the centrifugal acceleration
+    omega^2 (x, y, 0). This is what GTSAM's preintegration needs as ``n_gravity`` when the
+    navigation frame is ECEF and Earth rate is given as ``omegaCoriolis`` (DESIGN.md 5).
+    """
+    up = enu_to_ecef_matrix(lat, lon)[..., :, 2]
+    gravity = -np.asarray(normal_gravity(lat, h))[..., None] * up
+    x, y, _ = geodetic_to_ecef(lat, lon, h)
+    centrifugal = OMEGA_IE**2 * np.stack([x, y, np.zeros_like(np.asarray(x, float))], -1)
+    return gravity - centrifugal

@@ -1,0 +1,346 @@
+"""Scenario files (TOML) -> validated, frozen dataclasses.
+
+A scenario describes one experiment: the motion (initial state and a list of segments), the
+sensor specifications in the units navigation engineers write them (deg/h, deg/sqrt(h),
+micro-g), the true gravity field and the map database, the initial uncertainty and optional
+estimator overrides. See ``data/scenarios/*.toml`` for annotated examples.
+
+Every refusal raises :class:`gravnav_fg.errors.ScenarioError` naming the file, the key (as a
+dotted path such as ``imu.gyro.bias_deg_h``), the bad value and what is expected.
+"""
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import ScenarioError
+
+NONNEG = {"min": 0.0}
+POSITIVE = {"min": 0.0, "exclusive": True}
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Initial position, speed and attitude of the vehicle (truth)."""
+
+    lat_deg: float = field(metadata={"min": -89.0, "max": 89.0})
+    lon_deg: float = field(metadata={"min": -180.0, "max": 360.0})
+    height_m: float = 0.0
+    speed_m_s: float = field(default=0.0, metadata=NONNEG)
+    heading_deg: float = 0.0
+    pitch_deg: float = field(default=0.0, metadata={"min": -89.0, "max": 89.0})
+    roll_deg: float = field(default=0.0, metadata={"min": -89.0, "max": 89.0})
+
+
+SEGMENT_KINDS = {
+    # kind: (required keys, optional keys)
+    "cruise": ({"duration_s"}, set()),
+    "accelerate": ({"to_speed_m_s", "accel_m_s2"}, set()),
+    "turn": ({"rate_deg_s"}, {"duration_s", "to_heading_deg"}),
+    "depth": ({"to_height_m", "vertical_rate_m_s"}, set()),
+    "waypoint": ({"lat_deg", "lon_deg"}, {"turn_rate_deg_s"}),
+}
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One motion segment.
+
+    Kinds and their keys:
+
+    - ``cruise``: constant velocity for ``duration_s``.
+    - ``accelerate``: change speed to ``to_speed_m_s`` at ``accel_m_s2`` (magnitude).
+    - ``turn``: turn at ``rate_deg_s`` (positive = clockwise, to starboard) for ``duration_s``
+      or until heading ``to_heading_deg`` (the turn takes the sign of ``rate_deg_s``).
+    - ``depth``: change height to ``to_height_m`` at ``vertical_rate_m_s`` (magnitude); the
+      pitch follows the flight-path angle asin(v_U / speed).
+    - ``waypoint``: turn at ``turn_rate_deg_s`` (default 0.5) to the rhumb-line bearing of
+      (``lat_deg``, ``lon_deg``) on the ellipsoid, then hold that heading until arrival.
+    """
+
+    kind: str
+    duration_s: float | None = field(default=None, metadata=POSITIVE)
+    to_speed_m_s: float | None = field(default=None, metadata=NONNEG)
+    accel_m_s2: float | None = field(default=None, metadata=POSITIVE)
+    rate_deg_s: float | None = None
+    to_heading_deg: float | None = None
+    to_height_m: float | None = None
+    vertical_rate_m_s: float | None = field(default=None, metadata=POSITIVE)
+    lat_deg: float | None = field(default=None, metadata={"min": -89.0, "max": 89.0})
+    lon_deg: float | None = field(default=None, metadata={"min": -180.0, "max": 360.0})
+    turn_rate_deg_s: float | None = field(default=None, metadata=POSITIVE)
+
+
+@dataclass(frozen=True)
+class GyroSpec:
+    """Gyro triad errors (paper section 2.1, Fig. 1)."""
+
+    bias_deg_h: float = 0.0
+    random_constant_deg_h: float = field(default=0.0, metadata=NONNEG)
+    markov_sigma_deg_h: float = field(default=0.0, metadata=NONNEG)
+    markov_tau_s: float = field(default=3600.0, metadata=POSITIVE)
+    arw_deg_sqrt_h: float = field(default=0.0, metadata=NONNEG)
+    misalignment_arcsec: float = field(default=0.0, metadata=NONNEG)
+    scale_factor_ppm: float = field(default=0.0, metadata=NONNEG)
+
+
+@dataclass(frozen=True)
+class AccelSpec:
+    """Accelerometer triad errors (paper section 2.1, Fig. 1)."""
+
+    bias_ug: float = 0.0
+    random_constant_ug: float = field(default=0.0, metadata=NONNEG)
+    markov_sigma_ug: float = field(default=0.0, metadata=NONNEG)
+    markov_tau_s: float = field(default=3600.0, metadata=POSITIVE)
+    vrw_ug_sqrt_hz: float = field(default=0.0, metadata=NONNEG)
+    misalignment_arcsec: float = field(default=0.0, metadata=NONNEG)
+    scale_factor_ppm: float = field(default=0.0, metadata=NONNEG)
+
+
+@dataclass(frozen=True)
+class ImuSpec:
+    """Strapdown IMU: output rate and the two triads' error specifications."""
+
+    rate_hz: float = field(default=100.0, metadata=POSITIVE)
+    gyro: GyroSpec = field(default_factory=GyroSpec)
+    accel: AccelSpec = field(default_factory=AccelSpec)
+
+
+@dataclass(frozen=True)
+class LogSpec:
+    """Speed log. ``model="enu"`` is the paper's (ENU velocity + white noise); ``"body"`` is a
+    forward/lateral log with scale factor that measures velocity through the water (sea
+    current)."""
+
+    rate_hz: float = field(default=1.0, metadata=POSITIVE)
+    model: str = field(default="enu", metadata={"choices": ("enu", "body")})
+    white_m_s: float = field(default=0.8, metadata=NONNEG)
+    scale_factor_ppm: float = 0.0
+    current_east_m_s: float = 0.0
+    current_north_m_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class GravimeterSpec:
+    """Marine gravimeter: gamma + dg_true - E_c + bias + drift t + white noise (DESIGN 3.1)."""
+
+    rate_hz: float = field(default=1.0, metadata=POSITIVE)
+    white_mgal: float = field(default=5.0, metadata=NONNEG)
+    bias_mgal: float = 0.0
+    drift_mgal_h: float = 0.0
+
+
+@dataclass(frozen=True)
+class DepthSpec:
+    """Depth/height sensor (pressure gauge or sea surface): true height + white noise."""
+
+    rate_hz: float = field(default=1.0, metadata=POSITIVE)
+    white_m: float = field(default=0.0, metadata=NONNEG)
+
+
+@dataclass(frozen=True)
+class FieldConfig:
+    """The true gravity field the gravimeter senses.
+
+    ``kind``: ``"synthetic"`` (seeded FFT random field over the track's region plus
+    ``margin_deg``), ``"zero"``, ``"analytic"`` (smooth sinusoids) or ``"grid"`` (a NetCDF
+    file at ``path``, relative to the scenario file).
+    """
+
+    kind: str = field(default="synthetic", metadata={"choices": ("synthetic", "zero", "analytic", "grid")})
+    seed: int = 0
+    std_mgal: float = field(default=20.0, metadata=NONNEG)
+    resolution_deg: float = field(default=0.005, metadata=POSITIVE)
+    margin_deg: float = field(default=0.5, metadata=NONNEG)
+    wavelength_km: float = field(default=30.0, metadata=POSITIVE)
+    path: str = ""
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """The on-board map database made from the true field (or read from ``path``)."""
+
+    resolution_deg: float = field(default=0.05, metadata=POSITIVE)
+    white_error_mgal: float = field(default=0.0, metadata=NONNEG)
+    correlated_error_mgal: float = field(default=0.0, metadata=NONNEG)
+    correlated_error_length_km: float = field(default=20.0, metadata=POSITIVE)
+    offset_mgal: float = 0.0
+    shift_north_m: float = 0.0
+    shift_east_m: float = 0.0
+    seed: int = 0
+    path: str = ""
+
+
+@dataclass(frozen=True)
+class InitialUncertainty:
+    """1-sigma initial navigation errors: the simulator draws the SINS's initial error from
+    them and every estimator starts with this covariance."""
+
+    level_arcmin: float = field(default=0.5, metadata=NONNEG)
+    heading_arcmin: float = field(default=3.0, metadata=NONNEG)
+    velocity_m_s: float = field(default=0.1, metadata=NONNEG)
+    position_m: float = field(default=100.0, metadata=NONNEG)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. ``text`` is the file's exact content (saved in every stream)."""
+
+    name: str
+    duration_s: float
+    initial: InitialState
+    segments: tuple[Segment, ...]
+    imu: ImuSpec
+    log: LogSpec
+    gravimeter: GravimeterSpec
+    depth: DepthSpec
+    field: FieldConfig
+    map: MapConfig
+    uncertainty: InitialUncertainty
+    estimator: dict
+    text: str
+    source: str
+    description: str = ""
+
+
+def _check_value(source, key, value, f):
+    """Type- and range-check one value against a dataclass field's annotation and metadata."""
+    meta = f.metadata
+    if f.type in (str,) or f.type == "str":
+        if not isinstance(value, str):
+            raise ScenarioError(source, key, f"expected a string, got {value!r}")
+        if "choices" in meta and value not in meta["choices"]:
+            raise ScenarioError(source, key, f"{value!r} is not one of {', '.join(meta['choices'])}")
+        return value
+    if f.type in (int,) or f.type == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(source, key, f"expected an integer, got {value!r}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(source, key, f"expected a number, got {value!r}")
+    value = float(value)
+    if value != value or value in (float("inf"), float("-inf")):
+        raise ScenarioError(source, key, f"expected a finite number, got {value!r}")
+    lo = meta.get("min")
+    if lo is not None and (value < lo or (meta.get("exclusive") and value == lo)):
+        rel = ">" if meta.get("exclusive") else ">="
+        raise ScenarioError(source, key, f"value {value!r} must be {rel} {lo}")
+    hi = meta.get("max")
+    if hi is not None and value > hi:
+        raise ScenarioError(source, key, f"value {value!r} must be <= {hi}")
+    return value
+
+
+def _build(cls, table, source, prefix):
+    """Build dataclass ``cls`` from a TOML table, refusing unknown keys and bad values."""
+    if not isinstance(table, dict):
+        raise ScenarioError(source, prefix, f"expected a table, got {table!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in table.items():
+        path = f"{prefix}.{key}" if prefix else key
+        if key not in fields:
+            raise ScenarioError(source, path, f"unknown key (expected one of {', '.join(fields)})")
+        f = fields[key]
+        if dataclasses.is_dataclass(f.default_factory if f.default_factory is not dataclasses.MISSING else None):
+            kwargs[key] = _build(f.default_factory, value, source, path)
+        else:
+            kwargs[key] = _check_value(source, path, value, f)
+    missing = [n for n, f in fields.items() if n not in kwargs
+               and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    if missing:
+        raise ScenarioError(source, f"{prefix}.{missing[0]}" if prefix else missing[0], "required key is missing")
+    return cls(**kwargs)
+
+
+def _build_segment(table, source, index):
+    prefix = f"segment[{index}]"
+    if not isinstance(table, dict) or "kind" not in table:
+        raise ScenarioError(source, f"{prefix}.kind", "every segment needs a kind")
+    kind = table["kind"]
+    if kind not in SEGMENT_KINDS:
+        raise ScenarioError(source, f"{prefix}.kind", f"{kind!r} is not one of {', '.join(SEGMENT_KINDS)}")
+    required, optional = SEGMENT_KINDS[kind]
+    for key in table:
+        if key != "kind" and key not in required | optional:
+            raise ScenarioError(source, f"{prefix}.{key}",
+                                f"not a key of a {kind!r} segment (expected {', '.join(sorted(required | optional))})")
+    for key in sorted(required):
+        if key not in table:
+            raise ScenarioError(source, f"{prefix}.{key}", f"required for a {kind!r} segment")
+    if kind == "turn" and ("duration_s" in table) == ("to_heading_deg" in table):
+        raise ScenarioError(source, prefix, "a turn needs exactly one of duration_s or to_heading_deg")
+    if kind == "turn" and table["rate_deg_s"] == 0:
+        raise ScenarioError(source, f"{prefix}.rate_deg_s", "a turn rate must not be zero")
+    return _build(Segment, table, source, prefix)
+
+
+def parse_scenario(text, source="<string>"):
+    """Parse scenario TOML text into a :class:`Scenario`.
+
+    Parameters
+    ----------
+    text : str
+        The TOML document.
+    source : str
+        The file name used in error messages.
+    """
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(source, "<toml>", f"not valid TOML: {exc}") from None
+    known = {"scenario", "initial", "segment", "imu", "log", "gravimeter", "depth", "field",
+             "map", "uncertainty", "estimator"}
+    for key in doc:
+        if key not in known:
+            raise ScenarioError(source, key, f"unknown section (expected one of {', '.join(sorted(known))})")
+    head = doc.get("scenario", {})
+    for key in head:
+        if key not in ("name", "duration_s", "description"):
+            raise ScenarioError(source, f"scenario.{key}", "unknown key (expected name, duration_s, description)")
+    if "name" not in head or not isinstance(head["name"], str) or not head["name"]:
+        raise ScenarioError(source, "scenario.name", "a non-empty string is required")
+    duration = head.get("duration_s")
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not duration > 0:
+        raise ScenarioError(source, "scenario.duration_s", f"must be a positive number of seconds, got {duration!r}")
+    if "initial" not in doc:
+        raise ScenarioError(source, "initial", "the [initial] section is required")
+    segments = doc.get("segment", [])
+    if not isinstance(segments, list) or not segments:
+        raise ScenarioError(source, "segment", "at least one [[segment]] is required")
+    estimator = doc.get("estimator", {})
+    if not isinstance(estimator, dict):
+        raise ScenarioError(source, "estimator", "expected a table")
+    description = head.get("description", "")
+    if not isinstance(description, str):
+        raise ScenarioError(source, "scenario.description", f"expected a string, got {description!r}")
+    return Scenario(
+        name=head["name"],
+        duration_s=float(duration),
+        description=description,
+        initial=_build(InitialState, doc["initial"], source, "initial"),
+        segments=tuple(_build_segment(s, source, i) for i, s in enumerate(segments)),
+        imu=_build(ImuSpec, doc.get("imu", {}), source, "imu"),
+        log=_build(LogSpec, doc.get("log", {}), source, "log"),
+        gravimeter=_build(GravimeterSpec, doc.get("gravimeter", {}), source, "gravimeter"),
+        depth=_build(DepthSpec, doc.get("depth", {}), source, "depth"),
+        field=_build(FieldConfig, doc.get("field", {}), source, "field"),
+        map=_build(MapConfig, doc.get("map", {}), source, "map"),
+        uncertainty=_build(InitialUncertainty, doc.get("uncertainty", {}), source, "uncertainty"),
+        estimator=estimator,
+        text=text,
+        source=str(source),
+    )
+
+
+def load_scenario(path):
+    """Read and validate a scenario file (see :func:`parse_scenario`)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(path, "<file>", f"cannot be read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(path, "<file>", "is not UTF-8 text") from None
+    return parse_scenario(text, source=str(path))
