@@ -144,8 +144,10 @@ class FieldConfig:
     """The true gravity field the gravimeter senses.
 
     ``kind``: ``"synthetic"`` (seeded FFT random field over the track's region plus
-    ``margin_deg``), ``"zero"``, ``"analytic"`` (smooth sinusoids) or ``"grid"`` (a NetCDF
-    file at ``path``, relative to the scenario file).
+    ``margin_deg``; spectrum as in :mod:`gravnav_fg.gravity.field`), ``"zero"``,
+    ``"analytic"`` (smooth sinusoids of amplitude ``std_mgal`` and wavelength
+    ``corner_wavelength_km``) or ``"grid"`` (a NetCDF grid file at ``path``, relative to the
+    scenario file).
     """
 
     kind: str = field(default="synthetic", metadata={"choices": ("synthetic", "zero", "analytic", "grid")})
@@ -153,7 +155,9 @@ class FieldConfig:
     std_mgal: float = field(default=20.0, metadata=NONNEG)
     resolution_deg: float = field(default=0.005, metadata=POSITIVE)
     margin_deg: float = field(default=0.5, metadata=NONNEG)
-    wavelength_km: float = field(default=30.0, metadata=POSITIVE)
+    spectral_slope: float = field(default=3.0, metadata=POSITIVE)
+    corner_wavelength_km: float = field(default=50.0, metadata=POSITIVE)
+    cutoff_wavelength_km: float = field(default=2.0, metadata=POSITIVE)
     path: str = ""
 
 
@@ -232,7 +236,7 @@ def _check_value(source, key, value, f):
     return value
 
 
-def _build(cls, table, source, prefix):
+def build_dataclass(cls, table, source, prefix):
     """Build dataclass ``cls`` from a TOML table, refusing unknown keys and bad values."""
     if not isinstance(table, dict):
         raise ScenarioError(source, prefix, f"expected a table, got {table!r}")
@@ -244,7 +248,7 @@ def _build(cls, table, source, prefix):
             raise ScenarioError(source, path, f"unknown key (expected one of {', '.join(fields)})")
         f = fields[key]
         if dataclasses.is_dataclass(f.default_factory if f.default_factory is not dataclasses.MISSING else None):
-            kwargs[key] = _build(f.default_factory, value, source, path)
+            kwargs[key] = build_dataclass(f.default_factory, value, source, path)
         else:
             kwargs[key] = _check_value(source, path, value, f)
     missing = [n for n, f in fields.items() if n not in kwargs
@@ -273,7 +277,7 @@ def _build_segment(table, source, index):
         raise ScenarioError(source, prefix, "a turn needs exactly one of duration_s or to_heading_deg")
     if kind == "turn" and table["rate_deg_s"] == 0:
         raise ScenarioError(source, f"{prefix}.rate_deg_s", "a turn rate must not be zero")
-    return _build(Segment, table, source, prefix)
+    return build_dataclass(Segment, table, source, prefix)
 
 
 def parse_scenario(text, source="<string>"):
@@ -319,15 +323,15 @@ def parse_scenario(text, source="<string>"):
         name=head["name"],
         duration_s=float(duration),
         description=description,
-        initial=_build(InitialState, doc["initial"], source, "initial"),
+        initial=build_dataclass(InitialState, doc["initial"], source, "initial"),
         segments=tuple(_build_segment(s, source, i) for i, s in enumerate(segments)),
-        imu=_build(ImuSpec, doc.get("imu", {}), source, "imu"),
-        log=_build(LogSpec, doc.get("log", {}), source, "log"),
-        gravimeter=_build(GravimeterSpec, doc.get("gravimeter", {}), source, "gravimeter"),
-        depth=_build(DepthSpec, doc.get("depth", {}), source, "depth"),
-        field=_build(FieldConfig, doc.get("field", {}), source, "field"),
-        map=_build(MapConfig, doc.get("map", {}), source, "map"),
-        uncertainty=_build(InitialUncertainty, doc.get("uncertainty", {}), source, "uncertainty"),
+        imu=build_dataclass(ImuSpec, doc.get("imu", {}), source, "imu"),
+        log=build_dataclass(LogSpec, doc.get("log", {}), source, "log"),
+        gravimeter=build_dataclass(GravimeterSpec, doc.get("gravimeter", {}), source, "gravimeter"),
+        depth=build_dataclass(DepthSpec, doc.get("depth", {}), source, "depth"),
+        field=build_dataclass(FieldConfig, doc.get("field", {}), source, "field"),
+        map=build_dataclass(MapConfig, doc.get("map", {}), source, "map"),
+        uncertainty=build_dataclass(InitialUncertainty, doc.get("uncertainty", {}), source, "uncertainty"),
         estimator=estimator,
         text=text,
         source=str(source),

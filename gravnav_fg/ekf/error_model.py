@@ -1,0 +1,107 @@
+"""The paper's 10-state SINS error model, Eq. (1), and its discretization.
+
+State (paper section 1.2):
+    X = [phi_E, phi_N, phi_U, dv_E, dv_N, dlat, dlon, eps_rx, eps_ry, eps_rz]
+platform error angles (rad, ENU), horizontal velocity errors (m/s), latitude and longitude
+errors (rad) and first-order Gauss-Markov gyro errors in the body frame (rad/s). Errors are
+computed minus true; the platform error is defined by C_b^n(computed) = (I - [phi x]) C_b^n.
+
+Continuous model X' = A X + G W with W = [gyro white (3), accel white (3), Markov driving
+(3)] (the paper's G(t), 10x9): the standard ENU error equations with the vertical channel
+removed (Qin Yongyuan, *Kalman Filtering and Integrated Navigation Principles*, 2nd ed.,
+2012, sec. 7.2; Titterton & Weston, *Strapdown Inertial Navigation Technology*, 2nd ed.,
+ch. 12):
+
+    phi'  = phi x w_in + dw_in - C_b^n (eps_r + w_g)
+    dv'   = f^n x phi - (2 w_ie + w_en) x dv - (2 dw_ie + dw_en) x v + C_b^n w_a   (E, N rows)
+    dlat' = dv_N / (R_M + h)
+    dlon' = dv_E sec(lat) / (R_N + h) + v_E sec(lat) tan(lat) dlat / (R_N + h)
+    eps_r' = -eps_r / tau + w_r
+
+The vertical velocity error is zero (height from the depth sensor); the true vertical velocity
+enters through v.
+"""
+
+import numpy as np
+from scipy.linalg import expm
+
+from .. import earth
+from ..attitude import skew
+
+N_STATES = 10
+N_NOISES = 9
+PHI, DV, POS, EPS = slice(0, 3), slice(3, 5), slice(5, 7), slice(7, 10)
+
+
+def system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s):
+    """A (10x10) and G (10x9) of the paper's Eq. (1) at one operating point.
+
+    Parameters
+    ----------
+    lat, h : float
+        Latitude (rad) and height (m).
+    v_enu : ndarray (3,)
+        Velocity, m/s (the vertical component enters the Coriolis error terms).
+    f_enu : ndarray (3,)
+        Specific force in ENU, m/s^2.
+    c_bn : ndarray (3, 3)
+        Attitude C_b^n.
+    markov_tau_s : float
+        Correlation time of the gyro Markov states, s.
+    """
+    v_e, v_n = v_enu[0], v_enu[1]
+    r_m, r_n = earth.radii(lat)
+    rm, rn = r_m + h, r_n + h
+    s, c = np.sin(lat), np.cos(lat)
+    tan, sec = s / c, 1.0 / c
+    w_ie = np.array([0.0, earth.OMEGA_IE * c, earth.OMEGA_IE * s])
+    w_en = np.array([-v_n / rm, v_e / rn, v_e * tan / rn])
+    # Derivatives of w_ie and w_en with respect to (dv_E, dv_N, dlat): columns.
+    dwie_dlat = np.array([0.0, -earth.OMEGA_IE * s, earth.OMEGA_IE * c])
+    dwen_dv = np.array([[0.0, -1.0 / rm], [1.0 / rn, 0.0], [tan / rn, 0.0]])
+    dwen_dlat = np.array([0.0, 0.0, v_e * sec**2 / rn])
+
+    a = np.zeros((N_STATES, N_STATES))
+    a[PHI, PHI] = -skew(w_ie + w_en)
+    a[PHI, DV] = dwen_dv
+    a[PHI, 5] = dwie_dlat + dwen_dlat
+    a[PHI, EPS] = -c_bn
+    v_cross = skew(v_enu)
+    a[DV, PHI] = skew(f_enu)[:2]
+    a[DV, DV] = -skew(2.0 * w_ie + w_en)[:2, :2]
+    # -(2 dw_ie + dw_en) x v = v x (2 dw_ie + dw_en)
+    a[DV, DV] += (v_cross @ dwen_dv)[:2]
+    a[DV, 5] = (v_cross @ (2.0 * dwie_dlat + dwen_dlat))[:2]
+    a[5, 4] = 1.0 / rm
+    a[6, 3] = sec / rn
+    a[6, 5] = v_e * sec * tan / rn
+    a[EPS, EPS] = -np.eye(3) / markov_tau_s
+
+    g = np.zeros((N_STATES, N_NOISES))
+    g[PHI, 0:3] = -c_bn
+    g[DV, 3:6] = c_bn[:2]
+    g[EPS, 6:9] = np.eye(3)
+    return a, g
+
+
+def discretize(a, g, q_psd, dt):
+    """Transition matrix Phi = exp(A dt) and process noise Q_d by Van Loan's method.
+
+    Van Loan, C. F. (1978), Computing integrals involving the matrix exponential, *IEEE
+    Trans. Automatic Control* 23(3): exp([[-A, G Q G^T], [0, A^T]] dt) = [[., M12], [0, M22]]
+    gives Phi = M22^T and Q_d = Phi M12.
+
+    Parameters
+    ----------
+    q_psd : ndarray (9,)
+        Power spectral densities of the 9 noises (diagonal of Q), SI units per second.
+    """
+    n = a.shape[0]
+    m = np.zeros((2 * n, 2 * n))
+    m[:n, :n] = -a
+    m[:n, n:] = (g * q_psd) @ g.T
+    m[n:, n:] = a.T
+    e = expm(m * dt)
+    phi = e[n:, n:].T
+    q_d = phi @ e[:n, n:]
+    return phi, 0.5 * (q_d + q_d.T)

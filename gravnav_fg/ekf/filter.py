@@ -1,0 +1,280 @@
+"""The paper's closed-loop 10-state EKF (section 1; Eqs. (1)-(8)) run on a stream file.
+
+The SINS runs at the IMU rate; the error covariance is propagated at every event (every
+``propagation_interval_s`` and every measurement epoch) with the exact transition matrix and
+Van Loan's process noise (:mod:`.error_model`). Log velocity (Eqs. (6)-(8)) and gravity
+(Eqs. (2)-(5)) updates come at their own rates, each gated by a chi-square test on its
+normalized innovation; the Joseph form keeps the covariance symmetric positive definite.
+After each update the estimated errors are fed back into the SINS (attitude, velocity,
+position and the gyro Markov error) and the error state is reset to zero (closed loop).
+
+Off the map: when the SINS position is outside the map database (or its gradient stencil),
+the gravity update is skipped and counted in ``counters["gravity_outside_map"]``; the filter
+continues on the log alone and resumes gravity updates when the position is back on the map.
+
+Gyro Markov feedback: the fed-back estimate is the conditional mean of a first-order
+Gauss-Markov process, so the SINS's gyro compensation decays by exp(-dt/tau) between updates;
+the residual gyro error then obeys the same Markov model the filter assumes.
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from .. import earth, noise
+from ..attitude import dcm_from_quat_single
+from ..measurements import GravityModel, gravity_residual, log_residual_enu, log_residual_body
+from ..scenario import build_dataclass, parse_scenario
+from ..sins import SinsState, apply_correction, mechanize
+from ..solution import Innovations, Solution, Track
+from .error_model import DV, EPS, N_STATES, PHI, POS, discretize, system_matrices
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    """EKF settings; override them in the scenario's ``[estimator.ekf]`` table.
+
+    Noise values left at ``None`` are derived from the scenario's sensor specifications by
+    :mod:`gravnav_fg.noise` (the same numbers the simulator used).
+    """
+
+    propagation_interval_s: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})
+    lookup: str = field(default="bilinear", metadata={"choices": ("bilinear", "bicubic")})
+    gradient: str = field(default="nine-point", metadata={"choices": ("nine-point", "full-plane")})
+    gate_probability: float = field(default=0.9999, metadata={"min": 0.0, "max": 1.0})
+    gravity_interval_s: float = field(default=1.0, metadata={"min": 0.0})
+    use_gravity: bool = True
+    use_log: bool = True
+    gravity_sigma_mgal: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
+    log_sigma_m_s: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
+    markov_sigma_deg_h: float | None = field(default=None, metadata={"min": 0.0})
+    markov_tau_s: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
+
+
+def ekf_config_from_scenario(scenario):
+    """The ``[estimator.ekf]`` overrides of a scenario as an :class:`EkfConfig`."""
+    return build_dataclass(EkfConfig, scenario.estimator.get("ekf", {}), scenario.source, "estimator.ekf")
+
+
+@dataclass(frozen=True)
+class EkfTuning:
+    """Noise parameters of the filter in SI, derived from the sensor specifications."""
+
+    q_psd: np.ndarray          # (9,) gyro white, accel white, Markov driving PSDs
+    markov_sigma_rad_s: float
+    markov_tau_s: float
+    gravity_sigma_m_s2: float
+    log_sigma_m_s: float
+
+
+def tuning_from_scenario(scenario, config):
+    """Filter noise from the scenario's sensor specs (:mod:`gravnav_fg.noise`) and overrides.
+
+    The Markov states stand for all gyro bias the filter does not know: their stationary
+    sigma is the root sum of squares of bias, random constant and Markov sigma unless
+    ``markov_sigma_deg_h`` overrides it.
+    """
+    gyro, accel = scenario.imu.gyro, scenario.imu.accel
+    sigma = (config.markov_sigma_deg_h * noise.DEG_H if config.markov_sigma_deg_h is not None
+             else noise.gyro_bias_total_sigma(gyro))
+    tau = config.markov_tau_s if config.markov_tau_s is not None else noise.gyro_markov(gyro)[1]
+    q = np.concatenate([np.full(3, noise.gyro_white_psd(gyro)), np.full(3, noise.accel_white_psd(accel)),
+                        np.full(3, 2.0 * sigma**2 / tau)])
+    grav = (config.gravity_sigma_mgal * earth.MGAL if config.gravity_sigma_mgal is not None
+            else noise.gravity_sigma(scenario.gravimeter, scenario.map))
+    log = config.log_sigma_m_s if config.log_sigma_m_s is not None else noise.log_sigma(scenario.log)
+    return EkfTuning(q, sigma, tau, grav, log)
+
+
+def initial_covariance(uncertainty, lat, h, markov_sigma_rad_s, accel_bias_sigma_m_s2):
+    """P0 (10x10) from the scenario's ``[uncertainty]`` (the same the simulator draws from).
+
+    The paper's state has no accelerometer bias: a horizontal bias b is indistinguishable
+    from a level error b/g (the filter's tilt estimate absorbs it), so the level variance is
+    widened by (b/g)^2 with b the accelerometer's total bias sigma.
+    """
+    r_m, r_n = earth.radii(lat)
+    arcmin = np.pi / (180.0 * 60.0)
+    level = np.hypot(uncertainty.level_arcmin * arcmin, accel_bias_sigma_m_s2 / earth.normal_gravity(lat, h))
+    sig = np.array([
+        level, level,
+        uncertainty.heading_arcmin * arcmin,
+        uncertainty.velocity_m_s, uncertainty.velocity_m_s,
+        uncertainty.position_m / (r_m + h), uncertainty.position_m / ((r_n + h) * np.cos(lat)),
+        markov_sigma_rad_s, markov_sigma_rad_s, markov_sigma_rad_s])
+    return np.diag(np.maximum(sig, 1e-12) ** 2)
+
+
+def position_jacobian_m(lat, h):
+    """Map (dlat, dlon) in rad to (East, North) metres: rows E, N."""
+    r_m, r_n = earth.radii(lat)
+    return np.array([[0.0, (r_n + h) * np.cos(lat)], [r_m + h, 0.0]])
+
+
+def _gated_update(state, p, h_mat, r_mat, z, gate):
+    """Chi-square-gated Joseph-form update with closed-loop feedback and error-state reset.
+
+    Returns the corrected SINS state, the posterior covariance, the innovation covariance S
+    and whether the measurement passed the gate (z^T S^-1 z <= gate).
+    """
+    s = h_mat @ p @ h_mat.T + r_mat
+    if float(z @ np.linalg.solve(s, z)) > gate:
+        return state, p, s, False
+    k = np.linalg.solve(s, h_mat @ p).T
+    i_kh = np.eye(p.shape[0]) - k @ h_mat
+    p = i_kh @ p @ i_kh.T + k @ r_mat @ k.T
+    dx = k @ z
+    state = apply_correction(state, dx[PHI], dx[DV], dx[5], dx[6], dgyro_bias=dx[EPS])
+    return state, 0.5 * (p + p.T), s, True
+
+
+def _event_indices(stream, n_imu):
+    """IMU indices (number of increments consumed) of every propagation/measurement epoch."""
+    rate = stream.imu_rate_hz
+    t0 = stream.nav_init.t0
+    idx_log = np.rint((stream.log_t - t0) * rate).astype(np.int64)
+    idx_grav = np.rint((stream.grav_t - t0) * rate).astype(np.int64)
+    return idx_log, idx_grav
+
+
+def _decimation_mask(t, interval_s):
+    """True for the first sample in each ``interval_s``-long bin of times ``t``."""
+    bins = np.floor(np.asarray(t) / interval_s + 1e-9).astype(np.int64)
+    return np.concatenate([[True], bins[1:] != bins[:-1]])
+
+
+def run_ekf(stream, map_db, config=None, progress=False):
+    """Run the closed-loop EKF over a stream.
+
+    Parameters
+    ----------
+    stream : gravnav_fg.stream.Stream
+        Sensor data (its scenario text supplies the sensor specifications).
+    map_db : gravnav_fg.gravity.mapdb.MapDatabase
+        The on-board gravity map database.
+    config : EkfConfig, optional
+        Defaults to the scenario's ``[estimator.ekf]`` table.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    gravnav_fg.solution.Solution
+        Track ``filtered`` (posterior at each propagation epoch) with the 1-sigma of every
+        state in ``extra["sigma_state"]``, gravity and log innovations, gating counters.
+    """
+    scenario = parse_scenario(stream.scenario_text, source=stream.meta.get("path", "<stream>"))
+    config = config or ekf_config_from_scenario(scenario)
+    tuning = tuning_from_scenario(scenario, config)
+    gmodel = GravityModel(config.lookup, config.gradient)
+    started = time.perf_counter()
+
+    rate = stream.imu_rate_hz
+    dt = 1.0 / rate
+    n_imu = len(stream.imu_t)
+    t0 = stream.nav_init.t0
+    t_imu = t0 + np.arange(n_imu + 1) * dt
+    heights = np.interp(t_imu, stream.depth_t, stream.depth_h)
+
+    init = stream.nav_init
+    state = SinsState(q_bn=np.array(init.q_bn, float), v_enu=np.array(init.v_enu, float), lat=init.lat, lon=init.lon,
+                      h=float(heights[0]), t=t0)
+    p = initial_covariance(scenario.uncertainty, init.lat, init.h, tuning.markov_sigma_rad_s,
+                           noise.accel_bias_total_sigma(scenario.imu.accel))
+    decay_per_s = 1.0 / tuning.markov_tau_s
+
+    idx_log, idx_grav = _event_indices(stream, n_imu)
+    if config.gravity_interval_s > 0 and len(stream.grav_t) > 1:
+        keep = _decimation_mask(stream.grav_t - t0, config.gravity_interval_s)
+        idx_grav = np.where(keep, idx_grav, -1)
+    step = max(1, int(round(config.propagation_interval_s * rate)))
+    idx_prop = np.arange(step, n_imu + 1, step)
+    events = np.unique(np.concatenate([idx_prop, idx_log[(idx_log > 0) & (idx_log <= n_imu)] if config.use_log else [],
+                                       idx_grav[(idx_grav > 0) & (idx_grav <= n_imu)] if config.use_gravity else []]).astype(np.int64))
+    log_at = {int(k): j for j, k in enumerate(idx_log)} if config.use_log else {}
+    grav_at = {int(k): j for j, k in enumerate(idx_grav) if k > 0} if config.use_gravity else {}
+    record_at = set(int(k) for k in idx_prop)
+
+    gate_1 = chi2.ppf(config.gate_probability, 1)
+    gate_2 = chi2.ppf(config.gate_probability, 2)
+    r_grav = np.array([[tuning.gravity_sigma_m_s2**2]])
+    r_log = np.eye(2) * tuning.log_sigma_m_s**2
+    counters = {"gravity_updates": 0, "gravity_rejected": 0, "gravity_outside_map": 0,
+                "log_updates": 0, "log_rejected": 0}
+    rec = {k: [] for k in ("t", "lat", "lon", "h", "v", "q", "sig", "pcov")}
+    inn = {"gravity": ([], [], [], []), "log": ([], [], [], [])}
+    latency = []
+
+    iterator = events
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(events, desc="ekf", unit="epoch", mininterval=1.0)
+    k_prev = 0
+    for k in iterator:
+        k = int(k)
+        tick = time.perf_counter()
+        f_body = stream.imu_dv[k_prev:k].sum(axis=0) / ((k - k_prev) * dt)
+        state, _ = mechanize(state, stream.imu_dtheta[k_prev:k], stream.imu_dv[k_prev:k], heights[k_prev:k + 1], dt)
+        interval = (k - k_prev) * dt
+        state.gyro_bias_rad_s = state.gyro_bias_rad_s * np.exp(-interval * decay_per_s)
+        c_bn = dcm_from_quat_single(state.q_bn)
+        a, g = system_matrices(state.lat, state.h, state.v_enu, c_bn @ f_body, c_bn, tuning.markov_tau_s)
+        phi, q_d = discretize(a, g, tuning.q_psd, interval)
+        p = phi @ p @ phi.T + q_d
+        k_prev = k
+
+        if k in log_at:
+            j = log_at[k]
+            h_mat = np.zeros((2, N_STATES))
+            if stream.log_model == "enu":
+                z = log_residual_enu(state.v_enu, stream.log_v[j])
+                h_mat[:, DV] = np.eye(2)
+            else:
+                z, jac_v, jac_phi = log_residual_body(state.q_bn, state.v_enu, stream.log_v[j])
+                h_mat[:, DV] = jac_v[:, :2]
+                h_mat[:, PHI] = jac_phi
+            state, p, s, accepted = _gated_update(state, p, h_mat, r_log, z, gate_2)
+            counters["log_updates" if accepted else "log_rejected"] += 1
+            for lst, val in zip(inn["log"], (stream.log_t[j], z, s, accepted)):
+                lst.append(val)
+        if k in grav_at:
+            j = grav_at[k]
+            z, jac, inside = gravity_residual(map_db, state.lat, state.lon, state.h, state.v_enu[0], state.v_enu[1],
+                                              stream.grav_g[j], gmodel)
+            if not inside:
+                counters["gravity_outside_map"] += 1
+            else:
+                h_mat = np.zeros((1, N_STATES))
+                h_mat[0, 3:7] = jac
+                state, p, s, accepted = _gated_update(state, p, h_mat, r_grav, np.array([z]), gate_1)
+                counters["gravity_updates" if accepted else "gravity_rejected"] += 1
+                for lst, val in zip(inn["gravity"], (stream.grav_t[j], z, s, accepted)):
+                    lst.append(val)
+        latency.append(time.perf_counter() - tick)
+
+        if k in record_at:
+            rec["t"].append(t_imu[k])
+            rec["lat"].append(state.lat)
+            rec["lon"].append(state.lon)
+            rec["h"].append(state.h)
+            rec["v"].append(state.v_enu.copy())
+            rec["q"].append(state.q_bn.copy())
+            rec["sig"].append(np.sqrt(np.diag(p)))
+            jpos = position_jacobian_m(state.lat, state.h)
+            rec["pcov"].append(jpos @ p[POS, POS] @ jpos.T)
+
+    sig = np.array(rec["sig"]).reshape(-1, N_STATES)
+    track = Track(t=np.array(rec["t"]), lat=np.array(rec["lat"]), lon=np.array(rec["lon"]), h=np.array(rec["h"]),
+                  v_enu=np.array(rec["v"]).reshape(-1, 3), q_bn=np.array(rec["q"]).reshape(-1, 4),
+                  sigma_att_rad=sig[:, PHI], sigma_vel_m_s=sig[:, DV], pos_cov_m2=np.array(rec["pcov"]).reshape(-1, 2, 2),
+                  extra={"sigma_state": sig})
+    innovations = {}
+    for kind, dim in (("gravity", 1), ("log", 2)):
+        t_i, z_i, s_i, a_i = inn[kind]
+        innovations[kind] = Innovations(t=np.array(t_i, float), z=np.array(z_i, float).reshape(-1, dim),
+                                        s=np.array(s_i, float).reshape(-1, dim, dim), accepted=np.array(a_i, bool))
+    return Solution(estimator="ekf", tracks={"filtered": track}, primary="filtered", innovations=innovations,
+                    counters=counters, wall_time_s=time.perf_counter() - started,
+                    update_latency_s=np.array(latency), meta={"lookup": config.lookup, "gradient": config.gradient})

@@ -1,0 +1,105 @@
+"""Measurement models shared by the EKF and the factor graph (one truth per model).
+
+Each model returns the residual of the paper's form (computed minus measured) and its
+Jacobian with respect to the navigation quantities it depends on. The EKF maps the Jacobian
+onto its 10-state error vector; the factor graph chains it with the Jacobian of those
+quantities with respect to its NavState tangent.
+
+- Gravity, paper Eqs. (2)-(5): Z_g = g_y(phi1, lambda1) - (g - g_b(phi1) + E_c).
+- Log velocity, paper Eqs. (6)-(8): Z_v = [V_IE - V_CE, V_IN - V_CN] (ENU log), and a
+  body-frame (forward/lateral) log extension.
+- Depth: z = h_computed - h_measured.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import earth
+from .attitude import dcm_from_quat, skew
+
+
+@dataclass(frozen=True)
+class GravityModel:
+    """How the gravity measurement reads the map database.
+
+    Attributes
+    ----------
+    lookup : str
+        Map value interpolation, ``"bilinear"`` or ``"bicubic"``.
+    gradient : str
+        Map gradient method for H_g, ``"nine-point"`` or ``"full-plane"`` (paper, under
+        Eq. (5)).
+    """
+
+    lookup: str = "bilinear"
+    gradient: str = "nine-point"
+
+
+def gravity_residual(map_db, lat, lon, h, v_e, v_n, g_meas, model=GravityModel()):
+    """Gravity residual Z_g and its Jacobian, paper Eqs. (3)-(5).
+
+    Parameters
+    ----------
+    map_db : gravnav_fg.gravity.mapdb.MapDatabase
+        The on-board map database (never the true field).
+    lat, lon, h : float or ndarray
+        Computed (SINS or keyframe) position, rad, rad, m.
+    v_e, v_n : float or ndarray
+        Computed east and north velocity, m/s.
+    g_meas : float or ndarray
+        Gravimeter reading, m/s^2.
+    model : GravityModel
+        Lookup and gradient methods.
+
+    Returns
+    -------
+    z : float or ndarray
+        Z_g = g_y(phi, lambda) - (g - g_b(phi, h) + E_c), m/s^2 (NaN outside the map).
+    jac : ndarray, shape (..., 4)
+        d Z_g / d(v_E, v_N, phi, lambda): the non-zero entries of H_g, Eq. (5):
+        (-dE_c/dv_E, -dE_c/dv_N, dg_y/dphi + dg_b/dphi - dE_c/dphi, dg_y/dlambda).
+    inside : bool or ndarray
+        False where the position is outside the map (z and jac are NaN there).
+    """
+    g_y, inside = map_db.anomaly(lat, lon, method=model.lookup)
+    dgy_dlat, dgy_dlon, inside_grad = map_db.gradient(lat, lon, method=model.gradient, lookup=model.lookup)
+    g_b = earth.normal_gravity(lat, h)
+    e_c = earth.eotvos(lat, h, v_e, v_n)
+    de_dve, de_dvn, de_dlat = earth.eotvos_partials(lat, h, v_e, v_n)
+    z = g_y - (g_meas - g_b + e_c)
+    jac = np.stack(np.broadcast_arrays(-de_dve, -de_dvn,
+                                       dgy_dlat + earth.normal_gravity_dlat(lat, h) - de_dlat,
+                                       dgy_dlon), -1)
+    return z, jac, np.logical_and(inside, inside_grad)
+
+
+def log_residual_enu(v_enu, v_log):
+    """ENU log residual Z_v = [V_IE - V_CE, V_IN - V_CN], paper Eq. (7).
+
+    The Jacobian with respect to (v_E, v_N) is the identity (H_v, Eq. (8)).
+    """
+    v_enu = np.asarray(v_enu, float)
+    return v_enu[..., :2] - np.asarray(v_log, float)
+
+
+def log_residual_body(q_bn, v_enu, v_log):
+    """Body-frame log residual: computed (lateral x, forward y) body velocity minus the log.
+
+    Returns the residual (..., 2) and its Jacobians with respect to the ENU velocity (2x3)
+    and the platform error angle phi (2x3), for the convention C_b^n(computed) =
+    (I - [phi x]) C_b^n(true): v_b(computed) = C_n^b (v + phi x v), so
+    d v_b / d phi = -C_n^b [v x] and d v_b / d v = C_n^b.
+    """
+    c_nb = np.swapaxes(dcm_from_quat(q_bn), -1, -2)
+    v_enu = np.asarray(v_enu, float)
+    v_body = np.einsum("...ij,...j->...i", c_nb, v_enu)
+    z = v_body[..., :2] - np.asarray(v_log, float)
+    jac_v = c_nb[..., :2, :]
+    jac_phi = -(c_nb @ skew(v_enu))[..., :2, :]
+    return z, jac_v, jac_phi
+
+
+def depth_residual(h, h_meas):
+    """Depth residual z = h - h_measured (m); its Jacobian with respect to h is 1."""
+    return np.asarray(h, float) - np.asarray(h_meas, float)

@@ -1,0 +1,168 @@
+"""Solution files: what every estimator writes, in the same container as streams.
+
+A :class:`Solution` holds one or more named :class:`Track` s (the EKF's ``filtered``; the
+smoother's ``causal`` and ``smoothed`` or ``lagged``), the innovations of each measurement
+kind (for NIS), counters (gating rejections, positions outside the map), timing and the
+content hash of the stream it was computed from. The NetCDF layout is flat: a variable
+``<track>_<name>`` along dimension ``<track>_time`` and ``innov_<kind>_<name>`` along
+``innov_<kind>_time``.
+"""
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+import xarray as xr
+
+from .errors import StreamError
+from .stream import read_dataset, write_dataset_atomic
+
+TRACK_FIELDS = {
+    # name: trailing dimensions
+    "t": (),
+    "lat": (),
+    "lon": (),
+    "h": (),
+    "v_enu": ("axis3",),
+    "q_bn": ("quat",),
+    "sigma_att_rad": ("axis3",),
+    "sigma_vel_m_s": ("axis2",),
+    "pos_cov_m2": ("axis2", "axis2b"),
+}
+INNOVATION_FIELDS = {"t": (), "z": ("dim",), "s": ("dim", "dimb"), "accepted": ()}
+
+
+@dataclass
+class Track:
+    """Estimated navigation states at epochs ``t``.
+
+    Attributes
+    ----------
+    t : ndarray (K,)
+        Epoch times, s.
+    lat, lon, h : ndarray (K,)
+        Position, rad, rad, m.
+    v_enu : ndarray (K, 3)
+        Velocity, m/s.
+    q_bn : ndarray (K, 4)
+        Attitude quaternion of C_b^n.
+    sigma_att_rad : ndarray (K, 3)
+        1-sigma attitude error about the East, North, Up axes, rad.
+    sigma_vel_m_s : ndarray (K, 2)
+        1-sigma East and North velocity error, m/s.
+    pos_cov_m2 : ndarray (K, 2, 2)
+        Horizontal position error covariance in (East, North) metres (for NEES).
+    extra : dict
+        Estimator-specific per-epoch arrays of leading length K (e.g. the EKF's 1-sigma of
+        every state ``sigma_state``, shape (K, 10)).
+    """
+
+    t: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    v_enu: np.ndarray
+    q_bn: np.ndarray
+    sigma_att_rad: np.ndarray
+    sigma_vel_m_s: np.ndarray
+    pos_cov_m2: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class Innovations:
+    """Innovations of one measurement kind: z (J, d), covariance s (J, d, d), gating flag."""
+
+    t: np.ndarray
+    z: np.ndarray
+    s: np.ndarray
+    accepted: np.ndarray
+
+
+@dataclass
+class Solution:
+    """An estimator's output on one stream."""
+
+    estimator: str
+    tracks: dict
+    primary: str
+    innovations: dict = field(default_factory=dict)
+    counters: dict = field(default_factory=dict)
+    wall_time_s: float = float("nan")
+    update_latency_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    stream_hash: str = ""
+    meta: dict = field(default_factory=dict)
+
+
+def _dims(prefix, trailing):
+    return (f"{prefix}_time",) + tuple(f"{prefix}_{d}" if d.startswith("dim") else d for d in trailing)
+
+
+def solution_to_dataset(solution):
+    """Flatten a :class:`Solution` into an xarray Dataset (see module docstring)."""
+    data = {}
+    for name, track in solution.tracks.items():
+        for key, trailing in TRACK_FIELDS.items():
+            data[f"{name}_{key}"] = (_dims(name, trailing), np.asarray(getattr(track, key), float))
+        for key, value in track.extra.items():
+            value = np.asarray(value, float)
+            data[f"{name}_extra_{key}"] = (_dims(name, ()) + tuple(f"{name}_{key}_d{i}" for i in range(1, value.ndim)), value)
+    for kind, inn in solution.innovations.items():
+        prefix = f"innov_{kind}"
+        for key, trailing in INNOVATION_FIELDS.items():
+            value = np.asarray(getattr(inn, key), bool if key == "accepted" else float)
+            data[f"{prefix}_{key}"] = (_dims(prefix, trailing), value.astype(np.int8) if key == "accepted" else value)
+    data["update_latency_s"] = (("update",), np.asarray(solution.update_latency_s, float))
+    attrs = {
+        "kind": "gravnav_fg solution",
+        "estimator": solution.estimator,
+        "primary": solution.primary,
+        "tracks": json.dumps(sorted(solution.tracks)),
+        "innovation_kinds": json.dumps(sorted(solution.innovations)),
+        "counters": json.dumps(solution.counters),
+        "wall_time_s": float(solution.wall_time_s),
+        "stream_hash": solution.stream_hash,
+        "meta": json.dumps(solution.meta),
+    }
+    return xr.Dataset(data, attrs=attrs)
+
+
+def write_solution(solution, path):
+    """Write a solution file atomically (temp file + rename)."""
+    write_dataset_atomic(solution_to_dataset(solution), path)
+
+
+def read_solution(path):
+    """Read and validate a solution file written by :func:`write_solution`."""
+    ds = read_dataset(path, required={}, kind="solution")
+    try:
+        if ds.attrs.get("kind") != "gravnav_fg solution":
+            raise StreamError(path, "kind", f"not a solution file (kind={ds.attrs.get('kind')!r})")
+        tracks = {}
+        for name in json.loads(ds.attrs["tracks"]):
+            values = {}
+            for key in TRACK_FIELDS:
+                var = f"{name}_{key}"
+                if var not in ds:
+                    raise StreamError(path, var, "required variable is missing")
+                values[key] = ds[var].values
+            extra = {v[len(name) + 7:]: ds[v].values for v in ds.data_vars if v.startswith(f"{name}_extra_")}
+            tracks[name] = Track(**values, extra=extra)
+        innovations = {}
+        for kind in json.loads(ds.attrs["innovation_kinds"]):
+            values = {key: ds[f"innov_{kind}_{key}"].values for key in INNOVATION_FIELDS}
+            values["accepted"] = values["accepted"].astype(bool)
+            innovations[kind] = Innovations(**values)
+        return Solution(
+            estimator=ds.attrs["estimator"],
+            tracks=tracks,
+            primary=ds.attrs["primary"],
+            innovations=innovations,
+            counters=json.loads(ds.attrs["counters"]),
+            wall_time_s=float(ds.attrs["wall_time_s"]),
+            update_latency_s=ds["update_latency_s"].values,
+            stream_hash=ds.attrs["stream_hash"],
+            meta=json.loads(ds.attrs["meta"]),
+        )
+    except (KeyError, json.JSONDecodeError) as exc:
+        raise StreamError(path, str(exc), "solution metadata is missing or corrupt") from None

@@ -1,0 +1,103 @@
+"""Shared measurement models: H_g entries (paper Eq. 5) against finite differences."""
+
+import numpy as np
+import pytest
+
+from gravnav_fg import earth
+from gravnav_fg.attitude import dcm_from_euler, quat_from_dcm, rotvec_to_dcm
+from gravnav_fg.gravity.field import AnalyticField
+from gravnav_fg.gravity.mapdb import MapDatabase
+from gravnav_fg.measurements import (GravityModel, depth_residual, gravity_residual, log_residual_body,
+                                     log_residual_enu)
+
+
+def _plane_map():
+    lat = np.arange(29.0, 33.0001, 0.05)
+    lon = np.arange(123.0, 127.0001, 0.05)
+    la, lo = np.meshgrid(lat, lon, indexing="ij")
+    return MapDatabase(lat, lon, 12.0 + 30.0 * (la - 31.0) - 17.0 * (lo - 125.0))
+
+
+def _smooth_map(res):
+    field = AnalyticField(20.0, 60.0, 80.0, 31.0, 125.0)
+    lat = np.arange(29.0, 33.0001, res)
+    lon = np.arange(123.0, 127.0001, res)
+    la, lo = np.meshgrid(np.deg2rad(lat), np.deg2rad(lon), indexing="ij")
+    return MapDatabase(lat, lon, field(la, lo) / earth.MGAL), field
+
+
+def _fd_jacobian(map_db, x, g_meas, model, steps=(1e-4, 1e-4, 1e-8, 1e-8)):
+    lat, lon, h, v_e, v_n = x
+    def z(v_e_, v_n_, lat_, lon_):
+        return gravity_residual(map_db, lat_, lon_, h, v_e_, v_n_, g_meas, model)[0]
+    base = [v_e, v_n, lat, lon]
+    out = []
+    for i, step in enumerate(steps):
+        up, dn = list(base), list(base)
+        up[i] += step
+        dn[i] -= step
+        out.append((z(*up) - z(*dn)) / (2 * step))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("model", [GravityModel("bilinear", "nine-point"), GravityModel("bicubic", "full-plane")])
+def test_gravity_jacobian_matches_finite_differences_on_planar_map(model):
+    map_db = _plane_map()
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        x = (np.deg2rad(rng.uniform(30.0, 32.0)), np.deg2rad(rng.uniform(124.0, 126.0)), rng.uniform(-100, 0),
+             rng.uniform(-20, 20), rng.uniform(-20, 20))
+        g_meas = 9.79 + rng.normal() * 1e-3
+        z, jac, inside = gravity_residual(map_db, x[0], x[1], x[2], x[3], x[4], g_meas, model)
+        assert inside
+        np.testing.assert_allclose(jac, _fd_jacobian(map_db, x, g_meas, model), rtol=1e-5, atol=1e-9)
+
+
+def test_gravity_residual_is_zero_for_a_perfect_measurement():
+    map_db, field = _smooth_map(0.01)
+    lat, lon, h, v_e, v_n = np.deg2rad(31.2), np.deg2rad(125.3), -20.0, 14.0, 14.0
+    g_y = map_db.anomaly(lat, lon, method="bicubic")[0]
+    g_meas = earth.normal_gravity(lat, h) + g_y - earth.eotvos(lat, h, v_e, v_n)
+    z, _, inside = gravity_residual(map_db, lat, lon, h, v_e, v_n, g_meas, GravityModel("bicubic"))
+    assert inside and abs(z) < 1e-12
+
+
+def test_gravity_jacobian_map_part_approximates_smooth_field_gradient():
+    map_db, field = _smooth_map(0.01)
+    rng = np.random.default_rng(6)
+    lat = np.deg2rad(rng.uniform(30.0, 32.0, 50))
+    lon = np.deg2rad(rng.uniform(124.0, 126.0, 50))
+    _, jac, inside = gravity_residual(map_db, lat, lon, 0.0, 0.0, 0.0, 9.8, GravityModel("bicubic", "nine-point"))
+    assert inside.all()
+    d_lat, d_lon = field.gradient(lat, lon)
+    np.testing.assert_allclose(jac[:, 2] - earth.normal_gravity_dlat(lat, 0.0), d_lat, atol=0.03 * np.abs(d_lat).max())
+    np.testing.assert_allclose(jac[:, 3], d_lon, atol=0.03 * np.abs(d_lon).max())
+
+
+def test_outside_the_map_is_flagged():
+    map_db = _plane_map()
+    z, jac, inside = gravity_residual(map_db, np.deg2rad(40.0), np.deg2rad(125.0), 0.0, 1.0, 1.0, 9.8)
+    assert not inside and np.isnan(z)
+
+
+def test_log_residuals():
+    v = np.array([3.0, -4.0, 0.1])
+    np.testing.assert_allclose(log_residual_enu(v, [2.5, -4.5]), [0.5, 0.5])
+    c_bn = dcm_from_euler(0.7, 0.02, -0.03)
+    q = quat_from_dcm(c_bn)
+    z, jac_v, jac_phi = log_residual_body(q, v, [0.0, 0.0])
+    np.testing.assert_allclose(z, (c_bn.T @ v)[:2])
+    # Jacobians by finite differences: velocity, and phi through C_b^n' = exp(-[phi x]) C_b^n.
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = 1e-6
+        dz = (log_residual_body(q, v + e, [0, 0])[0] - log_residual_body(q, v - e, [0, 0])[0]) / 2e-6
+        np.testing.assert_allclose(dz, jac_v[:, i], atol=1e-8)
+        qp = quat_from_dcm(rotvec_to_dcm(-e) @ c_bn)
+        qm = quat_from_dcm(rotvec_to_dcm(e) @ c_bn)
+        dz = (log_residual_body(qp, v, [0, 0])[0] - log_residual_body(qm, v, [0, 0])[0]) / 2e-6
+        np.testing.assert_allclose(dz, jac_phi[:, i], atol=1e-7)
+
+
+def test_depth_residual():
+    assert depth_residual(-10.0, -12.5) == pytest.approx(2.5)
