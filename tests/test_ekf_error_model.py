@@ -135,3 +135,16 @@ def test_van_loan_matches_quadrature(truth):
     ref, _ = quad_vec(lambda s: expm(a * s) @ gqg @ expm(a * s).T, 0.0, dt, epsabs=1e-22, epsrel=1e-10)
     np.testing.assert_allclose(q_d, ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
     assert np.allclose(q_d, q_d.T) and np.all(np.linalg.eigvalsh(q_d) > -1e-20)
+
+
+@pytest.mark.parametrize("dt", [0.5, 1.0, 10.0])
+def test_taylor_exponential_matches_expm(truth, dt):
+    k = 5000
+    c_bn = dcm_from_quat(truth.q_bn[k])
+    f_enu = c_bn @ (truth.dv[k] * truth.imu_rate_hz)
+    a, g = system_matrices(truth.lat[k], truth.h[k], truth.v_enu[k], f_enu, c_bn, 3600.0)
+    q_psd = np.array([1e-15] * 3 + [2.4e-9] * 3 + [1e-16] * 3)
+    phi_ref, q_ref = discretize(a, g, q_psd, dt)
+    phi, q_d = discretize(a, g, q_psd, dt, order=8)
+    np.testing.assert_allclose(phi, phi_ref, rtol=0, atol=1e-12 * np.abs(phi_ref).max())
+    np.testing.assert_allclose(q_d, q_ref, rtol=0, atol=1e-10 * np.abs(q_ref).max())

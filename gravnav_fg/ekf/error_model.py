@@ -84,7 +84,20 @@ def system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s):
     return a, g
 
 
-def discretize(a, g, q_psd, dt):
+def _expm_series(m, order):
+    """exp(m) by its Taylor series to ``order``: accurate for the navigation error model over
+    propagation steps of seconds, whose only large entries (the f x phi coupling, ~g) enter
+    products that the slow Schuler/Earth-rate dynamics keep small (tested against
+    ``scipy.linalg.expm``); much cheaper than Pade scaling-and-squaring for a 20x20 matrix."""
+    term = np.eye(m.shape[0])
+    total = term.copy()
+    for k in range(1, order + 1):
+        term = term @ m / k
+        total += term
+    return total
+
+
+def discretize(a, g, q_psd, dt, order=None):
     """Transition matrix Phi = exp(A dt) and process noise Q_d by Van Loan's method.
 
     Van Loan, C. F. (1978), Computing integrals involving the matrix exponential, *IEEE
@@ -95,13 +108,15 @@ def discretize(a, g, q_psd, dt):
     ----------
     q_psd : ndarray (9,)
         Power spectral densities of the 9 noises (diagonal of Q), SI units per second.
+    order : int, optional
+        Taylor order of the matrix exponential; ``None`` uses ``scipy.linalg.expm``.
     """
     n = a.shape[0]
     m = np.zeros((2 * n, 2 * n))
     m[:n, :n] = -a
     m[:n, n:] = (g * q_psd) @ g.T
     m[n:, n:] = a.T
-    e = expm(m * dt)
+    e = expm(m * dt) if order is None else _expm_series(m * dt, order)
     phi = e[n:, n:].T
     q_d = phi @ e[:n, n:]
     return phi, 0.5 * (q_d + q_d.T)

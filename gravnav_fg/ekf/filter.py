@@ -12,6 +12,13 @@ Off the map: when the SINS position is outside the map database (or its gradient
 the gravity update is skipped and counted in ``counters["gravity_outside_map"]``; the filter
 continues on the log alone and resumes gravity updates when the position is back on the map.
 
+Gravity update interval: the paper models V_g as white, but the map's representation and
+production errors are correlated along the track over about 1-2 km (60-100 s at 20 m/s,
+measured on the synthetic paper field), so 1-Hz gravity updates over-weight the map and drag
+the Eotvos-coupled east velocity. By default one gravimeter sample is used every
+``gravity_interval_s`` = 30 s, which keeps the white-noise model honest (see the EKF issue
+note for the consistency figures behind this choice); set it to 0 to use every sample.
+
 Gyro Markov feedback: the fed-back estimate is the conditional mean of a first-order
 Gauss-Markov process, so the SINS's gyro compensation decays by exp(-dt/tau) between updates;
 the residual gyro error then obeys the same Markov model the filter assumes.
@@ -27,9 +34,14 @@ from .. import earth, noise
 from ..attitude import dcm_from_quat_single
 from ..measurements import GravityModel, gravity_residual, log_residual_enu, log_residual_body
 from ..scenario import build_dataclass, parse_scenario
-from ..sins import SinsState, apply_correction, mechanize
+from ..free_inertial import initial_sins_state, stream_heights
+from ..sins import apply_correction, mechanize
 from ..solution import Innovations, Solution, Track
 from .error_model import DV, EPS, N_STATES, PHI, POS, discretize, system_matrices
+
+
+#: Taylor order of the Van Loan exponential (error < 1e-13 relative for 10-s steps, tested).
+TAYLOR_ORDER = 8
 
 
 @dataclass(frozen=True)
@@ -44,7 +56,7 @@ class EkfConfig:
     lookup: str = field(default="bilinear", metadata={"choices": ("bilinear", "bicubic")})
     gradient: str = field(default="nine-point", metadata={"choices": ("nine-point", "full-plane")})
     gate_probability: float = field(default=0.9999, metadata={"min": 0.0, "max": 1.0})
-    gravity_interval_s: float = field(default=1.0, metadata={"min": 0.0})
+    gravity_interval_s: float = field(default=30.0, metadata={"min": 0.0})
     use_gravity: bool = True
     use_log: bool = True
     gravity_sigma_mgal: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
@@ -176,11 +188,10 @@ def run_ekf(stream, map_db, config=None, progress=False):
     n_imu = len(stream.imu_t)
     t0 = stream.nav_init.t0
     t_imu = t0 + np.arange(n_imu + 1) * dt
-    heights = np.interp(t_imu, stream.depth_t, stream.depth_h)
+    heights = stream_heights(stream)
 
     init = stream.nav_init
-    state = SinsState(q_bn=np.array(init.q_bn, float), v_enu=np.array(init.v_enu, float), lat=init.lat, lon=init.lon,
-                      h=float(heights[0]), t=t0)
+    state = initial_sins_state(stream, heights[0])
     p = initial_covariance(scenario.uncertainty, init.lat, init.h, tuning.markov_sigma_rad_s,
                            noise.accel_bias_total_sigma(scenario.imu.accel))
     decay_per_s = 1.0 / tuning.markov_tau_s
@@ -221,7 +232,7 @@ def run_ekf(stream, map_db, config=None, progress=False):
         state.gyro_bias_rad_s = state.gyro_bias_rad_s * np.exp(-interval * decay_per_s)
         c_bn = dcm_from_quat_single(state.q_bn)
         a, g = system_matrices(state.lat, state.h, state.v_enu, c_bn @ f_body, c_bn, tuning.markov_tau_s)
-        phi, q_d = discretize(a, g, tuning.q_psd, interval)
+        phi, q_d = discretize(a, g, tuning.q_psd, interval, order=TAYLOR_ORDER)
         p = phi @ p @ phi.T + q_d
         k_prev = k
 
