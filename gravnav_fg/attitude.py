@@ -75,6 +75,8 @@ def dcm_from_quat(q):
 def skew(v):
     """Cross-product matrix [v x] of vectors v (shape (..., 3))."""
     v = np.asarray(v, float)
+    if v.ndim == 1:
+        return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
     zero = np.zeros(v.shape[:-1])
     return np.stack([np.stack([zero, -v[..., 2], v[..., 1]], -1),
                      np.stack([v[..., 2], zero, -v[..., 0]], -1),

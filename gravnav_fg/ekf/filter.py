@@ -40,6 +40,9 @@ from ..solution import Innovations, Solution, Track
 from .error_model import DV, EPS, N_STATES, PHI, POS, discretize, system_matrices
 
 
+#: Floors of the measurement sigmas, so that a noise-free sensor spec keeps S invertible.
+MIN_GRAVITY_SIGMA_M_S2 = 1e-3 * earth.MGAL
+MIN_LOG_SIGMA_M_S = 1e-4
 #: Taylor order of the Van Loan exponential (error < 1e-13 relative for 10-s steps, tested).
 TAYLOR_ORDER = 8
 
@@ -97,7 +100,7 @@ def tuning_from_scenario(scenario, config):
     grav = (config.gravity_sigma_mgal * earth.MGAL if config.gravity_sigma_mgal is not None
             else noise.gravity_sigma(scenario.gravimeter, scenario.map))
     log = config.log_sigma_m_s if config.log_sigma_m_s is not None else noise.log_sigma(scenario.log)
-    return EkfTuning(q, sigma, tau, grav, log)
+    return EkfTuning(q, sigma, tau, max(grav, MIN_GRAVITY_SIGMA_M_S2), max(log, MIN_LOG_SIGMA_M_S))
 
 
 def initial_covariance(uncertainty, lat, h, markov_sigma_rad_s, accel_bias_sigma_m_s2):

@@ -1,0 +1,314 @@
+"""The graph builder shared by every smoother mode (DESIGN.md 3.4).
+
+Keyframes every ``dt_kf_s`` seconds (a whole number of IMU samples) carry a pose X(k)
+(``gtsam.Pose3``: C_b^e, r^e), an ECEF velocity V(k) and an IMU bias B(k). Consecutive
+keyframes are linked by a ``CombinedImuFactor`` (preintegration with bias random walk,
+:mod:`.preintegration`) whose gravitation is taken at the interval's midpoint predicted from
+the current estimate of the interval's start, at the depth sensor's height. Measurements are
+attached to the nearest keyframe; several readings of one kind at a keyframe are averaged
+(sigma / sqrt(n)). Priors on X(0), V(0), B(0) come from the scenario's ``[uncertainty]``
+(the EKF's) and the sensor specifications (:mod:`gravnav_fg.noise`).
+
+Measurement factors are made as Python custom factors (:mod:`.factors`); the modes that keep
+the whole history use them frozen into native linear factors (re-made when the estimate
+moves), because Python factors are slow inside GTSAM's solvers on large graphs
+(DESIGN.md 5).
+"""
+
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from .. import earth, noise
+from ..attitude import dcm_from_quat
+from ..measurements import GravityModel
+from ..scenario import build_dataclass
+from ..solution import Track
+from . import factors, preintegration as pre
+
+ARCMIN = np.pi / (180.0 * 60.0)
+
+
+def X(k):
+    """Pose key of keyframe k."""
+    return gtsam.symbol("x", k)
+
+
+def V(k):
+    """Velocity key of keyframe k."""
+    return gtsam.symbol("v", k)
+
+
+def B(k):
+    """IMU bias key of keyframe k."""
+    return gtsam.symbol("b", k)
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    """Smoother settings; override them in the scenario's ``[estimator.graph]`` table.
+
+    Noise values left at ``None`` come from the sensor specifications (:mod:`gravnav_fg.noise`);
+    every sigma is at least its ``*_floor`` so that error-free specifications still give
+    finite information.
+    """
+
+    dt_kf_s: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})
+    lag_s: float = field(default=60.0, metadata={"min": 0.0, "exclusive": True})
+    lookup: str = field(default="bilinear", metadata={"choices": ("bilinear", "bicubic")})
+    gradient: str = field(default="nine-point", metadata={"choices": ("nine-point", "full-plane")})
+    use_gravity: bool = True
+    use_log: bool = True
+    use_depth: bool = True
+    huber_k: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
+    gravity_sigma_mgal: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
+    log_sigma_m_s: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
+    depth_sigma_m: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
+    gravity_sigma_floor_mgal: float = field(default=0.01, metadata={"min": 0.0, "exclusive": True})
+    log_sigma_floor_m_s: float = field(default=1e-3, metadata={"min": 0.0, "exclusive": True})
+    depth_sigma_floor_m: float = field(default=1e-3, metadata={"min": 0.0, "exclusive": True})
+    height_sigma_floor_m: float = field(default=0.01, metadata={"min": 0.0, "exclusive": True})
+    relinearize_m: float = field(default=20.0, metadata={"min": 0.0, "exclusive": True})
+    relinearize_every: int = field(default=30, metadata={"min": 1})
+    relinearize_window_s: float = field(default=600.0, metadata={"min": 0.0})
+    batch_init: str = field(default="fixed-lag", metadata={"choices": ("fixed-lag", "dead-reckoning")})
+    batch_outer_iterations: int = field(default=4, metadata={"min": 1})
+    batch_lm_iterations: int = field(default=10, metadata={"min": 1})
+    batch_covariance_stride: int = field(default=1, metadata={"min": 1})
+
+
+def graph_config_from_scenario(scenario, **overrides):
+    """The ``[estimator.graph]`` table of a scenario as a :class:`GraphConfig` (plus keyword
+    overrides, e.g. ``lag_s`` from the command line)."""
+    table = dict(scenario.estimator.get("graph", {}))
+    table.update({k: v for k, v in overrides.items() if v is not None})
+    return build_dataclass(GraphConfig, table, scenario.source, "estimator.graph")
+
+
+def _per_keyframe(kf, n_kf, values):
+    """Sum and count of ``values`` (J, ...) per keyframe index ``kf`` (J,) in [0, n_kf)."""
+    ok = (kf >= 0) & (kf < n_kf)
+    kf, values = kf[ok], np.asarray(values, float)[ok]
+    count = np.bincount(kf, minlength=n_kf)
+    flat = values.reshape(len(kf), -1)
+    sums = np.stack([np.bincount(kf, weights=flat[:, i], minlength=n_kf) for i in range(flat.shape[1])], -1)
+    return sums.reshape((n_kf,) + values.shape[1:]), count
+
+
+@dataclass
+class KeyframeData:
+    """Stream data arranged per keyframe (K keyframes, k = 0..K-1).
+
+    ``log_v`` (K, 2), ``grav_g`` (K,), ``depth_h`` (K,) are means of the readings nearest
+    each keyframe (NaN where none); ``*_n`` their counts. ``height_mid`` (K-1,) is the depth
+    sensor's height interpolated at each interval's midpoint (NaN without depth data).
+    """
+
+    t: np.ndarray
+    step: int
+    log_v: np.ndarray
+    log_n: np.ndarray
+    grav_g: np.ndarray
+    grav_n: np.ndarray
+    depth_h: np.ndarray
+    depth_n: np.ndarray
+    height_mid: np.ndarray
+
+
+def keyframe_data(stream, dt_kf_s):
+    """Arrange a stream's measurements per keyframe (see :class:`KeyframeData`)."""
+    rate = stream.imu_rate_hz
+    step = max(1, int(round(dt_kf_s * rate)))
+    n_kf = len(stream.imu_t) // step + 1
+    t0 = stream.nav_init.t0
+    t = t0 + np.arange(n_kf) * step / rate
+
+    def nearest(times):
+        return np.rint(np.rint((np.asarray(times) - t0) * rate) / step).astype(np.int64)
+
+    def mean(times, values):
+        sums, count = _per_keyframe(nearest(times), n_kf, values)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return sums / (count.reshape((-1,) + (1,) * (sums.ndim - 1))), count
+
+    log_v, log_n = mean(stream.log_t, np.asarray(stream.log_v, float).reshape(-1, 2))
+    grav_g, grav_n = mean(stream.grav_t, stream.grav_g)
+    depth_h, depth_n = mean(stream.depth_t, stream.depth_h)
+    t_mid = 0.5 * (t[1:] + t[:-1])
+    height_mid = (np.interp(t_mid, stream.depth_t, stream.depth_h) if len(stream.depth_t)
+                  else np.full(len(t_mid), np.nan))
+    return KeyframeData(t, step, log_v, log_n, grav_g, grav_n, depth_h, depth_n, height_mid)
+
+
+class GraphBuilder:
+    """Makes the factors and initial values of one stream's graph.
+
+    Parameters
+    ----------
+    stream : gravnav_fg.stream.Stream
+    map_db : gravnav_fg.gravity.mapdb.MapDatabase
+    scenario : gravnav_fg.scenario.Scenario
+        Supplies the sensor specifications and the initial uncertainty.
+    config : GraphConfig
+    """
+
+    def __init__(self, stream, map_db, scenario, config):
+        self.stream, self.map_db, self.scenario, self.config = stream, map_db, scenario, config
+        self.kf = keyframe_data(stream, config.dt_kf_s)
+        self.n_kf = len(self.kf.t)
+        self.imu = pre.imu_noise(scenario.imu)
+        self.dt_imu = 1.0 / stream.imu_rate_hz
+        self.gravity_model = GravityModel(config.lookup, config.gradient)
+        cfg = config
+        grav = (cfg.gravity_sigma_mgal * earth.MGAL if cfg.gravity_sigma_mgal is not None
+                else noise.gravity_sigma(scenario.gravimeter, scenario.map))
+        self.gravity_sigma = max(grav, cfg.gravity_sigma_floor_mgal * earth.MGAL)
+        log = cfg.log_sigma_m_s if cfg.log_sigma_m_s is not None else noise.log_sigma(scenario.log)
+        self.log_sigma = max(log, cfg.log_sigma_floor_m_s)
+        depth = cfg.depth_sigma_m if cfg.depth_sigma_m is not None else noise.depth_sigma(scenario.depth)
+        self.depth_sigma = max(depth, cfg.depth_sigma_floor_m)
+        self.counters = {"gravity_factors": 0, "gravity_outside_map": 0, "log_factors": 0, "depth_factors": 0}
+
+    # ---------------------------------------------------------------- initial state and priors
+
+    def initial_state(self):
+        """(NavState, ConstantBias) of keyframe 0 from the stream's ``nav_init``."""
+        n = self.stream.nav_init
+        return pre.navstate_from_geodetic(n.lat, n.lon, n.h, n.v_enu, n.q_bn), gtsam.imuBias.ConstantBias()
+
+    def priors(self, state, bias):
+        """Prior factors on X(0), V(0), B(0): attitude, velocity and horizontal position
+        1-sigma from ``[uncertainty]`` (ENU axes rotated into the tangent frames), height from
+        the depth sensor, biases from the sensor specifications."""
+        unc = self.scenario.uncertainty
+        n = self.stream.nav_init
+        c_ne = earth.enu_to_ecef_matrix(n.lat, n.lon)
+        c_bn = dcm_from_quat(n.q_bn)
+        att = np.array([unc.level_arcmin, unc.level_arcmin, unc.heading_arcmin]) * ARCMIN
+        pos = np.array([unc.position_m, unc.position_m, max(self.depth_sigma, self.config.height_sigma_floor_m)])
+        floor = 1e-9
+        cov = np.zeros((6, 6))
+        cov[:3, :3] = c_bn.T @ np.diag(np.maximum(att, floor) ** 2) @ c_bn
+        cov[3:, 3:] = c_bn.T @ np.diag(np.maximum(pos, floor) ** 2) @ c_bn
+        vel_cov = c_ne @ np.diag(np.full(3, max(unc.velocity_m_s, floor) ** 2)) @ c_ne.T
+        bias_sig = np.concatenate([np.full(3, self.imu.accel_bias_sigma), np.full(3, self.imu.gyro_bias_sigma)])
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorPose3(X(0), state.pose(), gtsam.noiseModel.Gaussian.Covariance(cov)))
+        graph.add(gtsam.PriorFactorVector(V(0), state.velocity(), gtsam.noiseModel.Gaussian.Covariance(vel_cov)))
+        graph.add(gtsam.PriorFactorConstantBias(B(0), bias, gtsam.noiseModel.Diagonal.Sigmas(bias_sig)))
+        return graph
+
+    # ---------------------------------------------------------------- IMU
+
+    def preintegrate(self, k, bias):
+        """(params, pim) of interval k -> k+1, linearized at ``bias``."""
+        a, b = k * self.kf.step, (k + 1) * self.kf.step
+        omega, acc = pre.compensated_rates(self.stream.imu_dtheta[a:b], self.stream.imu_dv[a:b], self.dt_imu)
+        params = pre.interval_params(self.imu, np.zeros(3))
+        return params, pre.preintegrate(params, omega, acc, np.full(b - a, self.dt_imu), bias)
+
+    def midpoint_height(self, k):
+        """Depth sensor height at interval k's midpoint, or None without depth data."""
+        h = self.kf.height_mid[k]
+        return None if np.isnan(h) else float(h)
+
+    def imu_factor(self, k, state, bias):
+        """CombinedImuFactor k -> k+1 with gravitation at the midpoint predicted from
+        ``state``; returns (factor, params, predicted NavState at k+1)."""
+        params, pim = self.preintegrate(k, bias)
+        end = pre.predict_interval(state, params, pim, bias, height=self.midpoint_height(k))
+        factor = gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(k), B(k + 1), pim)
+        return factor, params, end
+
+    def set_gravitation(self, k, params, r_start, r_end):
+        """Re-set an interval's gravitation (shared by reference with its factor) to the
+        midpoint of new start and end estimates."""
+        params.n_gravity = pre.midpoint_gravitation(r_start, r_end, self.midpoint_height(k))
+
+    # ---------------------------------------------------------------- measurements
+
+    def measurement_factors(self, k, pose, vel):
+        """Custom factors of keyframe k's measurements (log, depth, gravity). A gravity
+        reading is used only where (pose, vel) is inside the map."""
+        kf, cfg, out = self.kf, self.config, []
+        if cfg.use_log and kf.log_n[k]:
+            sigma = self.log_sigma / np.sqrt(kf.log_n[k])
+            make = factors.log_enu_factor if self.stream.log_model == "enu" else factors.log_body_factor
+            out.append(make(X(k), V(k), kf.log_v[k], sigma))
+            self.counters["log_factors"] += 1
+        if cfg.use_depth and kf.depth_n[k]:
+            out.append(factors.depth_factor(X(k), V(k), kf.depth_h[k], self.depth_sigma / np.sqrt(kf.depth_n[k])))
+            self.counters["depth_factors"] += 1
+        if cfg.use_gravity and kf.grav_n[k]:
+            if factors.gravity_terms(self.map_db, pose, vel, kf.grav_g[k], self.gravity_model)[4]:
+                noise_model = factors.gravity_noise(self.gravity_sigma / np.sqrt(kf.grav_n[k]), cfg.huber_k)
+                out.append(factors.gravity_factor(X(k), V(k), self.map_db, kf.grav_g[k], noise_model,
+                                                  self.gravity_model))
+                self.counters["gravity_factors"] += 1
+            else:
+                self.counters["gravity_outside_map"] += 1
+        return out
+
+
+def keyframe_values(k, pose, vel, bias):
+    """Values holding keyframe k's X, V, B."""
+    values = gtsam.Values()
+    values.insert(X(k), pose)
+    values.insert(V(k), vel)
+    values.insert(B(k), bias)
+    return values
+
+
+def enu_covariances(pose, pose_cov, vel_cov):
+    """Marginal covariances -> (sigma_att ENU (3,), sigma_vel E,N (2,), pos_cov E,N (2,2)).
+
+    The Pose3 tangent is body-frame [rotation, translation]: the platform error angle is
+    phi = -C_b^n d_rot and the ENU position error C_b^n d_trans; the velocity key is ECEF.
+    """
+    lat, lon, _ = earth.ecef_to_geodetic(*pose.translation())
+    c_ne = earth.enu_to_ecef_matrix(float(lat), float(lon))
+    c_bn = c_ne.T @ pose.rotation().matrix()
+    att = c_bn @ pose_cov[:3, :3] @ c_bn.T
+    pos = c_bn @ pose_cov[3:, 3:] @ c_bn.T
+    vel = c_ne.T @ vel_cov @ c_ne
+    return np.sqrt(np.diag(att)), np.sqrt(np.diag(vel)[:2]), pos[:2, :2]
+
+
+class TrackRecorder:
+    """Collects keyframe estimates (and optional marginal covariances) into a Track."""
+
+    def __init__(self):
+        self.rows = []
+
+    def add(self, t, pose, vel, bias, pose_cov=None, vel_cov=None):
+        lat, lon, h, v_enu, q_bn = pre.geodetic_from_ecef(pose.translation(), np.asarray(vel, float),
+                                                          pose.rotation().matrix())
+        if pose_cov is None:
+            sig_att, sig_vel, pos_cov = np.full(3, np.nan), np.full(2, np.nan), np.full((2, 2), np.nan)
+        else:
+            sig_att, sig_vel, pos_cov = enu_covariances(pose, pose_cov, vel_cov)
+        self.rows.append((t, lat, lon, h, v_enu, q_bn, sig_att, sig_vel, pos_cov, bias.vector()))
+
+    def track(self):
+        """The Track, sorted by time; ``extra["bias"]`` (K, 6) is [accel, gyro] bias."""
+        rows = sorted(self.rows, key=lambda r: r[0])
+        cols = list(zip(*rows)) if rows else [[]] * 10
+        arr = [np.array(c, float) for c in cols]
+        shapes = [(-1,), (-1,), (-1,), (-1,), (-1, 3), (-1, 4), (-1, 3), (-1, 2), (-1, 2, 2), (-1, 6)]
+        arr = [a.reshape(s) for a, s in zip(arr, shapes)]
+        return Track(t=arr[0], lat=arr[1], lon=arr[2], h=arr[3], v_enu=arr[4], q_bn=arr[5],
+                     sigma_att_rad=arr[6], sigma_vel_m_s=arr[7], pos_cov_m2=arr[8], extra={"bias": arr[9]})
+
+
+def states_from_track(track):
+    """(poses, velocities, biases) lists from a Track (biases from ``extra["bias"]`` or zero)."""
+    poses, vels, biases = [], [], []
+    bias_rows = track.extra.get("bias")
+    for i in range(len(track.t)):
+        ns = pre.navstate_from_geodetic(track.lat[i], track.lon[i], track.h[i], track.v_enu[i], track.q_bn[i])
+        poses.append(ns.pose())
+        vels.append(ns.velocity())
+        b = bias_rows[i] if bias_rows is not None and len(bias_rows) else np.zeros(6)
+        biases.append(gtsam.imuBias.ConstantBias(b[:3], b[3:]))
+    return poses, vels, biases

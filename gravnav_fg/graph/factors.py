@@ -1,0 +1,216 @@
+"""Measurement factors of the graph: ENU and body-frame log, depth, and the gravity-map factor.
+
+Every keyframe has a ``gtsam.Pose3`` (R = C_b^e, t = r^e in ECEF) and a velocity
+``gtsam.Vector3`` v^e (ECEF); see :mod:`gravnav_fg.graph.preintegration`. The measurement
+models are those of :mod:`gravnav_fg.measurements` (the EKF uses the same functions). Their
+Jacobians with respect to the navigation quantities (v_E, v_N, phi, lambda, h, ...) are chained
+with :func:`geodetic_jacobian`, the Jacobian of those quantities with respect to the keyframe's
+tangent: Pose3 [rotation, translation] in the body frame (retract t -> t + R dt) and the
+additive velocity.
+
+Each model is a pure function ``(pose, v_e, reading, ...) -> (error, [J_pose, J_vel])``
+(``*_error``) wrapped into a ``gtsam.CustomFactor`` (``*_factor``). Python custom factors are
+slow inside GTSAM's solvers on large graphs (DESIGN.md 5); :func:`freeze` turns any factor into
+a native ``gtsam.LinearContainerFactor`` linearized at given values, to be re-made by the
+caller when the estimate moves.
+"""
+
+import gtsam
+import numpy as np
+
+from .. import earth, measurements
+from ..attitude import quat_from_dcm
+
+#: Height step (m) of the central difference giving d Z_g / d h. Z_g is quadratic in h in the
+#: normal-gravity term and nearly so in the Eotvos term, so the difference is exact to ~1e-12.
+GRAVITY_DH_STEP_M = 1.0
+
+
+def geodetic_jacobian(pose, v_e):
+    """Navigation quantities of a keyframe and their Jacobian with respect to its tangent.
+
+    Parameters
+    ----------
+    pose : gtsam.Pose3
+        C_b^e and r^e.
+    v_e : array_like (3,)
+        ECEF velocity, m/s.
+
+    Returns
+    -------
+    q : ndarray (6,)
+        (v_E, v_N, v_U, phi, lambda, h).
+    jac : ndarray (6, 9)
+        d q / d [pose tangent (rot 3, trans 3), velocity (3)].
+
+    Notes
+    -----
+    d phi / d r = e_N^T / (R_M + h), d lambda / d r = e_E^T / ((R_N + h) cos phi),
+    d h / d r = e_U^T (Groves 2013, Eq. (2.119) inverted); v^n = C_e^n(phi, lambda) v^e adds
+    the terms of the ENU axes turning with position: d e_N/d phi = -e_U,
+    d e_N/d lambda = -sin(phi) e_E, d e_E/d lambda = sin(phi) e_N - cos(phi) e_U,
+    d e_U/d phi = e_N, d e_U/d lambda = cos(phi) e_E.
+    """
+    r_e = pose.translation()
+    rot = pose.rotation().matrix()
+    v_e = np.asarray(v_e, float)
+    lat, lon, h = (float(x) for x in earth.ecef_to_geodetic(*r_e))
+    c_ne = earth.enu_to_ecef_matrix(lat, lon)
+    e_e, e_n, e_u = c_ne[:, 0], c_ne[:, 1], c_ne[:, 2]
+    v_enu = c_ne.T @ v_e
+    r_m, r_n = earth.radii(lat)
+    sl, cl = np.sin(lat), np.cos(lat)
+    d_lat = e_n / (r_m + h)
+    d_lon = e_e / ((r_n + h) * cl)
+    jac_r = np.zeros((6, 3))
+    jac_r[0] = (sl * v_enu[1] - cl * v_enu[2]) * d_lon
+    jac_r[1] = -v_enu[2] * d_lat - sl * v_enu[0] * d_lon
+    jac_r[2] = v_enu[1] * d_lat + cl * v_enu[0] * d_lon
+    jac_r[3] = d_lat
+    jac_r[4] = d_lon
+    jac_r[5] = e_u
+    jac = np.zeros((6, 9))
+    jac[:, 3:6] = jac_r @ rot
+    jac[:3, 6:9] = c_ne.T
+    return np.array([*v_enu, lat, lon, h]), jac
+
+
+def _split(jac):
+    """(m, 9) -> [J_pose (m, 6), J_vel (m, 3)]."""
+    return [np.ascontiguousarray(jac[:, :6]), np.ascontiguousarray(jac[:, 6:])]
+
+
+def log_enu_error(pose, v_e, v_log):
+    """ENU log error [v_E, v_N] - log, paper Eq. (7), and its tangent Jacobians."""
+    q, jac = geodetic_jacobian(pose, v_e)
+    return measurements.log_residual_enu(q[:3], v_log), _split(jac[:2])
+
+
+def log_body_error(pose, v_e, v_log):
+    """Body-frame log error (lateral x, forward y body velocity minus the log) and Jacobians.
+
+    Uses :func:`gravnav_fg.measurements.log_residual_body`; its Jacobian with respect to the
+    platform error angle phi maps to the body-frame rotation tangent d by phi = -C_b^n d, and
+    its ENU-velocity Jacobian through v^n = C_e^n v^e. The body velocity C_e^b v^e does not
+    depend on position (both C_b^n and v^n turn with the ENU axes), so J_pose's translation
+    block is zero.
+    """
+    v_e = np.asarray(v_e, float)
+    lat, lon, _ = (float(x) for x in earth.ecef_to_geodetic(*pose.translation()))
+    c_ne = earth.enu_to_ecef_matrix(lat, lon)
+    c_bn = c_ne.T @ pose.rotation().matrix()
+    z, jac_v, jac_phi = measurements.log_residual_body(quat_from_dcm(c_bn), c_ne.T @ v_e, v_log)
+    jac = np.zeros((2, 9))
+    jac[:, :3] = -jac_phi @ c_bn
+    jac[:, 6:] = jac_v @ c_ne.T
+    return z, _split(jac)
+
+
+def depth_error(pose, v_e, h_meas):
+    """Depth error h - h_measured (m) and its tangent Jacobians."""
+    q, jac = geodetic_jacobian(pose, v_e)
+    return np.atleast_1d(measurements.depth_residual(q[5], h_meas)), _split(jac[5:6])
+
+
+def gravity_terms(map_db, pose, v_e, g_meas, model=measurements.GravityModel()):
+    """Z_g at a keyframe and its Jacobians in navigation and tangent coordinates.
+
+    Returns
+    -------
+    z : float
+        Z_g, paper Eq. (3) (m/s^2); NaN outside the map.
+    jac4 : ndarray (4,)
+        d Z_g / d(v_E, v_N, phi, lambda), the EKF's H_g entries, Eq. (5)
+        (:func:`gravnav_fg.measurements.gravity_residual`).
+    dz_dh : float
+        d Z_g / d h (normal-gravity height term and Eotvos radius), central difference.
+    jac : ndarray (1, 9)
+        d Z_g / d [pose tangent, velocity] = [jac4, dz_dh] chained with
+        :func:`geodetic_jacobian`.
+    inside : bool
+    """
+    q, jac_q = geodetic_jacobian(pose, v_e)
+    v_east, v_north, _, lat, lon, h = q
+    z, jac4, inside = measurements.gravity_residual(map_db, lat, lon, h, v_east, v_north, g_meas, model)
+    step = GRAVITY_DH_STEP_M
+    z_up, _, _ = measurements.gravity_residual(map_db, lat, lon, h + step, v_east, v_north, g_meas, model)
+    z_dn, _, _ = measurements.gravity_residual(map_db, lat, lon, h - step, v_east, v_north, g_meas, model)
+    dz_dh = (z_up - z_dn) / (2.0 * step)
+    jac4 = np.asarray(jac4, float)
+    row = np.array([jac4[0], jac4[1], 0.0, jac4[2], jac4[3], dz_dh])
+    return float(z), jac4, float(dz_dh), (row @ jac_q)[None, :], bool(inside)
+
+
+def gravity_error(map_db, pose, v_e, g_meas, model=measurements.GravityModel()):
+    """Gravity-map error Z_g (1,) and tangent Jacobians; zero error and Jacobian outside the
+    map (the factor is then inactive)."""
+    z, _, _, jac, inside = gravity_terms(map_db, pose, v_e, g_meas, model)
+    if not inside:
+        return np.zeros(1), _split(np.zeros((1, 9)))
+    return np.array([z]), _split(jac)
+
+
+def _custom(noise_model, pose_key, vel_key, error_fn):
+    """Wrap ``error_fn(pose, v_e) -> (error, [J_pose, J_vel])`` into a gtsam.CustomFactor."""
+
+    def callback(this, values, jacobians):
+        keys = this.keys()
+        err, jac = error_fn(values.atPose3(keys[0]), values.atVector(keys[1]))
+        if jacobians is not None:
+            jacobians[0] = jac[0]
+            jacobians[1] = jac[1]
+        return err
+
+    return gtsam.CustomFactor(noise_model, [pose_key, vel_key], callback)
+
+
+def log_enu_factor(pose_key, vel_key, v_log, sigma):
+    """ENU log factor (paper's log model, Eqs. (6)-(7)); ``sigma`` m/s per component."""
+    v_log = np.array(v_log, float)
+    return _custom(gtsam.noiseModel.Isotropic.Sigma(2, sigma), pose_key, vel_key,
+                   lambda pose, v: log_enu_error(pose, v, v_log))
+
+
+def log_body_factor(pose_key, vel_key, v_log, sigma):
+    """Body-frame (lateral, forward) log factor; ``sigma`` m/s per component."""
+    v_log = np.array(v_log, float)
+    return _custom(gtsam.noiseModel.Isotropic.Sigma(2, sigma), pose_key, vel_key,
+                   lambda pose, v: log_body_error(pose, v, v_log))
+
+
+def depth_factor(pose_key, vel_key, h_meas, sigma):
+    """Depth/height factor; ``sigma`` in m."""
+    h_meas = float(h_meas)
+    return _custom(gtsam.noiseModel.Isotropic.Sigma(1, sigma), pose_key, vel_key,
+                   lambda pose, v: depth_error(pose, v, h_meas))
+
+
+def gravity_noise(sigma, huber_k=None):
+    """Noise model of the gravity factor: Gaussian ``sigma`` (m/s^2), optionally Huber with
+    threshold ``huber_k`` (in sigmas)."""
+    base = gtsam.noiseModel.Isotropic.Sigma(1, sigma)
+    if huber_k is None:
+        return base
+    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), base)
+
+
+def gravity_factor(pose_key, vel_key, map_db, g_meas, noise_model, model=measurements.GravityModel()):
+    """Gravity-map factor: error Z_g of the paper's Eq. (3) at the keyframe's position and
+    velocity, Jacobian from the EKF's H_g (Eq. (5)) chained to the tangent."""
+    g_meas = float(g_meas)
+    return _custom(noise_model, pose_key, vel_key,
+                   lambda pose, v: gravity_error(map_db, pose, v, g_meas, model))
+
+
+def freeze(factor, values):
+    """A native ``gtsam.LinearContainerFactor`` equal to ``factor`` linearized at ``values``.
+
+    ``factor`` is one of this module's factors (keys: a Pose3, then a velocity). Its error at
+    other values is that of the linearization, evaluated through the keys' local coordinates;
+    re-make it when the estimate moves far from ``values``.
+    """
+    pose_key, vel_key = factor.keys()
+    point = gtsam.Values()
+    point.insert(pose_key, values.atPose3(pose_key))
+    point.insert(vel_key, values.atVector(vel_key))
+    return gtsam.LinearContainerFactor(factor.linearize(point), point)

@@ -1,0 +1,209 @@
+"""Rotating-Earth IMU preintegration for GTSAM in an Earth-fixed (ECEF) navigation frame.
+
+Formulation (DESIGN.md 3.4 and 5)
+---------------------------------
+The graph's navigation frame is ECEF. GTSAM's preintegration assumes one Cartesian frame that
+rotates at a constant rate with respect to inertial space; ECEF is exactly that, with the
+Earth rate omega_ie^e = [0, 0, OMEGA_IE] given as ``omegaCoriolis``. GTSAM 4.3 then models the
+attitude, Coriolis and centrifugal terms of the ECEF navigation equations
+
+    dC_b^e/dt = C_b^e [omega_ib^b x] - [omega_ie^e x] C_b^e
+    dv^e/dt   = C_b^e f^b + G^e(r^e) - 2 omega_ie^e x v^e - omega_ie^e x (omega_ie^e x r^e)
+
+(Groves 2013, Eqs. (5.27)-(5.29)), so ``n_gravity`` must be the mass attraction G^e
+(:func:`gravnav_fg.earth.gravitation_ecef`), not plumb-line gravity. G^e varies along the track
+and GTSAM holds it constant per factor: each keyframe interval gets a fresh parameter object
+(GTSAM shares parameters by reference) whose ``n_gravity`` is G^e at the interval's (predicted)
+midpoint.
+
+State conventions: a GTSAM NavState / (Pose3, velocity) pair holds R = C_b^e = C_n^e C_b^n,
+t = r^e and v^e = C_n^e v^n, with C_n^e from :func:`gravnav_fg.earth.enu_to_ecef_matrix`.
+
+Feeding increments
+------------------
+The stream holds increments dtheta = int omega_ib^b dt and dv = int f^b dt per IMU sample.
+``integrateMeasurement`` wants rates held constant over the sample, so we pass dtheta/dt and
+dv'/dt with the rotation-compensated velocity increment dv' = dv + 1/2 dtheta x dv (Savage
+1998, "Strapdown inertial navigation integration algorithm design, part 2", Eq. (17): the
+first-order effect of the body turning during the sample, which constant-rate integration in
+the sample's start frame would miss). What remains is the sculling/coning content of
+non-constant rates within one 10 ms sample (second order in the sample length); the size of
+every approximation is measured in ``tests/test_graph_preintegration.py``.
+"""
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from .. import earth, noise
+from ..attitude import dcm_from_quat, quat_from_dcm
+
+#: Earth rate in ECEF (rad/s), GTSAM's ``omegaCoriolis`` for the ECEF navigation frame.
+OMEGA_IE_ECEF = np.array([0.0, 0.0, earth.OMEGA_IE])
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Continuous-time IMU noise of the graph, all SI (GTSAM's parameter conventions).
+
+    Attributes
+    ----------
+    gyro_psd : float
+        Gyro white-noise PSD, rad^2/s (angle random walk squared).
+    accel_psd : float
+        Accelerometer white-noise PSD, (m/s^2)^2/Hz (velocity random walk squared).
+    gyro_bias_rw_psd, accel_bias_rw_psd : float
+        Bias random-walk PSDs, rad^2/s^3 and (m/s^2)^2/s: the driving noise 2 sigma^2/tau of
+        the first-order Gauss-Markov errors (the graph models them as random walks).
+    gyro_bias_sigma, accel_bias_sigma : float
+        1-sigma of the initial bias prior, rad/s and m/s^2.
+    integration_psd : float
+        GTSAM's integration (position) noise PSD, m^2/s^3.
+    """
+
+    gyro_psd: float
+    accel_psd: float
+    gyro_bias_rw_psd: float
+    accel_bias_rw_psd: float
+    gyro_bias_sigma: float
+    accel_bias_sigma: float
+    integration_psd: float = 1e-12
+
+
+#: Lower limits applied to :class:`ImuNoise` so that error-free specifications still give
+#: finite information (GTSAM needs positive-definite covariances): ARW 1e-6 deg/sqrt(h),
+#: VRW 0.01 micro-g/sqrt(Hz), bias random walks of 1e-5 deg/h and 0.01 micro-g per sqrt(h),
+#: bias priors of 1e-4 deg/h and 0.1 micro-g.
+NOISE_FLOOR = ImuNoise(
+    gyro_psd=(1e-6 * noise.DEG_SQRT_H) ** 2,
+    accel_psd=(0.01 * noise.UG) ** 2,
+    gyro_bias_rw_psd=(1e-5 * noise.DEG_H) ** 2 / 3600.0,
+    accel_bias_rw_psd=(0.01 * noise.UG) ** 2 / 3600.0,
+    gyro_bias_sigma=1e-4 * noise.DEG_H,
+    accel_bias_sigma=0.1 * noise.UG,
+)
+
+
+def imu_noise(imu_spec, floor=NOISE_FLOOR):
+    """The graph's :class:`ImuNoise` from a scenario ``ImuSpec`` (via :mod:`gravnav_fg.noise`).
+
+    Each value is at least the corresponding value of ``floor``.
+    """
+    g_sigma, g_tau = noise.gyro_markov(imu_spec.gyro)
+    a_sigma, a_tau = noise.accel_markov(imu_spec.accel)
+    return ImuNoise(
+        gyro_psd=max(noise.gyro_white_psd(imu_spec.gyro), floor.gyro_psd),
+        accel_psd=max(noise.accel_white_psd(imu_spec.accel), floor.accel_psd),
+        gyro_bias_rw_psd=max(2.0 * g_sigma**2 / g_tau, floor.gyro_bias_rw_psd),
+        accel_bias_rw_psd=max(2.0 * a_sigma**2 / a_tau, floor.accel_bias_rw_psd),
+        gyro_bias_sigma=max(noise.gyro_bias_total_sigma(imu_spec.gyro), floor.gyro_bias_sigma),
+        accel_bias_sigma=max(noise.accel_bias_total_sigma(imu_spec.accel), floor.accel_bias_sigma),
+        integration_psd=floor.integration_psd,
+    )
+
+
+def navstate_from_geodetic(lat, lon, h, v_enu, q_bn):
+    """ENU navigation state -> ``gtsam.NavState`` in ECEF (R = C_n^e C_b^n, r^e, v^e)."""
+    c_ne = earth.enu_to_ecef_matrix(lat, lon)
+    rot = gtsam.Rot3(c_ne @ dcm_from_quat(q_bn))
+    r_e = np.array(earth.geodetic_to_ecef(lat, lon, h), float)
+    return gtsam.NavState(rot, r_e, c_ne @ np.asarray(v_enu, float))
+
+
+def geodetic_from_ecef(r_e, v_e, c_be):
+    """ECEF position, velocity and C_b^e -> (lat, lon, h, v_enu (3,), q_bn (4,))."""
+    lat, lon, h = (float(x) for x in earth.ecef_to_geodetic(*r_e))
+    c_ne = earth.enu_to_ecef_matrix(lat, lon)
+    return lat, lon, h, c_ne.T @ v_e, quat_from_dcm(c_ne.T @ c_be)
+
+
+def geodetic_from_navstate(state):
+    """``gtsam.NavState`` in ECEF -> (lat, lon, h, v_enu (3,), q_bn (4,))."""
+    return geodetic_from_ecef(state.position(), state.velocity(), state.attitude().matrix())
+
+
+def gravitation_at(r_e):
+    """Gravitation (mass attraction) vector G^e (m/s^2) at ECEF point ``r_e``."""
+    lat, lon, h = earth.ecef_to_geodetic(*r_e)
+    return earth.gravitation_ecef(float(lat), float(lon), float(h))
+
+
+def interval_params(imu, gravitation):
+    """A fresh ``PreintegrationCombinedParams`` for one keyframe interval.
+
+    Parameters
+    ----------
+    imu : ImuNoise
+        Noise densities.
+    gravitation : array_like (3,)
+        G^e at the interval's midpoint (m/s^2), see :func:`midpoint_gravitation`.
+    """
+    params = gtsam.PreintegrationCombinedParams(np.asarray(gravitation, float))
+    params.setOmegaCoriolis(OMEGA_IE_ECEF)
+    eye = np.eye(3)
+    params.setGyroscopeCovariance(imu.gyro_psd * eye)
+    params.setAccelerometerCovariance(imu.accel_psd * eye)
+    params.setIntegrationCovariance(imu.integration_psd * eye)
+    params.setBiasOmegaCovariance(imu.gyro_bias_rw_psd * eye)
+    params.setBiasAccCovariance(imu.accel_bias_rw_psd * eye)
+    return params
+
+
+def compensated_rates(dtheta, dv, dt):
+    """IMU increments -> the constant rates GTSAM integrates per sample.
+
+    Returns (omega, acc), arrays like ``dtheta``: dtheta/dt and (dv + 1/2 dtheta x dv)/dt
+    (rotation compensation, see the module docstring). ``dt`` is a scalar or per-sample array.
+    """
+    dtheta = np.asarray(dtheta, float)
+    dv = np.asarray(dv, float)
+    dt = np.asarray(dt, float)[..., None] if np.ndim(dt) else float(dt)
+    return dtheta / dt, (dv + 0.5 * np.cross(dtheta, dv)) / dt
+
+
+def preintegrate(params, omega, acc, dt, bias=None):
+    """Preintegrate samples with constant rates ``omega``, ``acc`` (N, 3) over ``dt`` (N,).
+
+    ``bias`` is the ``gtsam.imuBias.ConstantBias`` of the linearization (default zero).
+    Returns a ``gtsam.PreintegratedCombinedMeasurements``.
+    """
+    pim = gtsam.PreintegratedCombinedMeasurements(params, bias or gtsam.imuBias.ConstantBias())
+    for a, w, d in zip(acc, omega, dt):
+        pim.integrateMeasurement(a, w, d)
+    return pim
+
+
+def midpoint_gravitation(r_start, r_end, height=None):
+    """G^e at the midpoint of the straight ECEF chord between two positions.
+
+    With ``height`` (m; e.g. the depth sensor's reading at the midpoint time) G^e is evaluated
+    at the midpoint's latitude and longitude but at that height. This breaks the feedback of
+    the predicted height into gravitation, the cause of the unstable vertical channel of free
+    inertial navigation (errors e-fold every sqrt(R / 2 g) ~ 570 s).
+    """
+    lat, lon, h = earth.ecef_to_geodetic(*(0.5 * (np.asarray(r_start, float) + np.asarray(r_end, float))))
+    h = h if height is None else height
+    return earth.gravitation_ecef(float(lat), float(lon), float(h))
+
+
+def predict_interval(state, params, pim, bias=None, height=None, iterations=0):
+    """Predict a keyframe interval, placing G^e at the interval's predicted midpoint.
+
+    The midpoint is first guessed as r + v T / 2 (T = the interval's length; its error is the
+    vehicle's acceleration times T^2 / 8, a few mm, which moves G^e by ~1e-8 m/s^2). Each of
+    ``iterations`` refinements sets G^e at the midpoint of the start and the predicted end.
+    G^e is evaluated by :func:`midpoint_gravitation` (with ``height`` if given) and stored in
+    ``params.n_gravity``; ``params`` must be the object ``pim`` was made with (GTSAM shares
+    it by reference), so a factor built from ``pim`` uses the same gravitation.
+
+    Returns the predicted ``gtsam.NavState``.
+    """
+    bias = bias or gtsam.imuBias.ConstantBias()
+    r_start = state.position()
+    params.n_gravity = midpoint_gravitation(r_start, r_start + state.velocity() * pim.deltaTij(), height)
+    end = pim.predict(state, bias)
+    for _ in range(iterations):
+        params.n_gravity = midpoint_gravitation(r_start, end.position(), height)
+        end = pim.predict(state, bias)
+    return end

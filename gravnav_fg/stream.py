@@ -1,0 +1,450 @@
+"""Stream files: one NetCDF4/HDF5 file holds everything a run produced.
+
+A stream carries the measured sensor data (IMU increments, log, gravimeter, depth), the
+estimators' initial navigation state, optionally the truth (decimated; absent for recorded
+data), the scenario text, the seeds and the map's identity, so that every estimator reads
+identical data and never re-simulates (DESIGN.md section 1). Files are written through
+xarray with the ``h5netcdf`` engine, float64 without packing or fill values, so a round trip
+is exact. Lossless compression (shuffle + gzip) is optional: for the paper's 300-min, 100 Hz
+run it shrinks the file from 118 MB to 77 MB but makes writing ~15x slower (3.5 s vs 0.2 s).
+
+Generic pieces reused by the estimators' solution files:
+
+- :func:`write_dataset_atomic` writes to a temporary file in the target's directory, fsyncs
+  it and renames it over the target, so a crash or SIGKILL leaves the old file or the new
+  one, never a partial file at the target path.
+- :func:`read_dataset` opens and validates a file. Every refusal is a
+  :class:`gravnav_fg.errors.StreamError` naming the file and the variable. Convention: the
+  time vector of dimension ``D`` is the 1-D variable ``D_t`` (s), and that of a dimension
+  ``X_time`` is ``X_t``; it must be strictly increasing, and non-finite values in a variable
+  along that dimension are reported with its time.
+
+Layout of a stream (dimensions in parentheses):
+
+=====================  ================  ================================================
+variable               dims              meaning
+=====================  ================  ================================================
+imu_t                  (imu)             end time of each increment (s); an increment
+                                         covers the 1/imu_rate_hz s before it
+imu_dtheta, imu_dv     (imu, xyz)        body-frame angle (rad) / velocity (m/s) increments
+log_t                  (log)             log times (s)
+log_v                  (log, axis2)      log velocities (m/s); columns by ``log_model``:
+                                         "enu" [v_E, v_N], "body" [v_x, v_y] (water)
+grav_t, grav_g         (grav)            gravimeter times (s) and readings (m/s^2)
+depth_t, depth_h       (depth)           depth-sensor times (s) and heights (m)
+nav_init_t0/lat/lon/h  ()                initial navigation state (s, rad, rad, m)
+nav_init_v_enu         (enu)             initial ENU velocity (m/s)
+nav_init_q_bn          (quat)            initial attitude, scalar-first quaternion of C_b^n
+truth_t/lat/lon/h      (truth)           optional decimated truth (s, rad, rad, m)
+truth_v_enu            (truth, enu)      true ENU velocity (m/s)
+truth_q_bn             (truth, quat)     true attitude quaternion of C_b^n
+scenario_text          ()                the scenario file's exact text
+=====================  ================  ================================================
+
+IMU steps must be whole multiples of the IMU period: a gap (missing samples, a sensor fault)
+is accepted, a rate change is refused. The aiding sensors' times need only increase.
+
+Attributes: ``gravnav_kind`` ("stream"), ``gravnav_format_version``, ``imu_rate_hz``,
+``log_model``, ``map_identity``, ``seeds_json`` and ``meta_json`` (JSON objects).
+"""
+
+import hashlib
+import json
+import os
+import secrets
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+import xarray as xr
+
+from .errors import StreamError
+
+#: Version of the stream layout written by :func:`write_stream`.
+FORMAT_VERSION = 1
+#: Default decimation of the stored truth, in IMU samples (10 Hz for a 100 Hz IMU).
+TRUTH_STRIDE = 10
+#: Relative tolerance on IMU steps being whole multiples of the IMU period.
+IMU_STEP_TOLERANCE = 1e-6
+
+STREAM_VARIABLES = {
+    "imu_t": ("imu",), "imu_dtheta": ("imu", "xyz"), "imu_dv": ("imu", "xyz"),
+    "log_t": ("log",), "log_v": ("log", "axis2"),
+    "grav_t": ("grav",), "grav_g": ("grav",),
+    "depth_t": ("depth",), "depth_h": ("depth",),
+    "nav_init_t0": (), "nav_init_lat": (), "nav_init_lon": (), "nav_init_h": (),
+    "nav_init_v_enu": ("enu",), "nav_init_q_bn": ("quat",),
+    "scenario_text": (),
+}
+TRUTH_VARIABLES = {
+    "truth_t": ("truth",), "truth_lat": ("truth",), "truth_lon": ("truth",),
+    "truth_h": ("truth",), "truth_v_enu": ("truth", "enu"), "truth_q_bn": ("truth", "quat"),
+}
+FIXED_SIZES = {"xyz": 3, "axis2": 2, "enu": 3, "quat": 4}
+LOG_MODELS = ("enu", "body")
+
+
+@dataclass
+class NavInit:
+    """The estimators' initial navigation state (t0 in s, lat/lon in rad, h in m, v_enu (3,)
+    in m/s, q_bn (4,) scalar-first quaternion of C_b^n)."""
+
+    t0: float
+    lat: float
+    lon: float
+    h: float
+    v_enu: np.ndarray
+    q_bn: np.ndarray
+
+
+@dataclass
+class TruthSamples:
+    """Decimated truth kept in a stream: t, lat, lon, h (K,), v_enu (K, 3), q_bn (K, 4)."""
+
+    t: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    v_enu: np.ndarray
+    q_bn: np.ndarray
+
+
+@dataclass
+class Stream:
+    """Everything one run produced (see the module docstring for units and shapes)."""
+
+    imu_t: np.ndarray
+    imu_dtheta: np.ndarray
+    imu_dv: np.ndarray
+    imu_rate_hz: float
+    log_t: np.ndarray
+    log_v: np.ndarray
+    log_model: str
+    grav_t: np.ndarray
+    grav_g: np.ndarray
+    depth_t: np.ndarray
+    depth_h: np.ndarray
+    nav_init: NavInit
+    truth: TruthSamples | None = None
+    scenario_text: str = ""
+    seeds: dict = field(default_factory=dict)
+    map_identity: str = ""
+    meta: dict = field(default_factory=dict)
+
+
+def decimate_truth(truth, stride=TRUTH_STRIDE):
+    """Every ``stride``-th sample of a truth object (anything with attributes t, lat, lon, h,
+    v_enu, q_bn, such as ``trajectory.Truth``), starting with the first."""
+    if not (isinstance(stride, int) and stride >= 1):
+        raise ValueError(f"truth stride must be a positive integer, got {stride!r}")
+    return TruthSamples(**{name: np.array(getattr(truth, name)[::stride], dtype=float)
+                           for name in ("t", "lat", "lon", "h", "v_enu", "q_bn")})
+
+
+# --------------------------------------------------------------------------- generic files
+
+def _encoding(var, compress):
+    """Lossless encoding: float64 as is, no fill value; shuffle + gzip for non-empty arrays."""
+    enc = {}
+    if var.dtype.kind == "f":
+        enc["_FillValue"] = None
+    if compress and var.ndim > 0 and var.size > 0 and var.dtype.kind in "fiu":
+        enc.update(compression="gzip", compression_opts=1, shuffle=True)
+    return enc
+
+
+def _fsync_directory(directory):
+    """Make a rename durable (POSIX); a no-op where directories cannot be opened."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_dataset_atomic(ds, path, compress=False):
+    """Write an xarray Dataset to ``path`` (NetCDF4/HDF5, engine h5netcdf) atomically.
+
+    The data go to a hidden temporary file in the same directory, which is fsynced and then
+    renamed over ``path`` (``os.replace``). On any exception the temporary file is removed and
+    the exception re-raised; ``path`` keeps its previous content (or stays absent). A process
+    killed mid-write leaves at most a stale ``.NAME.*.tmp`` file, never a partial ``path``.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The data. Float variables are written as float64 without fill values.
+    path : str or os.PathLike
+        Target file.
+    compress : bool
+        Lossless shuffle + gzip (level 1) compression of the arrays.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    encoding = {name: _encoding(var, compress) for name, var in ds.variables.items()}
+    try:
+        ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_directory(path.parent)
+
+
+def check_variables(ds, path, required):
+    """Refuse a dataset lacking a required variable or having it with other dimensions.
+
+    ``required`` maps variable name -> tuple of dimension names.
+    """
+    for name, dims in required.items():
+        if name not in ds.variables:
+            raise StreamError(path, name,
+                              f"required variable is missing (expected dimensions {tuple(dims)})")
+        if tuple(ds[name].dims) != tuple(dims):
+            raise StreamError(path, name,
+                              f"has dimensions {tuple(ds[name].dims)}, expected {tuple(dims)}")
+
+
+def _time_vectors(ds):
+    """Map dimension -> its time vector name: ``D_t`` for dimension ``D`` or ``X_time``
+    (``X_t``)."""
+    times = {}
+    for name, var in ds.variables.items():
+        if var.ndim == 1 and var.dtype.kind in "fiu":
+            dim = var.dims[0]
+            if name == f"{dim}_t" or (dim.endswith("_time") and name == f"{dim[:-len('_time')]}_t"):
+                times[dim] = name
+    return times
+
+
+def _check_values(ds, path):
+    """Refuse non-finite numbers (naming the first bad index and its time) and time vectors
+    that are not strictly increasing."""
+    times = _time_vectors(ds)
+    for name, var in ds.variables.items():
+        if var.dtype.kind not in "fc":
+            continue
+        values = var.values
+        bad = ~np.isfinite(values)
+        if bad.any():
+            flat = int(np.argmax(bad.ravel()))
+            index = np.unravel_index(flat, values.shape)
+            where = f"index {tuple(int(i) for i in index)}"
+            time_name = times.get(var.dims[0]) if var.ndim > 0 else None
+            if time_name is not None and time_name != name:
+                where += f" ({time_name} = {float(ds[time_name].values[index[0]])!r} s)"
+            raise StreamError(path, name, f"non-finite value {float(values.ravel()[flat])!r} at "
+                                          f"{where}; all values must be finite")
+    for name in times.values():
+        t = ds[name].values
+        step = np.diff(t)
+        if np.any(step <= 0):
+            i = int(np.argmax(step <= 0)) + 1
+            what = "duplicated timestamp" if step[i - 1] == 0 else "time goes backwards"
+            raise StreamError(path, name, f"{what} at index {i}: {float(t[i - 1])!r} s then "
+                                          f"{float(t[i])!r} s; times must be strictly increasing")
+
+
+def read_dataset(path, required, kind="stream"):
+    """Open and validate a NetCDF4/HDF5 file written by :func:`write_dataset_atomic`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    required : dict
+        Variable name -> tuple of dimension names that must be present.
+    kind : str
+        Expected value of the file's ``gravnav_kind`` attribute ("stream", "solution", ...).
+
+    Returns
+    -------
+    xarray.Dataset
+        Fully loaded (the file is closed again), undecoded (raw values, no CF decoding).
+
+    Raises
+    ------
+    StreamError
+        Naming the file and the variable: missing or unreadable (truncated, corrupt) file,
+        wrong kind, missing variable or dimensions, non-finite values (with the first bad
+        index and its time), time vectors not strictly increasing (index and values).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise StreamError(path, "<file>",
+                          f"does not exist or is not a file (expected a {kind} file)")
+    try:
+        with h5py.File(path, "r") as f:
+            dict(f.attrs)  # h5netcdf's constructor leaks errors on unreadable root attributes
+        with xr.open_dataset(path, engine="h5netcdf", decode_cf=False) as ds:
+            ds = ds.load()
+    except Exception as exc:  # noqa: BLE001 -- whatever the parser hits, the file is at fault
+        raise StreamError(path, "<file>", f"cannot be read as a NetCDF4/HDF5 {kind} file (truncated "
+                                          f"or corrupt?): {type(exc).__name__}: {exc}") from None
+    found = ds.attrs.get("gravnav_kind")
+    if found != kind:
+        raise StreamError(path, "gravnav_kind", f"attribute is {found!r}, expected {kind!r}")
+    check_variables(ds, path, required)
+    _check_values(ds, path)
+    return ds
+
+
+def stream_hash(path):
+    """SHA-256 (hex) of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+# --------------------------------------------------------------------------- streams
+
+def _json_scalar(value):
+    """JSON fallback for numpy scalars in seeds/meta."""
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{value!r} ({type(value).__name__}) cannot be stored as JSON")
+
+
+def _f64(x):
+    return np.asarray(x, dtype=float)
+
+
+def _stream_dataset(stream):
+    """The xarray Dataset of a :class:`Stream` (layout in the module docstring)."""
+    f = _f64
+    nav = stream.nav_init
+    data = {
+        "imu_t": (("imu",), f(stream.imu_t)),
+        "imu_dtheta": (("imu", "xyz"), f(stream.imu_dtheta)),
+        "imu_dv": (("imu", "xyz"), f(stream.imu_dv)),
+        "log_t": (("log",), f(stream.log_t)),
+        "log_v": (("log", "axis2"), f(stream.log_v).reshape(-1, 2)),
+        "grav_t": (("grav",), f(stream.grav_t)),
+        "grav_g": (("grav",), f(stream.grav_g)),
+        "depth_t": (("depth",), f(stream.depth_t)),
+        "depth_h": (("depth",), f(stream.depth_h)),
+        "nav_init_t0": ((), f(nav.t0)),
+        "nav_init_lat": ((), f(nav.lat)),
+        "nav_init_lon": ((), f(nav.lon)),
+        "nav_init_h": ((), f(nav.h)),
+        "nav_init_v_enu": (("enu",), f(nav.v_enu)),
+        "nav_init_q_bn": (("quat",), f(nav.q_bn)),
+        "scenario_text": ((), np.array(stream.scenario_text, dtype=object)),
+    }
+    if stream.truth is not None:
+        for name in ("t", "lat", "lon", "h", "v_enu", "q_bn"):
+            key = f"truth_{name}"
+            data[key] = (TRUTH_VARIABLES[key], f(getattr(stream.truth, name)))
+    attrs = {
+        "gravnav_kind": "stream",
+        "gravnav_format_version": FORMAT_VERSION,
+        "imu_rate_hz": float(stream.imu_rate_hz),
+        "log_model": str(stream.log_model),
+        "map_identity": str(stream.map_identity),
+        "seeds_json": json.dumps(stream.seeds, sort_keys=True, default=_json_scalar),
+        "meta_json": json.dumps(stream.meta, sort_keys=True, default=_json_scalar),
+    }
+    return xr.Dataset(data, attrs=attrs)
+
+
+def write_stream(stream, path, compress=False):
+    """Write a :class:`Stream` to ``path`` atomically (:func:`write_dataset_atomic`), with
+    optional lossless compression."""
+    write_dataset_atomic(_stream_dataset(stream), path, compress=compress)
+
+
+def _attribute(ds, path, name, kind):
+    """A required attribute as ``kind`` (float, str or a JSON dict)."""
+    if name not in ds.attrs:
+        raise StreamError(path, name, "required attribute is missing")
+    value = ds.attrs[name]
+    if kind is float:
+        if isinstance(value, (str, bytes)) or np.ndim(value) != 0:
+            raise StreamError(path, name, f"expected a number, got {value!r}")
+        value = float(value)
+        if not (np.isfinite(value) and value > 0):
+            raise StreamError(path, name, f"expected a positive finite number, got {value!r}")
+        return value
+    if not isinstance(value, str):
+        raise StreamError(path, name, f"expected a string, got {value!r}")
+    if kind is dict:
+        try:
+            value = json.loads(value)
+        except json.JSONDecodeError as exc:
+            raise StreamError(path, name, f"is not valid JSON: {exc}") from None
+        if not isinstance(value, dict):
+            raise StreamError(path, name, f"expected a JSON object, got {value!r}")
+    return value
+
+
+def _numbers(ds, path, name):
+    """A variable's values as a float64 array, refusing non-numeric data."""
+    values = ds[name].values
+    if values.dtype.kind not in "fiu":
+        raise StreamError(path, name, f"expected numbers, got data of type {values.dtype}")
+    return np.asarray(values, dtype=float)
+
+
+def _check_imu_steps(t, rate_hz, path):
+    """IMU steps must be whole multiples (>= 1) of the IMU period: a gap (a missing stretch
+    of samples) is allowed, a rate change is not."""
+    k = np.diff(t) * rate_hz
+    bad = np.abs(k - np.round(k)) > IMU_STEP_TOLERANCE * np.maximum(k, 1.0)
+    if bad.any():
+        i = int(np.argmax(bad)) + 1
+        raise StreamError(path, "imu_t", f"step {float(t[i] - t[i - 1])!r} s at index {i} "
+                                         f"(t = {float(t[i])!r} s) is not a whole multiple of the "
+                                         f"IMU period 1/imu_rate_hz = {1.0 / rate_hz!r} s")
+
+
+def read_stream(path):
+    """Read and validate a stream file written by :func:`write_stream`.
+
+    Raises
+    ------
+    StreamError
+        As :func:`read_dataset`, and for missing/invalid attributes, wrong fixed dimension
+        sizes, non-numeric data, an unknown log model, or IMU steps that are not whole
+        multiples of the IMU period.
+    """
+    path = Path(path)
+    ds = read_dataset(path, STREAM_VARIABLES, kind="stream")
+    has_truth = any(name in ds.variables for name in TRUTH_VARIABLES)
+    if has_truth:
+        check_variables(ds, path, TRUTH_VARIABLES)
+    for dim, size in FIXED_SIZES.items():
+        if dim in ds.sizes and ds.sizes[dim] != size:
+            raise StreamError(path, f"dimension {dim}",
+                              f"has length {ds.sizes[dim]}, expected {size}")
+    rate = _attribute(ds, path, "imu_rate_hz", float)
+    log_model = _attribute(ds, path, "log_model", str)
+    if log_model not in LOG_MODELS:
+        raise StreamError(path, "log_model", f"{log_model!r} is not one of {', '.join(LOG_MODELS)}")
+    text = ds["scenario_text"].values.item()
+    if not isinstance(text, str):
+        raise StreamError(path, "scenario_text", f"expected a string, got {type(text).__name__}")
+    arrays = {name: _numbers(ds, path, name) for name in (*STREAM_VARIABLES, *TRUTH_VARIABLES)
+              if name != "scenario_text" and (has_truth or name not in TRUTH_VARIABLES)}
+    _check_imu_steps(arrays["imu_t"], rate, path)
+    truth = (TruthSamples(**{name[len("truth_"):]: arrays[name] for name in TRUTH_VARIABLES})
+             if has_truth else None)
+    nav = NavInit(t0=float(arrays["nav_init_t0"]), lat=float(arrays["nav_init_lat"]),
+                  lon=float(arrays["nav_init_lon"]), h=float(arrays["nav_init_h"]),
+                  v_enu=arrays["nav_init_v_enu"], q_bn=arrays["nav_init_q_bn"])
+    return Stream(
+        imu_t=arrays["imu_t"], imu_dtheta=arrays["imu_dtheta"], imu_dv=arrays["imu_dv"],
+        imu_rate_hz=rate, log_t=arrays["log_t"], log_v=arrays["log_v"], log_model=log_model,
+        grav_t=arrays["grav_t"], grav_g=arrays["grav_g"], depth_t=arrays["depth_t"],
+        depth_h=arrays["depth_h"], nav_init=nav, truth=truth, scenario_text=text,
+        seeds=_attribute(ds, path, "seeds_json", dict),
+        map_identity=_attribute(ds, path, "map_identity", str),
+        meta=_attribute(ds, path, "meta_json", dict),
+    )

@@ -1,0 +1,105 @@
+"""The paper's EKF on simulated streams: closure, consistency, and the gain over free inertial."""
+
+import re
+
+import numpy as np
+import pytest
+
+from gravnav_fg import metrics
+from gravnav_fg.ekf.filter import EkfConfig, run_ekf
+from gravnav_fg.free_inertial import run_free_inertial
+from gravnav_fg.scenario import parse_scenario
+from gravnav_fg.simulate import build_field_and_map, simulate
+from gravnav_fg.trajectory import generate_truth
+
+from pathlib import Path
+
+PAPER = (Path(__file__).resolve().parents[1] / "data" / "scenarios" / "paper-nav-grade.toml").read_text()
+ERROR_KEYS = ["bias_deg_h", "random_constant_deg_h", "markov_sigma_deg_h", "arw_deg_sqrt_h", "misalignment_arcsec",
+              "scale_factor_ppm", "bias_ug", "vrw_ug_sqrt_hz", "white_m_s", "white_mgal", "white_m",
+              "white_error_mgal"]
+
+
+def _scenario(duration_s, error_free=False):
+    text = PAPER.replace("duration_s = 18000.0", f"duration_s = {duration_s}")
+    if error_free:
+        for key in ERROR_KEYS:
+            text = re.sub(rf"^{key} = .*$", f"{key} = 0.0", text, flags=re.M)
+        for key in ("level_arcmin", "heading_arcmin", "velocity_m_s", "position_m"):
+            text = re.sub(rf"^{key} = .*$", f"{key} = 1e-6", text, flags=re.M)
+    return parse_scenario(text, f"paper-{duration_s}.toml")
+
+
+def test_error_free_sensors_and_exact_map_stay_on_truth():
+    scenario = _scenario(18000.0, error_free=True)
+    truth = generate_truth(scenario)
+    _, map_db = build_field_and_map(scenario, truth)
+
+    def exact_field(lat, lon):
+        return map_db.anomaly(lat, lon, method="bilinear")[0]
+
+    stream, _ = simulate(scenario, seed=3, field_and_map=(exact_field, map_db), truth=truth)
+    sol = run_ekf(stream, map_db, EkfConfig(gravity_interval_s=1.0))
+    err = metrics.track_errors(sol.tracks["filtered"], stream.truth)
+    assert err.horizontal_m.max() < 10.0
+    # Noise-free innovations are zero up to the mechanization's numerical error.
+    gz = sol.innovations["gravity"].z[:, 0]
+    assert abs(gz.mean()) < 1e-3 * 1e-5 and np.abs(gz).max() < 0.05e-5      # mGal-level
+    lz = sol.innovations["log"].z
+    assert np.all(np.abs(lz.mean(axis=0)) < 1e-5) and np.abs(lz).max() < 1e-4
+    assert sol.counters["gravity_outside_map"] == 0
+
+
+def test_ekf_beats_free_inertial_after_300_min():
+    scenario = _scenario(18000.0)
+    stream, map_db = simulate(scenario, seed=11)
+    ekf = metrics.track_errors(run_ekf(stream, map_db).tracks["filtered"], stream.truth)
+    free = metrics.track_errors(run_free_inertial(stream).tracks["free"], stream.truth)
+    assert ekf.horizontal_m[-1] < 0.1 * free.horizontal_m[-1]
+    assert ekf.horizontal_m.max() < 2000.0
+
+
+def test_monte_carlo_consistency():
+    """Run-averaged position NEES and NIS inside their 95 % bands for most epochs (10 runs)."""
+    scenario = _scenario(1800.0)
+    truth = generate_truth(scenario)
+    fm = build_field_and_map(scenario, truth)
+    nees, nis_g, nis_l = [], [], []
+    for seed in range(10):
+        stream, map_db = simulate(scenario, seed=100 + seed, field_and_map=fm, truth=truth)
+        sol = run_ekf(stream, map_db)
+        nees.append(metrics.track_errors(sol.tracks["filtered"], stream.truth).nees_pos)
+        nis_g.append(metrics.nis(sol.innovations["gravity"]))
+        nis_l.append(metrics.nis(sol.innovations["log"]))
+    runs = len(nees)
+    inside_nees = metrics.fraction_inside(np.mean(nees, axis=0), metrics.chi2_band(2, runs))
+    inside_grav = metrics.fraction_inside(np.mean(nis_g, axis=0), metrics.chi2_band(1, runs))
+    inside_log = metrics.fraction_inside(np.mean(nis_l, axis=0), metrics.chi2_band(2, runs))
+    print(f"fraction inside 95 % band: NEES {inside_nees:.2f}, gravity NIS {inside_grav:.2f}, log NIS {inside_log:.2f}")
+    assert inside_nees > 0.6
+    assert inside_grav > 0.6
+    assert inside_log > 0.8
+
+
+def test_gating_counts_outliers():
+    scenario = _scenario(600.0)
+    stream, map_db = simulate(scenario, seed=5)
+    used = np.isclose(np.mod(stream.grav_t, 30.0), 0.0)   # the samples the 30-s decimation uses
+    stream.grav_g[used] += 500e-5                          # 500 mGal outliers
+    sol = run_ekf(stream, map_db)
+    assert sol.counters["gravity_rejected"] == used.sum() == 20
+    assert not np.any(sol.innovations["gravity"].accepted[np.abs(sol.innovations["gravity"].z[:, 0]) > 200e-5])
+
+
+def test_leaving_the_map_is_counted_not_fatal():
+    scenario = _scenario(600.0)
+    truth = generate_truth(scenario)
+    field, map_db = build_field_and_map(scenario, truth)
+    stream, _ = simulate(scenario, seed=6, field_and_map=(field, map_db), truth=truth)
+    from gravnav_fg.gravity.mapdb import MapDatabase
+    lat = map_db.lat_deg
+    keep = lat <= np.rad2deg(truth.lat[30000])       # the map ends halfway along the track
+    small = MapDatabase(lat[keep], map_db.lon_deg, map_db.values_mgal[keep])
+    sol = run_ekf(stream, small, EkfConfig(gravity_interval_s=1.0))
+    assert sol.counters["gravity_outside_map"] > 100
+    assert np.all(np.isfinite(sol.tracks["filtered"].lat))

@@ -1,0 +1,174 @@
+"""Rotating-Earth preintegration in ECEF: error-free IMU increments must reproduce the truth.
+
+Three truths: a stationary vehicle and a vehicle running east along a parallel at 20 m/s
+(both analytic: the body rates and specific force are constant in body axes, since the whole
+configuration turns rigidly about the Earth's axis and normal gravity is axisymmetric), and the
+trajectory generator's manoeuvre scenario and a straight 20 m/s leg (paper scenario).
+"""
+
+import gtsam
+import numpy as np
+import pytest
+
+from gravnav_fg import earth
+from gravnav_fg.attitude import dcm_from_euler, quat_from_dcm
+from gravnav_fg.graph import preintegration as pre
+from gravnav_fg.scenario import ImuSpec, load_scenario, parse_scenario
+from gravnav_fg.trajectory import generate_truth
+
+ZERO_BIAS = gtsam.imuBias.ConstantBias()
+IMU = pre.imu_noise(ImuSpec())
+LAT, LON, H = np.radians(30.7), np.radians(124.2), -20.0
+
+
+def test_navstate_conversion_round_trip():
+    q = quat_from_dcm(dcm_from_euler(2.0, 0.1, -0.2))
+    v = np.array([3.0, -4.0, 0.5])
+    state = pre.navstate_from_geodetic(LAT, LON, H, v, q)
+    lat, lon, h, v2, q2 = pre.geodetic_from_navstate(state)
+    assert (lat, lon, h) == pytest.approx((LAT, LON, H), abs=1e-9)
+    np.testing.assert_allclose(v2, v, atol=1e-12)
+    np.testing.assert_allclose(q2, q, atol=1e-12)
+    # R = C_n^e C_b^n: the body y axis (forward) at heading 2 rad points along sin/cos of it
+    fwd = earth.enu_to_ecef_matrix(LAT, LON).T @ state.attitude().matrix()[:, 1]
+    np.testing.assert_allclose(fwd[:2] / np.hypot(*fwd[:2]), [np.sin(2.0), np.cos(2.0)], atol=1e-12)
+
+
+def rigid_rotation_case(v_east):
+    """Truth function and constant per-sample (omega, acc) of a vehicle at constant height
+    moving east along the parallel at ``v_east`` (m/s), heading east, level."""
+    r_m, r_n = earth.radii(LAT)
+    lon_rate = v_east / ((r_n + H) * np.cos(LAT))
+    q = quat_from_dcm(dcm_from_euler(np.pi / 2, 0.0, 0.0))
+
+    def truth(t):
+        return pre.navstate_from_geodetic(LAT, LON + lon_rate * t, H, np.array([v_east, 0.0, 0.0]), q)
+
+    s0 = truth(0.0)
+    rot = s0.attitude().matrix()
+    w_inertial = np.array([0.0, 0.0, earth.OMEGA_IE + lon_rate])
+    f_e = np.cross(w_inertial, np.cross(w_inertial, s0.position())) - earth.gravitation_ecef(LAT, LON, H)
+    return truth, rot.T @ w_inertial, rot.T @ f_e
+
+
+def horizontal_vertical_error(state, truth_state):
+    lat, lon, _ = earth.ecef_to_geodetic(*truth_state.position())
+    d = earth.enu_to_ecef_matrix(lat, lon).T @ (state.position() - truth_state.position())
+    return np.hypot(d[0], d[1]), abs(d[2])
+
+
+def constant_pim(omega_b, f_b, n=100, dt=0.01, compensate=True):
+    dtheta, dv = np.tile(omega_b * dt, (n, 1)), np.tile(f_b * dt, (n, 1))
+    omega, acc = pre.compensated_rates(dtheta, dv, dt) if compensate else (dtheta / dt, dv / dt)
+    params = pre.interval_params(IMU, np.zeros(3))
+    return params, pre.preintegrate(params, omega, acc, np.full(n, dt))
+
+
+def test_stationary_60s_earth_rate_and_rotation_compensation():
+    truth, omega_b, f_b = rigid_rotation_case(0.0)
+    s0 = truth(0.0)
+    errors = {}
+    for compensate in (True, False):
+        params, pim = constant_pim(omega_b, f_b, n=6000, compensate=compensate)
+        errors[compensate] = np.linalg.norm(pre.predict_interval(s0, params, pim).position() - s0.position())
+    assert errors[True] < 1e-5           # measured 3e-7 m
+    # without rotation compensation: 1/2 (omega_ie x g) dt per sample -> ~5.5 mm in 60 s
+    assert 3e-3 < errors[False] < 8e-3
+    params, pim = constant_pim(omega_b, f_b, n=6000)
+    params.setOmegaCoriolis(np.zeros(3))
+    params.n_gravity = earth.gravitation_ecef(LAT, LON, H)
+    assert np.linalg.norm(pim.predict(s0, ZERO_BIAS).position() - s0.position()) > 1.0
+
+
+def test_eastward_20ms_midpoint_gravitation_and_300min_chain():
+    truth, omega_b, f_b = rigid_rotation_case(20.0)
+    params, pim = constant_pim(omega_b, f_b)       # identical increments every 1-s interval
+    # predicted position error per interval of G^e held at its midpoint value: its equatorial
+    # component |G| cos(phi) turns at the longitude rate v / ((R_N + h) cos(phi)), and a
+    # linearly varying acceleration gives T^3/12 times that rate of change (T = 1 s)
+    r_n = earth.radii(LAT)[1]
+    per_interval = np.linalg.norm(earth.gravitation_ecef(LAT, LON, H)) * 20.0 / (r_n + H) / 12.0
+    state, state_start = truth(0.0), truth(0.0)
+    for k in range(60):
+        state = pre.predict_interval(state, params, pim)
+        params.n_gravity = pre.gravitation_at(state_start.position())
+        state_start = pim.predict(state_start, ZERO_BIAS)
+    horiz, vert = horizontal_vertical_error(state, truth(60.0))
+    assert horiz == pytest.approx(60 * per_interval, rel=0.1)     # 1.5e-4 m
+    assert vert < 1e-5
+    # G^e at the interval start instead: a velocity error per interval, 100x worse here
+    assert horizontal_vertical_error(state_start, truth(60.0))[0] > 50 * horiz
+    # 300 min chained (each interval from the previous prediction), G^e at the depth sensor's
+    # height; fully open loop for comparison over 2 h (the vertical channel diverges)
+    aided, free = truth(0.0), truth(0.0)
+    worst = 0.0
+    for k in range(1, 18001):
+        aided = pre.predict_interval(aided, params, pim, height=H)
+        if k <= 7200:
+            free = pre.predict_interval(free, params, pim)
+        if k % 600 == 0:
+            worst = max(worst, np.linalg.norm(aided.position() - truth(float(k)).position()))
+    assert worst < 5e-3                                            # measured 2 mm
+    free_h, free_v = horizontal_vertical_error(free, truth(7200.0))
+    assert free_v > 0.1 and free_v > 10 * free_h
+
+
+@pytest.fixture(scope="module")
+def manoeuvre():
+    sc = load_scenario("data/scenarios/manoeuvre.toml")
+    return generate_truth(sc), pre.imu_noise(sc.imu)
+
+
+def truth_state(tr, k):
+    return pre.navstate_from_geodetic(tr.lat[k], tr.lon[k], tr.h[k], tr.v_enu[k], tr.q_bn[k])
+
+
+def chain(tr, imu, k0, n_kf, compensate=True, depth=True, report_every=None):
+    """Chained keyframe-to-keyframe prediction over n_kf 1-s intervals from the true state at
+    sample k0 (open loop: each interval starts from the previous prediction). Returns the
+    final position error norm (m) and the largest at every ``report_every`` keyframes."""
+    step = int(round(tr.imu_rate_hz))
+    dt = 1.0 / tr.imu_rate_hz
+    state, worst = truth_state(tr, k0), 0.0
+    for j in range(n_kf):
+        a, b = k0 + j * step, k0 + (j + 1) * step
+        if compensate:
+            omega, acc = pre.compensated_rates(tr.dtheta[a:b], tr.dv[a:b], dt)
+        else:
+            omega, acc = tr.dtheta[a:b] / dt, tr.dv[a:b] / dt
+        params = pre.interval_params(imu, np.zeros(3))
+        pim = pre.preintegrate(params, omega, acc, np.full(b - a, dt))
+        state = pre.predict_interval(state, params, pim, height=tr.h[(a + b) // 2] if depth else None)
+        if report_every and (j + 1) % report_every == 0:
+            worst = max(worst, np.linalg.norm(state.position() - truth_state(tr, b).position()))
+    final = np.linalg.norm(state.position() - truth_state(tr, k0 + n_kf * step).position())
+    return final, max(worst, final)
+
+
+@pytest.mark.parametrize("t0", [0.0, 740.0, 830.0, 2894.0, 13970.0, 14100.0])
+def test_manoeuvre_60s_from_truth(manoeuvre, t0):
+    """Cruise, turn (1 deg/s), dive, turn (-0.5 deg/s), 2 deg/s turn: 60 s from the truth."""
+    tr, imu = manoeuvre
+    k0 = int(t0 * tr.imu_rate_hz)
+    err, _ = chain(tr, imu, k0, 60, depth=False)
+    assert err < 2e-4                                              # measured <= 1.1e-4 m
+    if t0 in (740.0, 830.0):
+        # rates from increments without rotation compensation: 2.7 cm / 12 cm here
+        assert chain(tr, imu, k0, 60, compensate=False, depth=False)[0] > 1e-2
+
+
+def test_manoeuvre_chained_prediction(manoeuvre):
+    """The first 50 min (cruise, acceleration, turn, dive, cruise, turn) chained open loop.
+    The full 300 min is run by ``experiments/bench_smoother.py --proof`` (6 mm, too slow for
+    a unit test: 1.8 million GTSAM integration calls)."""
+    tr, imu = manoeuvre
+    final, worst = chain(tr, imu, 0, 3000, report_every=300)
+    assert final < 0.01 and worst < 0.01                           # measured 2.3 mm, 2.3 mm
+
+
+def test_straight_20ms_leg_60s():
+    text = open("data/scenarios/paper-nav-grade.toml", encoding="utf-8").read()
+    sc = parse_scenario(text.replace("duration_s = 18000.0\n\n[initial]", "duration_s = 120.0\n\n[initial]", 1))
+    tr = generate_truth(sc)
+    err, _ = chain(tr, pre.imu_noise(sc.imu), 0, 60, depth=False)
+    assert err < 3e-4                                              # midpoint G^e: 1.5e-4 m
