@@ -1,7 +1,8 @@
 """The ``gravnav`` command line.
 
 Subcommands: ``simulate`` (scenario -> stream file), ``run`` (stream -> solution file with
-one estimator), ``map`` (gravity map tools). User errors print one line naming the file, key
+one estimator), ``compare`` (Monte Carlo study of several estimators on identical streams,
+with a report), ``import`` (recorded CSV files -> stream file), ``map`` (gravity map tools). User errors print one line naming the file, key
 and value, and exit with status 2 (no traceback).
 """
 
@@ -10,6 +11,7 @@ import sys
 from pathlib import Path
 
 from .errors import InputError
+from .estimators import ESTIMATORS
 
 
 def _cmd_simulate(args):
@@ -41,9 +43,8 @@ def _cmd_simulate(args):
 def load_map_for_stream(stream, map_path=None):
     """The map database a stream was made with: read from ``map_path`` or rebuilt from the
     stream's scenario text (deterministic); its identity must match the stream's."""
-    from .errors import StreamError
     from .scenario import parse_scenario
-    from .simulate import build_field_and_map
+    from .simulate import build_field_and_map, check_map_identity
 
     if map_path:
         from .gravity.io import read_grid
@@ -51,10 +52,7 @@ def load_map_for_stream(stream, map_path=None):
     else:
         scenario = parse_scenario(stream.scenario_text, source=stream.meta.get("path", "<stream scenario>"))
         _, map_db = build_field_and_map(scenario)
-    if stream.map_identity and map_db.identity != stream.map_identity:
-        raise StreamError(stream.meta.get("path", "<stream>"), "map_identity",
-                          f"stream was made with map {stream.map_identity}, but the map given is {map_db.identity}")
-    return map_db
+    return check_map_identity(stream, map_db)
 
 
 def _cmd_run(args):
@@ -68,6 +66,47 @@ def _cmd_run(args):
     solution.stream_hash = stream_hash(args.stream)
     write_solution(solution, args.out)
     print(f"wrote {args.out}: {args.estimator}, {solution.wall_time_s:.1f} s wall, counters {solution.counters}")
+    return 0
+
+
+def _cmd_compare(args):
+    from .compare import QUICK_DURATION_S, run_study, summary_tables
+    from .report.html import markdown_table
+
+    inputs = [Path(p) for p in args.inputs]
+    streams = [p for p in inputs if p.suffix == ".nc"]
+    if streams and len(streams) != len(inputs):
+        raise SystemExit("gravnav compare: give one scenario TOML or stream files (.nc), not both")
+    if not streams and len(inputs) != 1:
+        raise SystemExit("gravnav compare: give exactly one scenario TOML file")
+    duration = args.duration or (QUICK_DURATION_S if args.quick else None)
+    study = run_study(args.out, args.estimators, scenario=None if streams else inputs[0], runs=args.runs,
+                      seed=args.seed, streams=streams, map_path=args.map, lag_s=args.lag, duration_s=duration,
+                      reference=not args.no_reference, executor=args.executor, workers=args.workers,
+                      scheduler=args.scheduler, progress=not args.quiet)
+    for title, header, rows in summary_tables(study.aggregate):
+        print(f"\n{title}\n{markdown_table(header, rows)}")
+    for p in study.paired:
+        print(f"{p['first']} vs {p['second']}: {p['test']} test, p = {p['p_value']:.3g} -> {p['verdict']}")
+    for f in study.failures:
+        print(f"FAILED run {f['run']} {f['estimator']}: {f['error']}", file=sys.stderr)
+    print(f"{len(study.executed)} task(s) computed, the rest reused; report: {study.report}")
+    return 1 if study.failures else 0
+
+
+def _cmd_import(args):
+    from .importer import import_csv
+    from .stream import write_stream
+
+    files = {name: getattr(args, name) for name in ("imu", "log", "gravimeter", "depth", "initial")}
+    map_identity = ""
+    if args.map:
+        from .gravity.io import read_grid
+        map_identity = read_grid(args.map).identity
+    stream = import_csv(files, args.scenario.read_text(), str(args.scenario), map_identity=map_identity)
+    write_stream(stream, args.out)
+    print(f"wrote {args.out}: {len(stream.imu_t)} IMU samples, {len(stream.grav_t)} gravimeter, "
+          f"{len(stream.log_t)} log, {len(stream.depth_t)} depth samples (no truth)")
     return 0
 
 
@@ -86,12 +125,39 @@ def build_parser():
 
     p = sub.add_parser("run", help="run one estimator on a stream file")
     p.add_argument("stream", type=Path, help="stream file")
-    p.add_argument("--estimator", required=True, choices=["ekf", "isam2", "fixed-lag", "batch"])
+    p.add_argument("--estimator", required=True, choices=ESTIMATORS)
     p.add_argument("--lag", type=float, default=60.0, help="fixed-lag window, s (default 60)")
     p.add_argument("--map", type=Path, help="map database file (default: rebuilt from the stream's scenario)")
     p.add_argument("--out", type=Path, required=True, help="solution file to write")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("compare", help="Monte Carlo comparison of estimators on identical streams, with a report")
+    p.add_argument("inputs", nargs="+", help="scenario TOML file, or stream files (.nc) to reprocess")
+    p.add_argument("--runs", type=int, default=10, help="Monte Carlo runs (default 10)")
+    p.add_argument("--estimators", default="ekf,isam2,fixed-lag,batch",
+                   help="comma-separated estimators (default ekf,isam2,fixed-lag,batch; free-inertial is added)")
+    p.add_argument("--seed", type=int, default=0, help="study seed (run seeds derive from it)")
+    p.add_argument("--out", type=Path, required=True, help="study directory")
+    p.add_argument("--lag", type=float, default=60.0, help="fixed-lag window, s (default 60)")
+    p.add_argument("--map", type=Path, help="map database for stream inputs (default: from their scenario)")
+    p.add_argument("--duration", type=float, help="cut the scenario to this many seconds")
+    p.add_argument("--quick", action="store_true", help="cut the scenario to 600 s")
+    p.add_argument("--no-reference", action="store_true", help="leave out the free-inertial reference row")
+    p.add_argument("--executor", choices=["local", "dask"], default="local")
+    p.add_argument("--scheduler", help="dask scheduler address (with --executor dask)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("import", help="build a stream file (no truth) from recorded CSV files",
+                       description="Columns, units and time base: see gravnav_fg/importer.py.")
+    for name in ("imu", "log", "gravimeter", "depth", "initial"):
+        p.add_argument(f"--{name}", type=Path, required=True, help=f"{name}.csv")
+    p.add_argument("--scenario", type=Path, required=True, help="scenario TOML with the sensor specifications")
+    p.add_argument("--map", type=Path, help="map database the data will be processed with (records its identity)")
+    p.add_argument("--out", type=Path, required=True, help="stream file to write")
+    p.set_defaults(func=_cmd_import)
 
     from .gravity.commands import add_map_commands
     add_map_commands(sub)

@@ -1,14 +1,21 @@
 """One entry point for every estimator: ``run_estimator(name, stream, map_db) -> Solution``."""
 
-ESTIMATORS = ("ekf", "isam2", "fixed-lag", "batch")
+#: The unaided reference (free-inertial SINS, height from depth).
+REFERENCE = "free-inertial"
+#: The aided estimators: the paper's EKF and the factor-graph modes.
+AIDED = ("ekf", "isam2", "fixed-lag", "batch")
+ESTIMATORS = (REFERENCE, *AIDED)
 
 
 def run_estimator(name, stream, map_db, lag_s=60.0, progress=False):
     """Run estimator ``name`` (one of :data:`ESTIMATORS`) on a stream with a map database."""
+    if name == REFERENCE:
+        from .free_inertial import run_free_inertial
+        return run_free_inertial(stream)
     if name == "ekf":
         from .ekf.filter import run_ekf
         return run_ekf(stream, map_db, progress=progress)
-    if name in ESTIMATORS:
+    if name in AIDED:
         from .graph.modes import run_graph
         return run_graph(name, stream, map_db, lag_s=lag_s, progress=progress)
     raise ValueError(f"unknown estimator {name!r} (expected one of {', '.join(ESTIMATORS)})")

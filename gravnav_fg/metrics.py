@@ -98,3 +98,86 @@ def cep(horizontal_m, probability=0.5):
 def rms(x, axis=0):
     """Root mean square along an axis."""
     return np.sqrt(np.mean(np.square(x), axis=axis))
+
+
+#: Fewest non-zero paired differences for the Wilcoxon signed-rank test; below it the sign
+#: test is used (with fewer than 6 pairs neither two-sided test can reach p < 0.05).
+WILCOXON_MIN_PAIRS = 6
+
+
+def map_cell_m(map_db, lat, h=0.0):
+    """East and North size (m) of one map cell at latitude ``lat`` (rad), (2,)."""
+    r_m, r_n = earth.radii(lat)
+    dlat, dlon = np.deg2rad(map_db.resolution_deg)
+    return np.array([dlon * (r_n + h) * np.cos(lat), dlat * (r_m + h)])
+
+
+def error_summary(errors, cell_m):
+    """Scalar accuracy metrics of one run's :class:`TrackErrors`.
+
+    Attitude per axis (E, N, U) RMS in deg and the largest component; horizontal velocity and
+    position error magnitude: RMS, max, final; position CEP50/CEP95 over the run's epochs, RMS
+    in map cells (``cell_m``: East, North cell size in m) and the largest per-axis error in
+    cells; position NEES: mean and fraction of epochs inside the single-run 95 % band.
+    """
+    att = np.rad2deg(errors.att_rad)
+    vel = np.hypot(errors.vel_m_s[:, 0], errors.vel_m_s[:, 1])
+    pos = errors.horizontal_m
+    cells = errors.pos_m / np.asarray(cell_m)
+    nees = errors.nees_pos[np.isfinite(errors.nees_pos)]
+    out = {f"att_rms_deg_{axis}": float(v) for axis, v in zip("ENU", rms(att))}
+    out.update(
+        att_max_deg=float(np.max(np.abs(att))), att_final_deg=float(np.linalg.norm(att[-1])),
+        vel_rms_m_s=float(rms(vel)), vel_max_m_s=float(vel.max()), vel_final_m_s=float(vel[-1]),
+        pos_rms_m=float(rms(pos)), pos_max_m=float(pos.max()), pos_final_m=float(pos[-1]),
+        pos_cep50_m=cep(pos, 0.5), pos_cep95_m=cep(pos, 0.95),
+        pos_rms_cells=float(rms(np.hypot(cells[:, 0], cells[:, 1]))),
+        pos_max_cells=float(np.max(np.abs(cells))),
+        nees_mean=float(nees.mean()) if nees.size else float("nan"),
+        nees_inside=fraction_inside(nees, chi2_band(2)) if nees.size else float("nan"),
+    )
+    return out
+
+
+def latency_stats_ms(latency_s):
+    """Median and 99th percentile of per-update latencies, ms (NaN when there are none)."""
+    latency_s = np.asarray(latency_s, float)
+    if not latency_s.size:
+        return float("nan"), float("nan")
+    p50, p99 = np.percentile(latency_s, [50, 99]) * 1e3
+    return float(p50), float(p99)
+
+
+def paired_test(first, second, alpha=0.05):
+    """Paired comparison of per-run values of two estimators (lower is better).
+
+    Two-sided Wilcoxon signed-rank test (``scipy.stats.wilcoxon``) on the differences
+    first - second when at least :data:`WILCOXON_MIN_PAIRS` are non-zero, else the sign test
+    (``scipy.stats.binomtest`` on the number of runs the first one wins). A winner is named
+    only when p < ``alpha``.
+
+    Returns
+    -------
+    dict
+        ``test`` ("wilcoxon", "sign" or "none"), ``n`` (pairs), ``p_value``, ``median_diff``,
+        ``mean_diff``, ``first_wins`` (runs with first < second) and ``verdict``
+        ("first better", "second better" or "no significant difference").
+    """
+    from scipy.stats import binomtest, wilcoxon
+
+    first, second = np.asarray(first, float), np.asarray(second, float)
+    diff = first - second
+    nonzero = diff[diff != 0]
+    if nonzero.size >= WILCOXON_MIN_PAIRS:
+        test, p = "wilcoxon", float(wilcoxon(first, second).pvalue)
+    elif nonzero.size:
+        test, p = "sign", float(binomtest(int(np.sum(nonzero < 0)), nonzero.size, 0.5).pvalue)
+    else:
+        test, p = "none", 1.0
+    median = float(np.median(diff)) if diff.size else float("nan")
+    verdict = "no significant difference"
+    if p < alpha:
+        verdict = "first better" if median < 0 else "second better"
+    return {"test": test, "n": int(diff.size), "p_value": p, "median_diff": median,
+            "mean_diff": float(np.mean(diff)) if diff.size else float("nan"),
+            "first_wins": int(np.sum(diff < 0)), "verdict": verdict}

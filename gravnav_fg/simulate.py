@@ -4,16 +4,27 @@ The true gravity field and the map database depend only on the scenario (their o
 so every Monte Carlo run of a scenario flies over the same field and carries the same map;
 the sensor noise and the SINS's initial error come from the run seed. Each sensor has its
 own generator spawned from ``numpy.random.SeedSequence(seed)``.
+
+Faults (the scenario's ``[faults]``, :mod:`gravnav_fg.faults`) are applied to the clean sensor
+output: a sea current to the log, outliers and steps to the gravimeter, then dropouts remove
+log and gravimeter samples and IMU gaps remove IMU samples; a map crop restricts the map
+database. The random parts (outlier signs and times) use the run's own ``faults`` generator,
+so a scenario with and without faults shares every other noise realization.
+
+Coverage checks: :func:`build_field_and_map` refuses (ScenarioError) a true field that does not
+cover the whole true track and a map database that does not contain the initial position,
+naming the key that supplied it (``field.path``, ``field.margin_deg``, ``map.path``,
+``faults.map_crop``, ``map``).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from . import earth
+from . import earth, faults as fault_models
 from .attitude import dcm_from_quat, quat_from_dcm, rotvec_to_dcm
-from .errors import ScenarioError
+from .errors import ScenarioError, StreamError
 from .gravity.field import AnalyticField, GridField, SyntheticFieldSpec, ZeroField, field_axes, synthesize_field
 from .gravity.io import read_grid
 from .gravity.mapdb import MapSpec, make_map_database
@@ -25,7 +36,7 @@ from .stream import NavInit, Stream, decimate_truth
 from .trajectory import generate_truth
 
 #: Order of the generators spawned from the run seed.
-SENSOR_STREAMS = ("imu", "log", "gravimeter", "depth", "initial_error")
+SENSOR_STREAMS = ("imu", "log", "gravimeter", "depth", "initial_error", "faults")
 
 
 @dataclass(frozen=True)
@@ -81,21 +92,78 @@ def _relative(scenario, path, key):
 
 
 def build_map(scenario, true_field):
-    """The on-board map database of a scenario's ``[map]`` made from ``true_field``."""
+    """The on-board map database of a scenario's ``[map]`` made from ``true_field`` (or read
+    from ``map.path``), cropped by ``[faults.map_crop]`` if given."""
     cfg = scenario.map
     if cfg.path:
-        return read_grid(_relative(scenario, cfg.path, "map.path"))
-    return make_map_database(true_field, MapSpec(
-        resolution_deg=cfg.resolution_deg, white_error_mgal=cfg.white_error_mgal,
-        correlated_error_mgal=cfg.correlated_error_mgal, correlated_error_length_km=cfg.correlated_error_length_km,
-        offset_mgal=cfg.offset_mgal, shift_north_m=cfg.shift_north_m, shift_east_m=cfg.shift_east_m, seed=cfg.seed))
+        map_db = read_grid(_relative(scenario, cfg.path, "map.path"))
+    else:
+        map_db = make_map_database(true_field, MapSpec(
+            resolution_deg=cfg.resolution_deg, white_error_mgal=cfg.white_error_mgal,
+            correlated_error_mgal=cfg.correlated_error_mgal, correlated_error_length_km=cfg.correlated_error_length_km,
+            offset_mgal=cfg.offset_mgal, shift_north_m=cfg.shift_north_m, shift_east_m=cfg.shift_east_m, seed=cfg.seed))
+    if scenario.faults.map_crop is not None:
+        map_db = fault_models.crop_map(map_db, scenario.faults.map_crop, scenario.source)
+    return map_db
+
+
+def _coverage(axes_deg):
+    lat, lon = axes_deg
+    return f"lat {lat[0]:.4f}..{lat[-1]:.4f} deg, lon {lon[0]:.4f}..{lon[-1]:.4f} deg"
+
+
+def check_field_covers_track(scenario, field, truth, stride=100):
+    """Refuse a true field that is undefined (NaN) somewhere along the true track.
+
+    The track is checked every ``stride`` truth samples and at its end. Raises ScenarioError
+    with key ``field.path`` (a grid file) or ``field.margin_deg`` (a field made around the
+    track), the first time and position outside.
+    """
+    idx = np.unique(np.r_[np.arange(0, truth.t.size, stride), truth.t.size - 1])
+    value = np.asarray(field(truth.lat[idx], truth.lon[idx]), dtype=float)
+    bad = ~np.isfinite(np.broadcast_to(value, idx.shape))
+    if bad.any():
+        i = idx[int(np.argmax(bad))]
+        key = "field.path" if scenario.field.kind == "grid" else "field.margin_deg"
+        where = "the initial position" if i == 0 else f"the true track at t = {truth.t[i]:.1f} s"
+        raise ScenarioError(scenario.source, key,
+                            f"{where} ({np.rad2deg(truth.lat[i]):.4f} N, {np.rad2deg(truth.lon[i]):.4f} E) "
+                            f"lies outside the true gravity field ({_coverage((field.lat_deg, field.lon_deg))}, "
+                            f"less one node at each edge); the field must cover the whole track")
+
+
+def check_map_contains_start(scenario, map_db, truth):
+    """Refuse a map database that does not contain the initial position (ScenarioError, key
+    ``faults.map_crop``, ``map.path`` or ``map``). Leaving the map later is allowed: the
+    estimators count the epochs outside it."""
+    lat0, lon0 = float(truth.lat[0]), float(truth.lon[0])
+    if bool(np.all(map_db.contains(lat0, lon0))):
+        return
+    key = ("faults.map_crop" if scenario.faults.map_crop is not None
+           else "map.path" if scenario.map.path else "map")
+    raise ScenarioError(scenario.source, key,
+                        f"the initial position ({np.rad2deg(lat0):.4f} N, {np.rad2deg(lon0):.4f} E) lies "
+                        f"outside the map database ({_coverage((map_db.lat_deg, map_db.lon_deg))}); "
+                        "the vehicle must start on the map")
 
 
 def build_field_and_map(scenario, truth=None):
-    """True field and map database of a scenario (the truth's track sets the region)."""
+    """True field and map database of a scenario (the truth's track sets the region), checked:
+    the field must cover the whole true track and the map must contain the start."""
     truth = truth if truth is not None else generate_truth(scenario)
     field = build_true_field(scenario, track_region(truth, scenario.field.margin_deg))
-    return field, build_map(scenario, field)
+    check_field_covers_track(scenario, field, truth)
+    map_db = build_map(scenario, field)
+    check_map_contains_start(scenario, map_db, truth)
+    return field, map_db
+
+
+def check_map_identity(stream, map_db):
+    """Return ``map_db`` if it is the map the stream was made with (same identity)."""
+    if stream.map_identity and map_db.identity != stream.map_identity:
+        raise StreamError(stream.meta.get("path", "<stream>"), "map_identity",
+                          f"stream was made with map {stream.map_identity}, but the map given is {map_db.identity}")
+    return map_db
 
 
 def draw_initial_error(truth, uncertainty, rng):
@@ -149,23 +217,43 @@ def simulate(scenario, seed, field_and_map=None, truth=None, progress=None):
     say("imu")
     dtheta, dv, _ = corrupt_imu(truth.dtheta, truth.dv, scenario.imu, rngs["imu"])
     say("aiding sensors")
-    log_t, log_v = simulate_log(truth.t, truth.v_enu, truth.q_bn, scenario.log, rngs["log"])
+    fl = scenario.faults
+    log_spec = scenario.log
+    if log_spec.model == "body":   # the body log already measures through the water
+        log_spec = replace(log_spec, current_east_m_s=log_spec.current_east_m_s + fl.sea_current.east_m_s,
+                           current_north_m_s=log_spec.current_north_m_s + fl.sea_current.north_m_s)
+    log_t, log_v = simulate_log(truth.t, truth.v_enu, truth.q_bn, log_spec, rngs["log"])
+    if log_spec.model == "enu":
+        log_v = log_v - np.array([fl.sea_current.east_m_s, fl.sea_current.north_m_s])
     grav_t, grav_g = simulate_gravimeter(truth.t, truth.lat, truth.lon, truth.h, truth.v_enu, field,
                                          scenario.gravimeter, rngs["gravimeter"])
     depth_t, depth_h = simulate_depth(truth.t, truth.h, scenario.depth, rngs["depth"])
+    grav_g, outlier = fault_models.add_outliers(grav_t, grav_g, fl.gravimeter_outlier, rngs["faults"])
+    grav_g = fault_models.add_steps(grav_t, grav_g, fl.gravimeter_step)
+    n_log, n_grav = len(log_t), len(grav_t)
+    kept_outliers = int(np.count_nonzero(outlier & ~fault_models.window_mask(grav_t, fl.gravimeter_dropout)))
+    log_t, log_v = fault_models.drop_window_samples(log_t, log_v, fl.log_dropout)
+    grav_t, grav_g = fault_models.drop_window_samples(grav_t, grav_g, fl.gravimeter_dropout)
+    imu_t = truth.t[1:]
+    gap = fault_models.imu_gap_mask(imu_t, fl.imu_gap)
+    if gap.any():
+        imu_t, dtheta, dv = imu_t[~gap], dtheta[~gap], dv[~gap]
+    fault_summary = {"log_dropped": n_log - len(log_t), "gravimeter_dropped": n_grav - len(grav_t),
+                     "gravimeter_outliers": kept_outliers, "imu_gap_samples": int(gap.sum())}
     nav_init, init_error = draw_initial_error(truth, scenario.uncertainty, rngs["initial_error"])
     # The depth sensor's first sample comes one period after t0; give the estimators the
     # initial height as a sample at t0 (it is part of the initial state they are handed).
     depth_t = np.concatenate([[truth.t[0]], depth_t])
     depth_h = np.concatenate([[nav_init.h], depth_h])
     stream = Stream(
-        imu_t=truth.t[1:].copy(), imu_dtheta=dtheta, imu_dv=dv, imu_rate_hz=float(scenario.imu.rate_hz),
+        imu_t=imu_t.copy(), imu_dtheta=dtheta, imu_dv=dv, imu_rate_hz=float(scenario.imu.rate_hz),
         log_t=log_t, log_v=log_v, log_model=scenario.log.model,
         grav_t=grav_t, grav_g=grav_g, depth_t=depth_t, depth_h=depth_h,
         nav_init=nav_init, truth=decimate_truth(truth),
         scenario_text=scenario.text, seeds={"run_seed": int(seed), "field_seed": scenario.field.seed,
                                             "map_seed": scenario.map.seed, "streams": list(SENSOR_STREAMS)},
         map_identity=map_db.identity,
-        meta={"scenario": scenario.name, "initial_error": str(init_error)},
+        meta={"scenario": scenario.name, "initial_error": str(init_error),
+              **({"faults": fault_summary} if fl.any else {})},
     )
     return stream, map_db

@@ -114,7 +114,7 @@ def solution_to_dataset(solution):
             data[f"{prefix}_{key}"] = (_dims(prefix, trailing), value.astype(np.int8) if key == "accepted" else value)
     data["update_latency_s"] = (("update",), np.asarray(solution.update_latency_s, float))
     attrs = {
-        "kind": "gravnav_fg solution",
+        "gravnav_kind": "solution",
         "estimator": solution.estimator,
         "primary": solution.primary,
         "tracks": json.dumps(sorted(solution.tracks)),
@@ -136,8 +136,6 @@ def read_solution(path):
     """Read and validate a solution file written by :func:`write_solution`."""
     ds = read_dataset(path, required={}, kind="solution")
     try:
-        if ds.attrs.get("kind") != "gravnav_fg solution":
-            raise StreamError(path, "kind", f"not a solution file (kind={ds.attrs.get('kind')!r})")
         tracks = {}
         for name in json.loads(ds.attrs["tracks"]):
             values = {}

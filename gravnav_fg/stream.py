@@ -60,6 +60,7 @@ import numpy as np
 import xarray as xr
 
 from .errors import StreamError
+from .trajectory import TruthSamples
 
 #: Version of the stream layout written by :func:`write_stream`.
 FORMAT_VERSION = 1
@@ -94,18 +95,6 @@ class NavInit:
     lat: float
     lon: float
     h: float
-    v_enu: np.ndarray
-    q_bn: np.ndarray
-
-
-@dataclass
-class TruthSamples:
-    """Decimated truth kept in a stream: t, lat, lon, h (K,), v_enu (K, 3), q_bn (K, 4)."""
-
-    t: np.ndarray
-    lat: np.ndarray
-    lon: np.ndarray
-    h: np.ndarray
     v_enu: np.ndarray
     q_bn: np.ndarray
 

@@ -109,3 +109,32 @@ def plot_bars(values, path, title, ylabel, log=False):
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_innovations(series, path, title, unit, scale=1.0):
+    """Innovations versus time with their predicted +/-2 sigma, one panel per component,
+    estimators overlaid (for recorded data, where there is no truth).
+
+    ``series``: label -> (t (J,) s, z (J, d), sigma (J, d)) in SI, sigma the square root of
+    the diagonal of the innovation covariance; ``scale`` converts to ``unit``.
+    """
+    dims = max(np.asarray(z).shape[1] for _, z, _ in series.values())
+    fig, axes = plt.subplots(dims, 1, figsize=(9, 2.6 * dims), sharex=True, squeeze=False)
+    for i, (label, (t, z, sigma)) in enumerate(series.items()):
+        t_min = np.asarray(t) / 60.0
+        z, sigma = np.asarray(z) * scale, np.asarray(sigma) * scale
+        for j in range(z.shape[1]):
+            ax = axes[j, 0]
+            ax.plot(t_min, z[:, j], ".", ms=2, color=f"C{i}", label=label)
+            ax.plot(t_min, 2 * sigma[:, j], color=f"C{i}", lw=0.7, label=f"{label} ±2σ (predicted)")
+            ax.plot(t_min, -2 * sigma[:, j], color=f"C{i}", lw=0.7)
+    for j in range(dims):
+        axes[j, 0].set_ylabel(f"component {j + 1} [{unit}]" if dims > 1 else f"innovation [{unit}]")
+        axes[j, 0].grid(alpha=0.3)
+    axes[0, 0].set_title(title)
+    axes[-1, 0].set_xlabel("time [min]")
+    axes[0, 0].legend(fontsize=7, ncol=2, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,86 @@
+"""Headline comparison: the paper's EKF against the factor-graph smoother modes on identical
+streams of the 300-min ``paper-nav-grade`` scenario (issue 6).
+
+Runs :func:`gravnav_fg.compare.run_study` (Monte Carlo, paired tests, report) and copies the
+report, summary, metrics and figures into ``experiments/results/ekf_vs_smoother/``. The study
+directory (streams, solutions; ~120 MB per 300-min run) goes to ``--study-dir``; re-running
+resumes it.
+
+Usage::
+
+    python experiments/ekf_vs_smoother.py                 # 20 runs, 300 min, all estimators
+    python experiments/ekf_vs_smoother.py --quick         # 3 runs of 10 min, isam2 left out
+
+Prints ``figure: <estimator>_pos_rms_m``, ``batch_vs_ekf_p_value``, ``fixedlag_vs_ekf_p_value``
+and each estimator's cost; exits 1 when an estimator could not be measured.
+"""
+
+import argparse
+import math
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gravnav_fg.compare import QUICK_DURATION_S, find_pair, run_study, summary_tables  # noqa: E402
+from gravnav_fg.report.html import markdown_table  # noqa: E402
+
+SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
+RESULTS = ROOT / "experiments" / "results" / "ekf_vs_smoother"
+
+
+def figure_key(name):
+    return name.replace("-", "")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=2026)
+    parser.add_argument("--estimators", help="default ekf,isam2,fixed-lag,batch (--quick: ekf,fixed-lag,batch)")
+    parser.add_argument("--lag", type=float, default=60.0)
+    parser.add_argument("--quick", action="store_true", help="3 runs of 10 min")
+    parser.add_argument("--workers", type=int)
+    parser.add_argument("--study-dir", type=Path, default=Path(tempfile.gettempdir()) / "gravnav_ekf_vs_smoother")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    estimators = args.estimators or ("ekf,fixed-lag,batch" if args.quick else "ekf,isam2,fixed-lag,batch")
+    runs = 3 if args.quick else args.runs
+    study_dir = args.study_dir / ("quick" if args.quick else "full")
+    study = run_study(study_dir, estimators, scenario=SCENARIO, runs=runs, seed=args.seed, lag_s=args.lag,
+                      duration_s=QUICK_DURATION_S if args.quick else None, workers=args.workers)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name in ("report.html", "summary.md", "metrics.json", "metrics.csv"):
+        shutil.copy2(study_dir / name, args.out / name)
+    shutil.copytree(study_dir / "figures", args.out / "figures", dirs_exist_ok=True)
+    for title, header, rows in summary_tables(study.aggregate):
+        print(f"\n{title}\n{markdown_table(header, rows)}")
+    ok = not study.failures
+    for f in study.failures:
+        print(f"FAILED run {f['run']} {f['estimator']}: {f['error']}", file=sys.stderr)
+    for name in study.spec.estimators:
+        agg = study.aggregate.get(name)
+        if agg is None or agg["runs"] < runs:
+            ok = False
+            continue
+        for metric, unit, fmt in (("pos_rms_m", "m", ".1f"), ("pos_cep95_m", "m", ".1f"),
+                                  ("nees_inside", "fraction", ".3f"), ("realtime_ratio", "x", ".1f"),
+                                  ("wall_s", "s", ".2f"), ("peak_increase_mb", "MB", ".0f"),
+                                  ("latency_p99_ms", "ms", ".2f")):
+            if math.isfinite(agg[metric]):  # e.g. the free-inertial reference has no NEES or latency
+                print(f"figure: {figure_key(name)}_{metric} = {agg[metric]:{fmt}} {unit}")
+    for other in ("batch", "fixed-lag", "isam2"):
+        pair = find_pair(study.paired, other, "ekf")
+        if pair is not None:
+            print(f"figure: {figure_key(other)}_vs_ekf_p_value = {pair['p_value']:.4g} 1")
+            print(f"  {other} vs ekf: {pair['test']} test over {pair['n']} runs, median difference "
+                  f"{pair['median_diff']:.1f} m -> {pair['verdict']}")
+    print(f"report: {args.out / 'report.html'} (study directory {study_dir})")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,854 @@
+"""Monte Carlo comparison harness: every estimator on identical saved streams (issue 6).
+
+:func:`run_study` simulates each run once, saves its stream, runs every estimator on that
+very file (its SHA-256 is recorded in every solution), measures errors against the truth,
+consistency and cost, compares the estimators run by run with a paired test and writes a
+report (:mod:`gravnav_fg.report.study`). Studies can also reprocess existing or recorded
+streams (no truth): then accuracy metrics are left out and innovations, NIS and tracks shown.
+
+Layout of a study directory ``DIR``::
+
+    study.json                              the study's specification
+    map.nc                                  the map database every run carries
+    streams/run0003_<key>.nc                run 3's stream
+    solutions/run0003_<estimator>.nc        solution files (``stream_hash`` inside)
+    results/run0003_<estimator>_<key>.nc    per-run errors, NEES/NIS series, latencies and
+                                            the scalar metrics (attribute ``summary_json``)
+    report.html, summary.md, metrics.csv, metrics.json, figures/*.png
+
+Run seeds: run ``r`` of a study with seed ``S`` uses the first 32-bit word of
+``numpy.random.SeedSequence([S, r])`` (:func:`run_seed`), so runs are independent and a run
+can be reproduced alone (``gravnav simulate --seed <run seed>`` writes the identical file).
+
+Resuming: a stream's name carries a key hashing (scenario text, run seed, code version), a
+result's a key hashing (stream SHA-256, estimator, lag, map file, code version). Existing
+files with the expected key are reused, so an interrupted study resumes where it stopped;
+every file is written atomically (temporary file + ``os.replace``), so a killed study leaves
+complete files or none. The code version is the package version plus a digest of the
+package's source files: changing the code invalidates earlier results.
+
+Executors: tasks (one simulation per run, then one task per run and estimator) run on a
+``concurrent.futures.ProcessPoolExecutor`` (all cores by default) or, with
+``executor="dask"``, on an existing ``dask.distributed`` cluster (``scheduler`` address);
+Dask workers must see ``DIR`` (a shared file system) and have ``gravnav_fg`` installed.
+
+Peak memory: the worker resets the kernel's resident-set high-water mark
+(``/proc/self/clear_refs``, Linux) before each estimator and reads ``VmHWM`` after it, which
+counts C++ (GTSAM) allocations too; ``peak_increase_mb`` subtracts the resident set at the
+start. Where that is unavailable, ``resource.getrusage`` ``ru_maxrss`` (the process's
+lifetime peak) is reported; ``memory_method`` says which. Tasks sharing one process (Dask
+threads) share its peak.
+"""
+
+import concurrent.futures as cf
+import functools
+import hashlib
+import json
+import os
+import re
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from . import __version__, metrics
+from .errors import InputError, ScenarioError
+from .estimators import ESTIMATORS, REFERENCE, run_estimator
+from .report.html import write_text_atomic
+from .scenario import parse_scenario
+from .solution import write_solution
+from .stream import read_stream, stream_hash, write_dataset_atomic, write_stream
+
+#: The unaided reference row (cheap): free-inertial SINS with depth-aided height.
+EXECUTORS = ("local", "dask")
+#: Duration of the scenario in ``--quick`` studies, s.
+QUICK_DURATION_S = 600.0
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """What a study computes (picklable; handed to every task).
+
+    Either a scenario (``scenario_text``, ``runs``, ``seed``) or existing stream files
+    (``stream_paths``, one run each, e.g. recorded data; ``map_path`` optional).
+    """
+
+    out: str
+    estimators: tuple
+    scenario_text: str = ""
+    scenario_source: str = ""
+    runs: int = 0
+    seed: int = 0
+    stream_paths: tuple = ()
+    map_path: str = ""
+    lag_s: float = 60.0
+    code_version: str = ""
+
+    @property
+    def recorded(self):
+        """Whether the study reprocesses given stream files instead of simulating."""
+        return bool(self.stream_paths)
+
+    @property
+    def n_runs(self):
+        return len(self.stream_paths) if self.recorded else self.runs
+
+
+def run_seed(seed, run):
+    """The seed of run ``run`` of a study seeded ``seed`` (both non-negative integers)."""
+    return int(np.random.SeedSequence([int(seed), int(run)]).generate_state(1)[0])
+
+
+@functools.lru_cache(maxsize=1)
+def code_version():
+    """Package version plus a digest of the package's ``.py`` sources."""
+    root = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    return f"{__version__}+{digest.hexdigest()[:12]}"
+
+
+def _key(obj):
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def with_value(text, table, key, value, source="<scenario>"):
+    """Scenario text with ``key = value`` of TOML table ``[table]`` replaced (the line's
+    comment is dropped); the result must parse and carry the new value."""
+    lines = text.splitlines(keepends=True)
+    section = None
+    for i, line in enumerate(lines):
+        stripped = line.split("#", 1)[0].strip()
+        if stripped.startswith("["):
+            section = stripped
+        elif section == f"[{table}]" and re.match(rf"{re.escape(key)}\s*=", stripped):
+            lines[i] = f"{key} = {json.dumps(value)}\n"
+            new = "".join(lines)
+            parse_scenario(new, source)
+            return new
+    raise ScenarioError(source, f"{table}.{key}", f"cannot be rewritten (expected a line '{key} = ...' in the "
+                                                  f"[{table}] table)")
+
+
+def with_duration(text, duration_s, source="<scenario>"):
+    """Scenario text with ``[scenario] duration_s`` replaced (the motion is cut there)."""
+    return with_value(text, "scenario", "duration_s", float(duration_s), source)
+
+
+def stream_path(spec, run):
+    """Stream file of run ``run``."""
+    if spec.recorded:
+        return Path(spec.stream_paths[run])
+    key = _key({"scenario": spec.scenario_text, "run_seed": run_seed(spec.seed, run), "code": spec.code_version})
+    return Path(spec.out) / "streams" / f"run{run:04d}_{key}.nc"
+
+
+def solution_path(spec, run, estimator):
+    return Path(spec.out) / "solutions" / f"run{run:04d}_{estimator}.nc"
+
+
+def result_path(spec, run, estimator, stream_sha256):
+    """Result file of (run, estimator) computed from the stream with that SHA-256."""
+    key = _key({"stream": stream_sha256, "estimator": estimator, "lag_s": spec.lag_s,
+                "map": spec.map_path, "code": spec.code_version})
+    return Path(spec.out) / "results" / f"run{run:04d}_{estimator}_{key}.nc"
+
+
+# --------------------------------------------------------------------------- worker tasks
+
+@functools.lru_cache(maxsize=2)
+def scenario_products(text, source):
+    """(scenario, truth, (true field, map database)) of a scenario text (cached per process)."""
+    from .simulate import build_field_and_map
+    from .trajectory import generate_truth
+
+    scenario = parse_scenario(text, source)
+    truth = generate_truth(scenario)
+    return scenario, truth, build_field_and_map(scenario, truth)
+
+
+@functools.lru_cache(maxsize=4)
+def _estimation_map(spec_out, map_path, scenario_text):
+    """The map database estimators use: the study's ``map.nc``, the given map file or the map
+    rebuilt from a recorded stream's scenario."""
+    from .gravity.io import read_grid
+
+    if map_path:
+        return read_grid(map_path)
+    if not scenario_text:
+        return read_grid(Path(spec_out) / "map.nc")
+    from .simulate import build_field_and_map
+    return build_field_and_map(parse_scenario(scenario_text, "<stream scenario>"))[1]
+
+
+def _map_for(spec, stream):
+    from .simulate import check_map_identity
+
+    return check_map_identity(stream, _estimation_map(spec.out, spec.map_path,
+                                                      stream.scenario_text if spec.recorded else ""))
+
+
+def simulate_task(spec, run):
+    """Simulate run ``run`` and save its stream (unless already saved); returns its file and
+    SHA-256."""
+    from .simulate import simulate
+
+    path = stream_path(spec, run)
+    if not path.exists():
+        scenario, truth, field_and_map = scenario_products(spec.scenario_text, spec.scenario_source)
+        stream, _ = simulate(scenario, run_seed(spec.seed, run), field_and_map=field_and_map, truth=truth)
+        write_stream(stream, path)
+    return {"run": run, "stream": str(path), "sha256": stream_hash(path)}
+
+
+def _proc_status_mb(field):
+    match = re.search(rf"^{field}:\s+(\d+)\s+kB", Path("/proc/self/status").read_text(), re.M)
+    return int(match.group(1)) / 1024.0
+
+
+def measured(fn):
+    """Call ``fn()``; returns (its result, cost dict: wall_s, rss_start_mb, peak_rss_mb,
+    peak_increase_mb, memory_method). See the module docstring for the memory method."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        start_mb, method = _proc_status_mb("VmRSS"), "VmHWM"
+    except OSError:
+        start_mb, method = float("nan"), "ru_maxrss (process lifetime)"
+    started = time.perf_counter()
+    result = fn()
+    wall = time.perf_counter() - started
+    if method == "VmHWM":
+        peak = _proc_status_mb("VmHWM")
+    else:
+        import resource
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return result, {"wall_s": wall, "rss_start_mb": start_mb, "peak_rss_mb": peak,
+                    "peak_increase_mb": peak - start_mb, "memory_method": method}
+
+
+def evaluate(solution, stream, map_db, cost):
+    """Per-run metrics of one solution: (xarray Dataset of series, summary dict).
+
+    Series: errors of the primary track against the truth at its epochs (``epoch_t``,
+    ``att_rad``, ``vel_m_s``, ``pos_m``, ``nees``, the track's own ``sigma_*``), NIS of each
+    innovation kind (``nis_<kind>``) and update latencies. Without truth only NIS, latencies
+    and cost.
+    """
+    track = solution.tracks[solution.primary]
+    duration = float(stream.imu_t[-1] - stream.nav_init.t0)
+    p50, p99 = metrics.latency_stats_ms(solution.update_latency_s)
+    summary = dict(cost, realtime_ratio=duration / cost["wall_s"], duration_s=duration,
+                   latency_p50_ms=p50, latency_p99_ms=p99, n_updates=int(len(solution.update_latency_s)),
+                   track=solution.primary, counters=dict(solution.counters))
+    data = {"latency_s": (("update",), np.asarray(solution.update_latency_s, float)),
+            "track_t": (("track",), np.asarray(track.t, float)), "track_lat": (("track",), np.asarray(track.lat, float)),
+            "track_lon": (("track",), np.asarray(track.lon, float))}
+    if stream.truth is not None:
+        err = metrics.track_errors(track, stream.truth)
+        summary.update(metrics.error_summary(err, metrics.map_cell_m(map_db, stream.nav_init.lat)))
+        if "causal" in solution.tracks and solution.primary != "causal":
+            causal = metrics.track_errors(solution.tracks["causal"], stream.truth)
+            summary["causal_pos_rms_m"] = float(metrics.rms(causal.horizontal_m))
+        pos_sigma = np.sqrt(np.diagonal(np.asarray(track.pos_cov_m2, float), axis1=1, axis2=2))
+        data.update(epoch_t=(("epoch",), err.t), att_rad=(("epoch", "axis3"), err.att_rad),
+                    vel_m_s=(("epoch", "axis2"), err.vel_m_s), pos_m=(("epoch", "axis2"), err.pos_m),
+                    nees=(("epoch",), err.nees_pos),
+                    sigma_att_rad=(("epoch", "axis3"), np.asarray(track.sigma_att_rad, float)),
+                    sigma_vel_m_s=(("epoch", "axis2"), np.asarray(track.sigma_vel_m_s, float)),
+                    sigma_pos_m=(("epoch", "axis2"), pos_sigma))
+    for kind, inn in solution.innovations.items():
+        dof = inn.z.shape[1] if inn.z.ndim == 2 else 1
+        values = metrics.nis(inn) if len(inn.t) else np.zeros(0)
+        summary[f"nis_{kind}_dof"] = dof
+        summary[f"nis_{kind}_mean"] = float(values.mean()) if values.size else float("nan")
+        summary[f"nis_{kind}_inside"] = metrics.fraction_inside(values, metrics.chi2_band(dof))
+        data[f"nis_{kind}_t"] = ((f"nis_{kind}_time",), np.asarray(inn.t, float))
+        data[f"nis_{kind}"] = ((f"nis_{kind}_time",), values)
+        z = np.asarray(inn.z, float).reshape(len(inn.t), dof)
+        sigma = np.sqrt(np.diagonal(np.asarray(inn.s, float).reshape(len(inn.t), dof, dof), axis1=1, axis2=2))
+        data[f"innov_{kind}_z"] = ((f"nis_{kind}_time", f"innov_{kind}_dim"), z)
+        data[f"innov_{kind}_sigma"] = ((f"nis_{kind}_time", f"innov_{kind}_dim"), sigma)
+    return xr.Dataset(data, attrs={"gravnav_kind": "compare-result"}), summary
+
+
+def estimate_task(spec, run, estimator, stream_file, sha256):
+    """Run ``estimator`` on run ``run``'s saved stream; write its solution and result files.
+
+    Refuses a stream whose bytes no longer hash to ``sha256`` (every estimator of a run must
+    see the identical file). Returns the run's summary dict.
+    """
+    stream = read_stream(stream_file)
+    if stream_hash(stream_file) != sha256:
+        raise RuntimeError(f"{stream_file}: content changed during the study (SHA-256 mismatch)")
+    map_db = _map_for(spec, stream)
+    solution, cost = measured(lambda: run_estimator(estimator, stream, map_db, lag_s=spec.lag_s))
+    solution.stream_hash = sha256
+    write_solution(solution, solution_path(spec, run, estimator))
+    ds, summary = evaluate(solution, stream, map_db, cost)
+    summary.update(run=run, estimator=estimator, stream_sha256=sha256, stream=str(stream_file),
+                   run_seed=stream.seeds.get("run_seed"), code_version=spec.code_version)
+    ds.attrs["summary_json"] = json.dumps(summary, sort_keys=True)
+    write_dataset_atomic(ds, result_path(spec, run, estimator, sha256))
+    return summary
+
+
+def read_result(path):
+    """(summary dict, xarray Dataset) of a result file."""
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        ds = ds.load()
+    return json.loads(ds.attrs["summary_json"]), ds
+
+
+# --------------------------------------------------------------------------- driver
+
+class _DaskExecutor:
+    """A ``concurrent.futures``-compatible executor on a dask.distributed cluster."""
+
+    def __init__(self, scheduler):
+        from distributed import Client  # lazy: dask is only needed for this executor
+
+        self.client = Client(scheduler)
+        self.executor = self.client.get_executor(pure=False)
+
+    def submit(self, fn, *args):
+        return self.executor.submit(fn, *args)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.client.close()
+
+
+def make_executor(kind="local", workers=None, scheduler=None):
+    """A context-managed executor: ``local`` process pool (``workers`` processes, default all
+    cores) or ``dask`` (client of the cluster at ``scheduler``)."""
+    if kind == "local":
+        return cf.ProcessPoolExecutor(max_workers=workers or os.cpu_count())
+    if kind == "dask":
+        if not scheduler:
+            raise ValueError("the dask executor needs a scheduler address (--scheduler tcp://HOST:PORT)")
+        return _DaskExecutor(scheduler)
+    raise ValueError(f"unknown executor {kind!r} (expected one of {', '.join(EXECUTORS)})")
+
+
+@dataclass
+class Study:
+    """Outcome of :func:`run_study`.
+
+    Attributes
+    ----------
+    spec : StudySpec
+    summaries : list of dict
+        Per-run, per-estimator metrics (sorted by run, then estimator order).
+    aggregate : dict
+        estimator -> aggregated metrics (see :mod:`gravnav_fg.report.study`).
+    paired : list of dict
+        Paired tests of per-run position RMS between estimators.
+    executed : list of tuple
+        (run, estimator) pairs computed by this call (the others were already done).
+    failures : list of dict
+        Tasks that raised (run, estimator, error); they are retried by the next call.
+    report : pathlib.Path
+        The HTML report.
+    """
+
+    spec: StudySpec
+    summaries: list
+    aggregate: dict
+    paired: list
+    executed: list
+    failures: list
+    report: Path
+
+
+def _parse_estimators(estimators, reference):
+    names = [e.strip() for e in (estimators.split(",") if isinstance(estimators, str) else estimators) if e.strip()]
+    if reference and REFERENCE not in names:
+        names.insert(0, REFERENCE)
+    for name in names:
+        if name not in ESTIMATORS:
+            raise InputError("--estimators", name, f"unknown estimator (expected one of {', '.join(ESTIMATORS)})")
+    if not names:
+        raise InputError("--estimators", "<list>", "no estimator given")
+    return tuple(dict.fromkeys(names))
+
+
+def make_spec(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(), map_path=None,
+              lag_s=60.0, duration_s=None, reference=True):
+    """Build a :class:`StudySpec` from user arguments (see :func:`run_study`)."""
+    names = _parse_estimators(estimators, reference)
+    if streams:
+        return StudySpec(out=str(out), estimators=names, stream_paths=tuple(str(Path(s).resolve()) for s in streams),
+                         map_path=str(Path(map_path).resolve()) if map_path else "", lag_s=float(lag_s),
+                         code_version=code_version())
+    if scenario is None:
+        raise ValueError("give a scenario or stream files")
+    if not (isinstance(runs, int) and runs >= 1):
+        raise InputError("--runs", "runs", f"must be a positive integer, got {runs!r}")
+    if not (isinstance(seed, int) and seed >= 0):
+        raise InputError("--seed", "seed", f"must be a non-negative integer, got {seed!r}")
+    path = Path(scenario)
+    text, source = path.read_text(), str(path)
+    if duration_s is not None:
+        text = with_duration(text, duration_s, source)
+    parse_scenario(text, source)
+    return StudySpec(out=str(out), estimators=names, scenario_text=text, scenario_source=source, runs=runs,
+                     seed=seed, lag_s=float(lag_s), code_version=code_version())
+
+
+def _prepare(spec):
+    """Create the study directory, write ``study.json`` and (scenario studies) ``map.nc``."""
+    out = Path(spec.out)
+    for sub in ("streams", "solutions", "results", "figures"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    write_text_atomic(json.dumps(asdict(spec), indent=1), out / "study.json")
+    if not spec.recorded and not (out / "map.nc").exists():
+        from .gravity.io import write_grid
+        write_grid(scenario_products(spec.scenario_text, spec.scenario_source)[2][1], out / "map.nc")
+
+
+def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(), map_path=None, lag_s=60.0,
+              duration_s=None, reference=True, executor="local", workers=None, scheduler=None, progress=True):
+    """Run (or resume) a comparison study and write its report.
+
+    Parameters
+    ----------
+    out : path-like
+        Study directory (created).
+    estimators : str or sequence of str
+        Names from :data:`ESTIMATORS` (a comma-separated string is accepted).
+    scenario : path-like, optional
+        Scenario TOML file to simulate ``runs`` runs of, seeded by ``seed``.
+    runs, seed : int
+    streams : sequence of path-like, optional
+        Existing stream files to reprocess instead (one run each; recorded data may lack truth).
+    map_path : path-like, optional
+        Map database file for ``streams`` (default: rebuilt from each stream's scenario).
+    lag_s : float
+        Fixed-lag window, s.
+    duration_s : float, optional
+        Cut the scenario to this duration (e.g. :data:`QUICK_DURATION_S`).
+    reference : bool
+        Add the free-inertial reference row.
+    executor : {"local", "dask"}
+    workers : int, optional
+        Local worker processes (default: all cores).
+    scheduler : str, optional
+        Dask scheduler address (``executor="dask"``).
+    progress : bool
+        Progress bar over runs x estimators.
+
+    Returns
+    -------
+    Study
+    """
+    from tqdm import tqdm
+
+    spec = make_spec(out, estimators, scenario, runs, seed, streams, map_path, lag_s, duration_s, reference)
+    _prepare(spec)
+    executed, failures, done = [], [], {}
+    with make_executor(executor, workers, scheduler) as pool, \
+            tqdm(total=spec.n_runs * len(spec.estimators), desc="compare", unit="task", disable=not progress) as bar:
+        pending = {}
+
+        def schedule(run, stream_file, sha):
+            for name in spec.estimators:
+                path = result_path(spec, run, name, sha)
+                if path.exists():
+                    done[(run, name)] = path
+                    bar.update(1)
+                else:
+                    pending[pool.submit(estimate_task, spec, run, name, stream_file, sha)] = ("estimate", run, name)
+
+        for run in range(spec.n_runs):
+            path = stream_path(spec, run)
+            if path.exists():
+                schedule(run, str(path), stream_hash(path))
+            else:
+                pending[pool.submit(simulate_task, spec, run)] = ("simulate", run, None)
+        while pending:
+            finished, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
+            for future in finished:
+                kind, run, name = pending.pop(future)
+                try:
+                    value = future.result()
+                except Exception as exc:  # noqa: BLE001 -- one failed task must not end the study
+                    failures.append({"run": run, "estimator": name or "simulate", "error": f"{type(exc).__name__}: {exc}"})
+                    bar.update(len(spec.estimators) if kind == "simulate" else 1)
+                    continue
+                if kind == "simulate":
+                    schedule(run, value["stream"], value["sha256"])
+                else:
+                    executed.append((run, name))
+                    done[(run, name)] = result_path(spec, run, name, value["stream_sha256"])
+                    bar.update(1)
+    order = {name: i for i, name in enumerate(spec.estimators)}
+    results = [done[k] for k in sorted(done, key=lambda k: (k[0], order[k[1]]))]
+    agg = aggregate_study(spec, results)
+    report = write_study_report(spec, agg, failures)
+    return Study(spec=spec, summaries=agg["summaries"], aggregate=agg["aggregate"], paired=agg["paired"],
+                 executed=sorted(executed), failures=failures, report=report)
+
+
+# --------------------------------------------------------------------------- aggregation
+
+class RunAverage:
+    """Sums of a per-epoch quantity over runs, on the first run's epochs (later runs are
+    matched by time within 1 us; non-finite values do not count)."""
+
+    def __init__(self):
+        self.t = None
+
+    def add(self, t, values):
+        t, values = np.asarray(t, float), np.asarray(values, float)
+        if not t.size:
+            return
+        if self.t is None:
+            self.t, self.total, self.count = t, np.zeros(values.shape), np.zeros(values.shape)
+        idx = np.clip(np.searchsorted(self.t, t - 1e-6), 0, len(self.t) - 1)
+        ok = np.abs(self.t[idx] - t) <= 1e-6
+        v = values[ok]
+        finite = np.isfinite(v)
+        np.add.at(self.total, idx[ok], np.where(finite, v, 0.0))
+        np.add.at(self.count, idx[ok], finite)
+
+    def mean(self, runs):
+        """(t, mean over runs) at the epochs where all ``runs`` runs contributed every component."""
+        if self.t is None:
+            return np.zeros(0), np.zeros(0)
+        full = self.count == runs
+        keep = full.reshape(len(self.t), -1).all(axis=1)
+        return self.t[keep], self.total[keep] / runs
+
+
+def _rms_over_runs(values):
+    values = np.asarray([v for v in values if v is not None and np.isfinite(v)], float)
+    return float(np.sqrt(np.mean(values**2))) if values.size else float("nan")
+
+
+def _aggregate_estimator(summaries, acc, horizontal, latencies):
+    """Aggregated metrics of one estimator over its runs."""
+    m = len(summaries)
+    col = lambda key: [s.get(key) for s in summaries]  # noqa: E731
+    durations = np.array(col("duration_s"), float)
+    walls = np.array(col("wall_s"), float)
+    p50, p99 = metrics.latency_stats_ms(np.concatenate(latencies) if latencies else [])
+    agg = {"runs": m, "truth": "pos_rms_m" in summaries[0], "wall_s": float(walls.mean()),
+           "realtime_ratio": float(durations.mean() / walls.mean()),
+           "peak_rss_mb": float(np.max(col("peak_rss_mb"))), "peak_increase_mb": float(np.max(col("peak_increase_mb"))),
+           "memory_method": summaries[0]["memory_method"], "latency_p50_ms": p50, "latency_p99_ms": p99,
+           "counters": {k: int(sum(s["counters"].get(k, 0) for s in summaries)) for k in summaries[0]["counters"]}}
+    if agg["truth"]:
+        for key in ("att_rms_deg_E", "att_rms_deg_N", "att_rms_deg_U", "vel_rms_m_s", "pos_rms_m", "pos_rms_cells",
+                    "att_final_deg", "vel_final_m_s", "pos_final_m", "causal_pos_rms_m"):
+            if key in summaries[0]:
+                agg[key] = _rms_over_runs(col(key))
+        for key in ("att_max_deg", "vel_max_m_s", "pos_max_m", "pos_max_cells"):
+            agg[key] = float(np.max(col(key)))
+        pooled = np.concatenate(horizontal)
+        agg["pos_cep50_m"], agg["pos_cep95_m"] = metrics.cep(pooled, 0.5), metrics.cep(pooled, 0.95)
+        t, nees = acc["nees"].mean(m)
+        agg["nees_avg_mean"] = float(nees.mean()) if nees.size else float("nan")
+        agg["nees_inside"] = metrics.fraction_inside(nees, metrics.chi2_band(2, m)) if nees.size else float("nan")
+    for key in summaries[0]:
+        if key.startswith("nis_") and key.endswith("_dof"):
+            kind = key[4:-4]
+            t, nis = acc[f"nis_{kind}"].mean(m)
+            agg[f"nis_{kind}_dof"] = summaries[0][key]
+            agg[f"nis_{kind}_avg_mean"] = float(nis.mean()) if nis.size else float("nan")
+            agg[f"nis_{kind}_inside"] = metrics.fraction_inside(nis, metrics.chi2_band(summaries[0][key], m))
+    return agg
+
+
+def _series(acc, first, m):
+    """Curves for the figures: first run's errors, RMS over runs, mean estimated sigma, NEES/NIS."""
+    out = {name: acc[name].mean(m) for name in acc if name.startswith("nis_") or name == "nees"}
+    if first is not None:
+        for kind, sigma in (("att_rad", "sigma_att_rad"), ("vel_m_s", "sigma_vel_m_s"), ("pos_m", "sigma_pos_m")):
+            t, sq = acc[f"{kind}_sq"].mean(m)
+            ts, sig = acc[sigma].mean(m)
+            sig_full = np.full((len(t), sq.shape[1] if sq.ndim > 1 else 1), np.nan)
+            if ts.size:
+                sig_full[np.searchsorted(t, ts)] = sig
+            keep = np.isin(np.round(first["epoch_t"], 6), np.round(t, 6))
+            out[kind] = {"t": t, "error": first[kind][keep], "spread": np.sqrt(sq),
+                         "sigma": sig_full if np.isfinite(sig_full).any() else None}
+    return out
+
+
+def aggregate_study(spec, paths):
+    """Read the result files of a study (in run order) and aggregate them.
+
+    Returns
+    -------
+    dict
+        ``summaries`` (per-run dicts), ``aggregate`` (estimator -> metrics), ``series``
+        (estimator -> curves for the figures) and ``paired`` (paired tests of per-run
+        position RMS between every two estimators with truth; see
+        :func:`gravnav_fg.metrics.paired_test`).
+
+    Aggregation: RMS metrics are the RMS over runs of the per-run values (equal-length runs:
+    the RMS over all runs and epochs), maxima the maximum over runs, final errors the RMS over
+    runs, CEPs the quantiles of all runs' epochs pooled; NEES and NIS are averaged over runs at
+    each epoch and compared with the M-run 95 % chi-square band (Bar-Shalom sec. 5.4.2);
+    "1-sigma over runs" curves are the RMS over runs at each epoch.
+    """
+    state = {name: {"summaries": [], "acc": {}, "first": None, "horizontal": [], "latency": []}
+             for name in spec.estimators}
+    for path in paths:
+        summary, ds = read_result(path)
+        e = state[summary["estimator"]]
+        acc = e["acc"]
+        e["summaries"].append(summary)
+        e["latency"].append(ds["latency_s"].values)
+        if "track" not in e:
+            e["track"] = (ds["track_lat"].values, ds["track_lon"].values)
+            e["innovations"] = {var[len("innov_"):-len("_z")]: (ds[f"nis_{var[6:-2]}_t"].values, ds[var].values,
+                                                                ds[f"{var[:-2]}_sigma"].values)
+                                for var in ds.data_vars if var.startswith("innov_") and var.endswith("_z")}
+        if "epoch_t" in ds:
+            t = ds["epoch_t"].values
+            if e["first"] is None:
+                e["first"] = {k: ds[k].values for k in ("epoch_t", "att_rad", "vel_m_s", "pos_m")}
+            for k in ("att_rad", "vel_m_s", "pos_m"):
+                acc.setdefault(f"{k}_sq", RunAverage()).add(t, ds[k].values ** 2)
+            for k in ("sigma_att_rad", "sigma_vel_m_s", "sigma_pos_m", "nees"):
+                acc.setdefault(k, RunAverage()).add(t, ds[k].values)
+            e["horizontal"].append(np.hypot(ds["pos_m"].values[:, 0], ds["pos_m"].values[:, 1]))
+        for var in ds.data_vars:
+            if var.startswith("nis_") and not var.endswith("_t"):
+                acc.setdefault(var, RunAverage()).add(ds[f"{var}_t"].values, ds[var].values)
+    aggregate, series, summaries = {}, {}, []
+    for name, e in state.items():
+        if not e["summaries"]:
+            continue
+        summaries += e["summaries"]
+        aggregate[name] = _aggregate_estimator(e["summaries"], e["acc"], e["horizontal"], e["latency"])
+        aggregate[name]["pos_rms_m_per_run"] = [s.get("pos_rms_m") for s in e["summaries"]]
+        series[name] = dict(_series(e["acc"], e["first"], len(e["summaries"])), track=e["track"],
+                            innovations=e["innovations"])
+    summaries.sort(key=lambda s: (s["run"], spec.estimators.index(s["estimator"])))
+    paired = []
+    with_truth = [n for n in aggregate if aggregate[n]["truth"]]
+    for i, a in enumerate(with_truth):
+        for b in with_truth[i + 1:]:
+            ra = {s["run"]: s["pos_rms_m"] for s in state[a]["summaries"]}
+            rb = {s["run"]: s["pos_rms_m"] for s in state[b]["summaries"]}
+            common = sorted(set(ra) & set(rb))
+            test = metrics.paired_test([ra[r] for r in common], [rb[r] for r in common])
+            verdict = {"first better": f"{a} better", "second better": f"{b} better"}.get(test["verdict"], test["verdict"])
+            paired.append(dict(test, first=a, second=b, verdict=verdict, metric="pos_rms_m"))
+    return {"summaries": summaries, "aggregate": aggregate, "series": series, "paired": paired}
+
+
+def find_pair(paired, a, b):
+    """The paired test of estimators ``a`` and ``b`` (either order), or None."""
+    return next((p for p in paired if {p["first"], p["second"]} == {a, b}), None)
+
+
+# --------------------------------------------------------------------------- report
+
+#: (column title, aggregate key, scale) of the summary table; rows are estimators.
+TRUTH_COLUMNS = (
+    ("pos RMS [m]", "pos_rms_m", 1.0), ("pos RMS [cells]", "pos_rms_cells", 1.0), ("CEP50 [m]", "pos_cep50_m", 1.0),
+    ("CEP95 [m]", "pos_cep95_m", 1.0), ("final pos [m]", "pos_final_m", 1.0), ("max pos [m]", "pos_max_m", 1.0),
+    ("vel RMS [m/s]", "vel_rms_m_s", 1.0), ("att RMS E [deg]", "att_rms_deg_E", 1.0),
+    ("att RMS N [deg]", "att_rms_deg_N", 1.0), ("att RMS U [deg]", "att_rms_deg_U", 1.0),
+    ("NEES inside", "nees_inside", 1.0),
+)
+COST_COLUMNS = (
+    ("wall [s]", "wall_s", 1.0), ("x real time", "realtime_ratio", 1.0), ("peak RSS [MB]", "peak_rss_mb", 1.0),
+    ("peak increase [MB]", "peak_increase_mb", 1.0), ("latency p50 [ms]", "latency_p50_ms", 1.0),
+    ("latency p99 [ms]", "latency_p99_ms", 1.0),
+)
+
+
+def summary_tables(aggregate):
+    """The per-estimator summary as a list of (title, header, rows): accuracy (only with
+    truth), then consistency and cost."""
+    truth = any(a["truth"] for a in aggregate.values())
+    kinds = sorted({k[4:-7] for a in aggregate.values() for k in a if k.startswith("nis_") and k.endswith("_inside")})
+    second = (TRUTH_COLUMNS[-1:] if truth else ()) + tuple((f"NIS {k} inside", f"nis_{k}_inside", 1.0)
+                                                           for k in kinds) + COST_COLUMNS
+    tables = [("Accuracy", TRUTH_COLUMNS[:-1])] if truth else []
+    tables.append(("Consistency and cost", second))
+    return [(title, ["estimator", "runs"] + [c[0] for c in columns],
+             [[name, a["runs"]] + [float(a.get(key, float("nan"))) * scale for _, key, scale in columns]
+              for name, a in aggregate.items()]) for title, columns in tables]
+
+
+def paired_table(paired):
+    header = ["first", "second", "test", "pairs", "median diff [m]", "first wins", "p-value", "verdict (p < 0.05)"]
+    return header, [[p["first"], p["second"], p["test"], p["n"], p["median_diff"], p["first_wins"], p["p_value"],
+                     p["verdict"]] for p in paired]
+
+
+def _flat(summary):
+    row = {k: v for k, v in summary.items() if not isinstance(v, dict)}
+    row.update({f"counter_{k}": v for k, v in summary.get("counters", {}).items()})
+    return row
+
+
+def write_metrics_files(out, agg):
+    """``metrics.csv`` (one row per run and estimator, then one ``run = all`` row per
+    estimator) and ``metrics.json``, written atomically."""
+    import csv
+    import io
+
+    rows = [_flat(s) for s in agg["summaries"]]
+    rows += [dict(_flat({k: v for k, v in a.items() if k != "pos_rms_m_per_run"}), run="all", estimator=name)
+             for name, a in agg["aggregate"].items()]
+    fields = ["run", "estimator"] + sorted({k for r in rows for k in r} - {"run", "estimator"})
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=fields, restval="")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text_atomic(buf.getvalue(), Path(out) / "metrics.csv")
+    doc = {k: agg[k] for k in ("aggregate", "paired", "summaries")}
+    write_text_atomic(json.dumps(doc, indent=1, default=float), Path(out) / "metrics.json")
+
+
+def study_figures(spec, agg, directory):
+    """Write the study's PNG figures; returns a list of (path, caption)."""
+    from .gravity.plots import plot_map
+    from .report import figures
+
+    directory = Path(directory)
+    aggregate, series = agg["aggregate"], agg["series"]
+    names = list(aggregate)
+    aided = [n for n in names if n != REFERENCE] or names
+    out = []
+    truth = [n for n in aided if aggregate[n]["truth"]]
+    for kind, label in (("pos_m", "position"), ("vel_m_s", "velocity"), ("att_rad", "attitude")):
+        plotted = {n: series[n][kind] for n in truth if kind in series[n]}
+        if plotted:
+            path = figures.plot_errors(plotted, kind, directory / f"errors_{label}.png",
+                                       title=f"{label} error: run 0 (solid), ±1σ estimated (band), 1σ over runs (dashed)")
+            out.append((path, f"{label.capitalize()} error versus time: run 0, the estimators' mean ±1σ and the "
+                              f"RMS over {max(aggregate[n]['runs'] for n in truth)} runs (free-inertial left out)."))
+    try:
+        stream = read_stream(stream_path(spec, 0))
+        map_db = _map_for(spec, stream)
+    except Exception as exc:  # noqa: BLE001 -- the figure is optional; say why it is missing
+        out.append((None, f"map figure not drawn: {type(exc).__name__}: {exc}"))
+    else:
+        tracks = {"true": (stream.truth.lat, stream.truth.lon)} if stream.truth is not None else {}
+        tracks.update((n, series[n]["track"]) for n in names)
+        ref = tracks.get("true") or next(iter(tracks.values()))
+        lat, lon = np.rad2deg(ref[0]), np.rad2deg(ref[1])
+        pad = max(0.05, 0.15 * max(np.ptp(lat), np.ptp(lon)))
+        extent = (lat.min() - pad, lat.max() + pad, lon.min() - pad, lon.max() + pad)
+        path = plot_map(map_db, tracks=tracks, path=directory / "map_tracks.png", extent=extent, show_cells=True,
+                        title="map database with run 0's tracks")
+        out.append((path, "Map database (cells outlined) with run 0's true and estimated tracks."))
+    nees = {n: series[n]["nees"] for n in names if "nees" in series[n] and series[n]["nees"][0].size}
+    if nees:
+        m = min(aggregate[n]["runs"] for n in nees)
+        path = figures.plot_consistency(nees, metrics.chi2_band(2, m), directory / "nees_position.png",
+                                        f"run-averaged position NEES ({m} runs, 2 dof)", "NEES")
+        out.append((path, f"Position NEES averaged over runs with the {m}-run 95 % chi-square band."))
+    kinds = sorted({k[4:] for n in names for k in series[n] if k.startswith("nis_")})
+    for kind in kinds:
+        nis = {n: series[n][f"nis_{kind}"] for n in names if series[n].get(f"nis_{kind}", (np.zeros(0),))[0].size}
+        if not nis:
+            continue
+        m = min(aggregate[n]["runs"] for n in nis)
+        dof = aggregate[next(iter(nis))][f"nis_{kind}_dof"]
+        path = figures.plot_consistency(nis, metrics.chi2_band(dof, m), directory / f"nis_{kind}.png",
+                                        f"run-averaged {kind} NIS ({m} runs, {dof} dof)", "NIS")
+        out.append((path, f"{kind.capitalize()} NIS averaged over runs with the {m}-run 95 % chi-square band."))
+    if not truth:
+        for kind, unit, scale in (("gravity", "mGal", 1e5), ("log", "m/s", 1.0)):
+            inn = {n: series[n]["innovations"][kind] for n in names
+                   if len(series[n]["innovations"].get(kind, ((),))[0])}
+            if inn:
+                path = figures.plot_innovations(inn, directory / f"innovations_{kind}.png",
+                                                f"run 0 {kind} innovations", unit, scale)
+                out.append((path, f"Run 0's {kind} innovations with their predicted ±2σ."))
+    boxes = {n: [v for v in aggregate[n]["pos_rms_m_per_run"] if v is not None] for n in truth}
+    if boxes:
+        path = figures.plot_boxes(boxes, directory / "pos_rms_box.png", "per-run horizontal position RMS",
+                                  "position RMS [m]")
+        out.append((path, "Per-run horizontal position RMS of each estimator."))
+    path = figures.plot_bars({n: aggregate[n]["realtime_ratio"] for n in names}, directory / "cost_realtime.png",
+                             "speed (ratio to real time, higher is faster)", "x real time", log=True)
+    out.append((path, "Cost: simulated duration divided by wall time (mean over runs)."))
+    path = figures.plot_bars({n: aggregate[n]["peak_increase_mb"] for n in names}, directory / "cost_memory.png",
+                             f"peak memory increase ({aggregate[names[0]]['memory_method']})", "MB")
+    out.append((path, "Cost: largest increase of the worker's resident set during one estimator run."))
+    return out
+
+
+def _description(spec):
+    if spec.recorded:
+        return (f"Reprocessing of {spec.n_runs} stream file(s) (no simulation); estimators: "
+                f"{', '.join(spec.estimators)}; code {spec.code_version}.")
+    scenario = parse_scenario(spec.scenario_text, spec.scenario_source)
+    return (f"Scenario {scenario.name} ({spec.scenario_source}, {scenario.duration_s:g} s), {spec.runs} Monte Carlo "
+            f"runs, study seed {spec.seed} (run seeds from SeedSequence([seed, run])), estimators "
+            f"{', '.join(spec.estimators)}, fixed-lag window {spec.lag_s:g} s, code {spec.code_version}. "
+            "Every estimator of a run read the same stream file (SHA-256 recorded in each solution).")
+
+
+METHOD_NOTES = (
+    "Errors are estimate minus truth at each estimator's primary track epochs (EKF: filtered; fixed-lag: "
+    "estimate at the lag; iSAM2 and batch: smoothed). RMS columns are the RMS over runs and epochs; max is the "
+    "maximum over runs; final the RMS over runs of the last epoch; CEPs pool every epoch of every run. NEES and "
+    "NIS are averaged over runs and compared with the 95 % chi-square band of the run average "
+    "(Bar-Shalom, Li & Kirubarajan 2001, sec. 5.4.2); 'inside' is the fraction of epochs inside. NIS uses every "
+    "innovation, gated ones included. Paired tests: per-run position RMS differences, Wilcoxon signed-rank "
+    "(scipy) with >= 6 non-zero pairs, else the sign test; a winner is named only when p < 0.05. Latency is per "
+    "update (batch: per outer iteration)."
+)
+
+
+def write_study_report(spec, agg, failures=()):
+    """Write report.html, summary.md, metrics.csv, metrics.json and the figures; print
+    nothing. Returns the report.html path."""
+    from .report.html import markdown_table, write_html
+
+    out = Path(spec.out)
+    write_metrics_files(out, agg)
+    if not agg["aggregate"]:
+        blocks = [("p", _description(spec)), ("p", "No results: every task failed.")]
+        figs = []
+    else:
+        figs = study_figures(spec, agg, out / "figures")
+        blocks = [("p", _description(spec))]
+        for title, header, rows in summary_tables(agg["aggregate"]):
+            blocks += [("h2", title), ("table", (header, rows))]
+        if agg["paired"]:
+            blocks += [("h2", "Paired comparison of per-run position RMS"), ("table", paired_table(agg["paired"]))]
+        if not any(a["truth"] for a in agg["aggregate"].values()):
+            blocks.append(("p", "The streams carry no truth: accuracy and NEES are left out; innovations, NIS and "
+                                "tracks are shown instead."))
+        blocks.append(("h2", "Figures"))
+        blocks += [("figure", f) if f[0] is not None else ("p", f[1]) for f in figs]
+        per_run_keys = ["pos_rms_m", "pos_final_m", "vel_rms_m_s", "wall_s", "realtime_ratio"]
+        run_rows = [[s["run"], s["estimator"]] + [float(s.get(k, float("nan"))) for k in per_run_keys]
+                    + [s["stream_sha256"][:16]] for s in agg["summaries"]]
+        blocks.append(("details", ("Per-run metrics", [("table", (["run", "estimator"] + per_run_keys + ["stream sha256"],
+                                                                  run_rows))])))
+    if failures:
+        blocks += [("h2", "Failed tasks (retried on the next call)"),
+                   ("table", (["run", "estimator", "error"], [[f["run"], f["estimator"], f["error"]] for f in failures]))]
+    blocks += [("h2", "Methods"), ("p", METHOD_NOTES)]
+    title = "gravnav_fg comparison study"
+    report = write_html(out / "report.html", title, blocks)
+    md = [f"# {title}", "", _description(spec), ""]
+    if agg["aggregate"]:
+        for title, header, rows in summary_tables(agg["aggregate"]):
+            md += [f"## {title}", "", markdown_table(header, rows), ""]
+    if agg["paired"]:
+        md += ["## Paired comparison of per-run position RMS", "", markdown_table(*paired_table(agg["paired"])), ""]
+    md += [f"![{caption}](figures/{Path(path).name})" for path, caption in figs if path is not None]
+    if failures:
+        md += ["", "## Failed tasks", ""] + [f"- run {f['run']} {f['estimator']}: {f['error']}" for f in failures]
+    md += ["", METHOD_NOTES, ""]
+    write_text_atomic("\n".join(md), out / "summary.md")
+    return report

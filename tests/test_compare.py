@@ -1,0 +1,196 @@
+"""Comparison harness: identical streams per run, a full small study and its report, resuming
+a killed study, the Dask executor, and the paired statistics."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from gravnav_fg import metrics
+from gravnav_fg.compare import (REFERENCE, find_pair, result_path, run_seed, run_study, stream_path, with_duration)
+from gravnav_fg.scenario import parse_scenario
+from gravnav_fg.simulate import simulate
+from gravnav_fg.stream import read_stream, stream_hash, write_stream
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
+#: Estimators of the full study test. "isam2" is left out while it needs ~330 s for a 180-s
+#: stream on this machine; adding it back is this one line.
+STUDY_ESTIMATORS = ("ekf", "fixed-lag", "batch")
+STUDY_DURATION_S = 180.0
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    return run_study(out, STUDY_ESTIMATORS, scenario=PAPER, runs=2, seed=3, duration_s=STUDY_DURATION_S,
+                     workers=2, progress=False)
+
+
+def _attr(path, name):
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        return ds.attrs[name]
+
+
+def test_run_seeds_are_deterministic_and_distinct():
+    seeds = [run_seed(7, r) for r in range(50)]
+    assert seeds == [run_seed(7, r) for r in range(50)]
+    assert len(set(seeds)) == 50
+    assert run_seed(8, 0) != run_seed(7, 0)
+
+
+def test_with_duration_cuts_the_scenario():
+    text = with_duration(PAPER.read_text(), 240.0, str(PAPER))
+    assert parse_scenario(text).duration_s == 240.0
+    assert parse_scenario(PAPER.read_text()).duration_s == 18000.0
+
+
+def test_estimators_of_a_run_read_byte_identical_streams(study):
+    spec = study.spec
+    for run in range(spec.runs):
+        path = stream_path(spec, run)
+        sha = stream_hash(path)
+        hashes = {name: _attr(Path(spec.out) / "solutions" / f"run{run:04d}_{name}.nc", "stream_hash")
+                  for name in spec.estimators}
+        assert set(hashes.values()) == {sha}, hashes
+        assert {s["stream_sha256"] for s in study.summaries if s["run"] == run} == {sha}
+    # the runs differ, and a run is reproduced alone from its run seed, byte for byte
+    assert stream_hash(stream_path(spec, 0)) != stream_hash(stream_path(spec, 1))
+    scenario = parse_scenario(spec.scenario_text, spec.scenario_source)
+    again, _ = simulate(scenario, run_seed(spec.seed, 1))
+    copy = Path(spec.out) / "again.nc"
+    write_stream(again, copy)
+    assert stream_hash(copy) == stream_hash(stream_path(spec, 1))
+
+
+def test_study_report_files_hold_every_estimator(study):
+    out = Path(study.spec.out)
+    names = (REFERENCE,) + STUDY_ESTIMATORS
+    assert study.failures == []
+    assert sorted(study.executed) == sorted((r, n) for r in range(2) for n in names)
+    doc = json.loads((out / "metrics.json").read_text())
+    summary_md = (out / "summary.md").read_text()
+    html = (out / "report.html").read_text()
+    csv_text = (out / "metrics.csv").read_text()
+    for name in names:
+        agg = doc["aggregate"][name]
+        assert agg["runs"] == 2
+        assert np.isfinite(agg["pos_rms_m"]) and agg["pos_rms_m"] > 0
+        assert np.isfinite(agg["realtime_ratio"]) and agg["peak_rss_mb"] > 0
+        assert f"| {name} | 2 | {agg['pos_rms_m']:.4g} |" in summary_md
+        assert f"<td>{name}</td><td>2</td><td>{agg['pos_rms_m']:.4g}</td>" in html
+        assert sum(line.split(",")[1] == name for line in csv_text.splitlines()[1:]) == 3  # 2 runs + "all"
+    for fig in ("errors_position", "errors_velocity", "errors_attitude", "map_tracks", "nees_position",
+                "nis_gravity", "pos_rms_box", "cost_realtime", "cost_memory"):
+        assert (out / "figures" / f"{fig}.png").stat().st_size > 1000
+    assert html.count("data:image/png;base64,") >= 9
+    assert "src=\"http" not in html and "<script" not in html
+    # online modes report update latencies, the reference does not
+    assert np.isfinite(doc["aggregate"]["ekf"]["latency_p99_ms"])
+    assert np.isnan(doc["aggregate"][REFERENCE]["latency_p50_ms"])
+
+
+def test_study_position_rms_matches_an_independent_computation(study):
+    spec = study.spec
+    stream = read_stream(stream_path(spec, 0))
+    with xr.open_dataset(Path(spec.out) / "solutions" / "run0000_ekf.nc", engine="h5netcdf") as ds:
+        t, lat, lon = (ds[f"filtered_{k}"].values for k in ("t", "lat", "lon"))
+    truth = stream.truth
+    i = np.searchsorted(truth.t, t - 1e-9)
+    assert np.allclose(truth.t[i], t)
+    r = 6378137.0  # a sphere is enough at the 1 % level for a few hundred metres
+    de = (lon - truth.lon[i]) * r * np.cos(truth.lat[i])
+    dn = (lat - truth.lat[i]) * r
+    expected = np.sqrt(np.mean(de**2 + dn**2))
+    got = next(s["pos_rms_m"] for s in study.summaries if s["run"] == 0 and s["estimator"] == "ekf")
+    assert got == pytest.approx(expected, rel=0.01)
+    per_run = [s["pos_rms_m"] for s in study.summaries if s["estimator"] == "ekf"]
+    assert study.aggregate["ekf"]["pos_rms_m"] == pytest.approx(np.sqrt(np.mean(np.square(per_run))))
+
+
+def test_two_runs_never_make_a_significant_verdict(study):
+    pair = find_pair(study.paired, "batch", "ekf")
+    assert pair is not None and pair["n"] == 2
+    assert pair["test"] == "sign" and pair["p_value"] >= 0.5
+    assert pair["verdict"] == "no significant difference"
+
+
+def test_killed_study_resumes_with_only_the_missing_runs(tmp_path):
+    out = tmp_path / "killed"
+    args = dict(estimators="ekf", scenario=PAPER, runs=4, seed=5, duration_s=900.0)
+    cmd = [sys.executable, "-m", "gravnav_fg.cli", "compare", str(PAPER), "--runs", "4", "--estimators", "ekf",
+           "--seed", "5", "--duration", "900", "--workers", "1", "--quiet", "--out", str(out)]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    results = out / "results"
+    deadline = time.monotonic() + 120
+    while not (results.is_dir() and any(results.glob("run*.nc"))):
+        assert proc.poll() is None and time.monotonic() < deadline, "study ended or stalled before its first result"
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = {p.name: p.stat().st_mtime_ns for p in results.glob("run*.nc")}
+    assert 1 <= len(before) < 8
+    study = run_study(out, workers=1, progress=False, **args)
+    spec = study.spec
+    done_before = {(s["run"], s["estimator"]) for s in study.summaries
+                   if result_path(spec, s["run"], s["estimator"], s["stream_sha256"]).name in before}
+    everything = {(r, n) for r in range(4) for n in (REFERENCE, "ekf")}
+    assert len(done_before) == len(before)
+    assert set(study.executed) == everything - done_before
+    assert {p.name: p.stat().st_mtime_ns for p in results.glob("run*.nc") if p.name in before} == before
+    assert len(list(results.glob("run*.nc"))) == 8
+    assert not list(out.rglob(".*.tmp"))
+
+
+def test_dask_executor_gives_the_local_metrics(tmp_path):
+    from distributed import LocalCluster
+
+    kw = dict(estimators="ekf", scenario=PAPER, runs=2, seed=11, duration_s=120.0, progress=False)
+    local = run_study(tmp_path / "local", workers=2, **kw)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        remote = run_study(tmp_path / "dask", executor="dask", scheduler=cluster.scheduler_address, **kw)
+    assert len(local.summaries) == len(remote.summaries) == 4
+    accuracy = [k for k in local.summaries[0] if k.startswith(("pos_", "vel_", "att_", "nees", "nis_"))]
+    assert "pos_rms_m" in accuracy and "nis_gravity_mean" in local.summaries[1]
+    for a, b in zip(local.summaries, remote.summaries):
+        assert (a["run"], a["estimator"], a["stream_sha256"]) == (b["run"], b["estimator"], b["stream_sha256"])
+        for key in accuracy:
+            assert a[key] == b[key] or (np.isnan(a[key]) and np.isnan(b[key])), key
+
+
+def test_paired_test_names_a_winner_only_when_significant():
+    rng = np.random.default_rng(0)
+    base = rng.uniform(100, 200, 12)
+    better = metrics.paired_test(base - 20 - rng.uniform(0, 5, 12), base)
+    assert better["test"] == "wilcoxon" and better["p_value"] < 0.01 and better["verdict"] == "first better"
+    worse = metrics.paired_test(base, base - 20 - rng.uniform(0, 5, 12))
+    assert worse["verdict"] == "second better"
+    noise = metrics.paired_test(base + np.array([1.0, -1.0] * 6) * np.arange(1, 13), base)  # ranks 36 vs 42
+    assert noise["p_value"] > 0.05 and noise["verdict"] == "no significant difference"
+    # five runs all won: the sign test gives 2 * 0.5**5 = 0.0625, not significant
+    few = metrics.paired_test(base[:5] - 1, base[:5])
+    assert few["test"] == "sign" and few["p_value"] == pytest.approx(0.0625)
+    assert few["verdict"] == "no significant difference"
+    same = metrics.paired_test(base, base)
+    assert same["test"] == "none" and same["p_value"] == 1.0
+
+
+def test_error_summary_against_hand_values():
+    t = np.arange(4.0)
+    pos = np.array([[3.0, 4.0], [0.0, 0.0], [6.0, 8.0], [0.0, 5.0]])
+    err = metrics.TrackErrors(t=t, att_rad=np.zeros((4, 3)) + np.deg2rad([0.1, 0.2, 0.3]),
+                              vel_m_s=np.zeros((4, 2)), pos_m=pos, nees_pos=np.array([1.0, 2.0, np.nan, 100.0]))
+    s = metrics.error_summary(err, cell_m=np.array([5.0, 10.0]))
+    assert s["pos_rms_m"] == pytest.approx(np.sqrt((25 + 0 + 100 + 25) / 4))
+    assert s["pos_max_m"] == 10.0 and s["pos_final_m"] == 5.0
+    assert s["pos_max_cells"] == pytest.approx(6.0 / 5.0)
+    assert s["att_rms_deg_U"] == pytest.approx(0.3)
+    assert s["nees_mean"] == pytest.approx(103.0 / 3)
+    assert s["nees_inside"] == pytest.approx(2.0 / 3)  # 1 and 2 inside [0.05, 7.38]; 100 outside
