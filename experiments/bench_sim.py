@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gravnav_fg import metrics, sins  # noqa: E402
-from gravnav_fg.free_inertial import initial_sins_state, run_free_inertial, stream_heights  # noqa: E402
+from gravnav_fg.free_inertial import initial_sins_state, run_free_inertial, stream_timeline  # noqa: E402
 from gravnav_fg.scenario import load_scenario, parse_scenario  # noqa: E402
 from gravnav_fg.simulate import simulate  # noqa: E402
 
@@ -54,7 +54,7 @@ def main(argv=None):
     duration = scenario.duration_s
 
     t_sins, free = best_time(lambda: run_free_inertial(stream), args.repeat)
-    heights = stream_heights(stream)
+    _, heights = stream_timeline(stream)
     dt = 1.0 / stream.imu_rate_hz
     block = int(round(stream.imu_rate_hz))
 

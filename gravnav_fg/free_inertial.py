@@ -1,20 +1,23 @@
 """Free-inertial SINS over a stream: the unaided baseline the paper's Fig. 3 draws.
 
-Height still comes from the depth sensor (as in the aided estimators); no other aiding.
+Height still comes from the depth sensor (as in the aided estimators); no other aiding. IMU
+gaps are bridged as in every estimator (:class:`gravnav_fg.imu_timeline.ImuTimeline`).
 """
 
 import time
 
 import numpy as np
 
+from .imu_timeline import ImuTimeline
 from .sins import SinsState, mechanize
 from .solution import Solution, Track
 
 
-def stream_heights(stream):
-    """Depth-sensor heights interpolated to the IMU sample times t0, t0 + dt, ... (N+1,)."""
-    t_imu = stream.nav_init.t0 + np.arange(len(stream.imu_t) + 1) / stream.imu_rate_hz
-    return np.interp(t_imu, stream.depth_t, stream.depth_h)
+def stream_timeline(stream):
+    """The stream's IMU timeline and the depth-sensor heights at its grid times (n+1,)."""
+    timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz,
+                           source=stream.meta.get("path", "<stream>"))
+    return timeline, np.interp(timeline.times, stream.depth_t, stream.depth_h)
 
 
 def initial_sins_state(stream, height):
@@ -27,10 +30,10 @@ def initial_sins_state(stream, height):
 def run_free_inertial(stream, record_interval_s=1.0):
     """Mechanize the whole stream without aiding; the track has NaN sigmas (no covariance)."""
     started = time.perf_counter()
-    heights = stream_heights(stream)
+    timeline, heights = stream_timeline(stream)
+    dtheta, dv, _, _ = timeline.block(stream.imu_dtheta, stream.imu_dv, 0, timeline.n)
     every = max(1, int(round(record_interval_s * stream.imu_rate_hz)))
-    _, hist = mechanize(initial_sins_state(stream, heights[0]), stream.imu_dtheta, stream.imu_dv, heights,
-                        1.0 / stream.imu_rate_hz, record_every=every)
+    _, hist = mechanize(initial_sins_state(stream, heights[0]), dtheta, dv, heights, timeline.dt, record_every=every)
     keep = hist.index % every == 0
     k = int(keep.sum())
     nan = np.full((k, 3), np.nan)

@@ -6,7 +6,32 @@ micro-g), the true gravity field and the map database, the initial uncertainty a
 estimator overrides. See ``data/scenarios/*.toml`` for annotated examples.
 
 Every refusal raises :class:`gravnav_fg.errors.ScenarioError` naming the file, the key (as a
-dotted path such as ``imu.gyro.bias_deg_h``), the bad value and what is expected.
+dotted path such as ``imu.gyro.bias_deg_h``), the bad value and what is expected. A key whose
+quantity is known but whose unit suffix is not (``bias_deg_s`` for ``bias_deg_h``) is refused
+with the expected spelling.
+
+Sensor faults (issue 7) are declared in an optional ``[faults]`` section, injected by
+:mod:`gravnav_fg.simulate` through :mod:`gravnav_fg.faults`; times are seconds from the
+scenario start and every window must lie inside ``scenario.duration_s``::
+
+    [[faults.log_dropout]]          # no log samples in [start_s, start_s + duration_s)
+    start_s = 1200.0
+    duration_s = 300.0
+    [[faults.gravimeter_dropout]]   # no gravimeter samples in the window
+    [[faults.gravimeter_outlier]]   # spikes of +-magnitude_mgal (random sign) in the window,
+    start_s = 600.0                 # at rate_hz or `count` randomly chosen samples
+    duration_s = 600.0
+    rate_hz = 0.5
+    magnitude_mgal = 200.0
+    [[faults.gravimeter_step]]      # a permanent offset of magnitude_mgal from start_s on
+    [[faults.imu_gap]]              # no IMU samples ending in (start_s, start_s + duration_s]
+    [faults.sea_current]            # the log measures ground velocity minus this current
+    east_m_s = 0.3
+    north_m_s = -0.2
+    [faults.map_crop]               # the on-board map keeps only the nodes inside this box
+    lat_max_deg = 31.0              # (any of lat_min/lat_max/lon_min/lon_max_deg)
+
+A map offset or misregistration is ``[map] offset_mgal / shift_north_m / shift_east_m``.
 """
 
 import dataclasses
@@ -18,6 +43,14 @@ from .errors import ScenarioError
 
 NONNEG = {"min": 0.0}
 POSITIVE = {"min": 0.0, "exclusive": True}
+LATITUDE = {"min": -90.0, "max": 90.0}
+LONGITUDE = {"min": -180.0, "max": 360.0}
+
+#: Words that may end a key as its unit (``speed_m_s`` -> ``m``, ``s``); a key whose stem
+#: (the key without its trailing unit words) matches a known key's is a unit misspelling.
+UNIT_WORDS = frozenset({"s", "ms", "min", "h", "hz", "khz", "deg", "rad", "arcsec", "arcmin", "sqrt",
+                        "ug", "mg", "g", "ppm", "pct", "m", "km", "mm", "cm", "ft", "nm", "kn", "kt",
+                        "knots", "mps", "mgal", "gal", "gu", "um", "s2", "ms2", "mrad", "urad"})
 
 
 @dataclass(frozen=True)
@@ -188,6 +221,81 @@ class InitialUncertainty:
 
 
 @dataclass(frozen=True)
+class FaultWindow:
+    """A fault active over [start_s, start_s + duration_s) (s from the scenario start): a log
+    or gravimeter dropout, or an IMU gap."""
+
+    start_s: float = field(metadata=NONNEG)
+    duration_s: float = field(metadata=POSITIVE)
+
+
+@dataclass(frozen=True)
+class OutlierFault:
+    """Gravimeter outliers of +-``magnitude_mgal`` (random sign) in a window, either one every
+    1/``rate_hz`` s from ``start_s`` or ``count`` samples drawn at random (exactly one of the
+    two)."""
+
+    start_s: float = field(metadata=NONNEG)
+    duration_s: float = field(metadata=POSITIVE)
+    magnitude_mgal: float = field(metadata=POSITIVE)
+    rate_hz: float | None = field(default=None, metadata=POSITIVE)
+    count: int | None = field(default=None, metadata={"min": 1})
+
+
+@dataclass(frozen=True)
+class StepFault:
+    """A gravimeter step: ``magnitude_mgal`` (non-zero) added to every reading from ``start_s``."""
+
+    start_s: float = field(metadata=NONNEG)
+    magnitude_mgal: float
+
+
+@dataclass(frozen=True)
+class SeaCurrent:
+    """A horizontal sea current (ENU, m/s) the estimators do not know: the log measures the
+    velocity through the water, ground velocity minus current (both log models)."""
+
+    east_m_s: float = 0.0
+    north_m_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class MapCrop:
+    """Crop the on-board map database to a lat/lon box (deg; unset sides are not cropped): the
+    track leaves the map where it crosses the box's edge and comes back if it turns round."""
+
+    lat_min_deg: float | None = field(default=None, metadata=LATITUDE)
+    lat_max_deg: float | None = field(default=None, metadata=LATITUDE)
+    lon_min_deg: float | None = field(default=None, metadata=LONGITUDE)
+    lon_max_deg: float | None = field(default=None, metadata=LONGITUDE)
+
+
+@dataclass(frozen=True)
+class Faults:
+    """The ``[faults]`` section (module docstring); empty by default (no faults)."""
+
+    log_dropout: tuple[FaultWindow, ...] = ()
+    gravimeter_dropout: tuple[FaultWindow, ...] = ()
+    gravimeter_outlier: tuple[OutlierFault, ...] = ()
+    gravimeter_step: tuple[StepFault, ...] = ()
+    imu_gap: tuple[FaultWindow, ...] = ()
+    sea_current: SeaCurrent = field(default_factory=SeaCurrent)
+    map_crop: MapCrop | None = None
+
+    @property
+    def any(self):
+        """Whether any fault is declared."""
+        return bool(self.log_dropout or self.gravimeter_dropout or self.gravimeter_outlier
+                    or self.gravimeter_step or self.imu_gap or self.map_crop is not None
+                    or self.sea_current != SeaCurrent())
+
+
+#: The list-valued fault kinds and the dataclass of each entry.
+FAULT_LISTS = {"log_dropout": FaultWindow, "gravimeter_dropout": FaultWindow,
+               "gravimeter_outlier": OutlierFault, "gravimeter_step": StepFault, "imu_gap": FaultWindow}
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario. ``text`` is the file's exact content (saved in every stream)."""
 
@@ -206,6 +314,7 @@ class Scenario:
     text: str
     source: str
     description: str = ""
+    faults: Faults = field(default_factory=Faults)
 
 
 def _check_value(source, key, value, f):
@@ -217,9 +326,15 @@ def _check_value(source, key, value, f):
         if "choices" in meta and value not in meta["choices"]:
             raise ScenarioError(source, key, f"{value!r} is not one of {', '.join(meta['choices'])}")
         return value
-    if f.type in (int,) or f.type == "int":
+    if f.type in (bool, "bool"):
+        if not isinstance(value, bool):
+            raise ScenarioError(source, key, f"expected true or false, got {value!r}")
+        return value
+    if f.type in (int, "int", int | None):
         if isinstance(value, bool) or not isinstance(value, int):
             raise ScenarioError(source, key, f"expected an integer, got {value!r}")
+        if "min" in meta and value < meta["min"]:
+            raise ScenarioError(source, key, f"value {value!r} must be >= {meta['min']}")
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(source, key, f"expected a number, got {value!r}")
@@ -236,6 +351,24 @@ def _check_value(source, key, value, f):
     return value
 
 
+def _stem(key):
+    """A key without its trailing unit words (:data:`UNIT_WORDS`)."""
+    words = key.lower().split("_")
+    while len(words) > 1 and words[-1] in UNIT_WORDS:
+        words.pop()
+    return "_".join(words)
+
+
+def unknown_key_error(source, path, key, known):
+    """The ScenarioError for an unknown ``key``: a unit misspelling when a known key has the
+    same stem (``bias_deg_s`` -> ``bias_deg_h``), else the list of known keys."""
+    same = [k for k in known if k != key and _stem(k) == _stem(key) and _stem(k) != k]
+    if same:
+        return ScenarioError(source, path, f"unknown key: unit suffix missing or not understood; this quantity "
+                                           f"is given as {' or '.join(same)}")
+    return ScenarioError(source, path, f"unknown key (expected one of {', '.join(known)})")
+
+
 def build_dataclass(cls, table, source, prefix):
     """Build dataclass ``cls`` from a TOML table, refusing unknown keys and bad values."""
     if not isinstance(table, dict):
@@ -245,7 +378,7 @@ def build_dataclass(cls, table, source, prefix):
     for key, value in table.items():
         path = f"{prefix}.{key}" if prefix else key
         if key not in fields:
-            raise ScenarioError(source, path, f"unknown key (expected one of {', '.join(fields)})")
+            raise unknown_key_error(source, path, key, list(fields))
         f = fields[key]
         if dataclasses.is_dataclass(f.default_factory if f.default_factory is not dataclasses.MISSING else None):
             kwargs[key] = build_dataclass(f.default_factory, value, source, path)
@@ -263,21 +396,84 @@ def _build_segment(table, source, index):
     if not isinstance(table, dict) or "kind" not in table:
         raise ScenarioError(source, f"{prefix}.kind", "every segment needs a kind")
     kind = table["kind"]
-    if kind not in SEGMENT_KINDS:
+    if not isinstance(kind, str) or kind not in SEGMENT_KINDS:
         raise ScenarioError(source, f"{prefix}.kind", f"{kind!r} is not one of {', '.join(SEGMENT_KINDS)}")
     required, optional = SEGMENT_KINDS[kind]
     for key in table:
         if key != "kind" and key not in required | optional:
+            allowed = sorted(required | optional)
+            err = unknown_key_error(source, f"{prefix}.{key}", key, allowed)
+            if "unit suffix" in str(err):
+                raise err
             raise ScenarioError(source, f"{prefix}.{key}",
-                                f"not a key of a {kind!r} segment (expected {', '.join(sorted(required | optional))})")
+                                f"not a key of a {kind!r} segment (expected {', '.join(allowed)})")
     for key in sorted(required):
         if key not in table:
             raise ScenarioError(source, f"{prefix}.{key}", f"required for a {kind!r} segment")
     if kind == "turn" and ("duration_s" in table) == ("to_heading_deg" in table):
         raise ScenarioError(source, prefix, "a turn needs exactly one of duration_s or to_heading_deg")
-    if kind == "turn" and table["rate_deg_s"] == 0:
+    if kind == "turn" and not isinstance(table["rate_deg_s"], bool) and table["rate_deg_s"] == 0:
         raise ScenarioError(source, f"{prefix}.rate_deg_s", "a turn rate must not be zero")
     return build_dataclass(Segment, table, source, prefix)
+
+
+def _check_window(source, path, start_s, duration_s, scenario_s, strict_end=False):
+    """Refuse a fault window starting at or after the scenario's end or ending after it
+    (``strict_end``: at or after it)."""
+    if start_s >= scenario_s:
+        raise ScenarioError(source, f"{path}.start_s", f"value {start_s!r} s is not before the "
+                                                       f"scenario's end (duration_s = {scenario_s!r} s)")
+    end = start_s + duration_s
+    if end > scenario_s or (strict_end and end >= scenario_s):
+        rel = "before" if strict_end else "at or before"
+        raise ScenarioError(source, f"{path}.duration_s",
+                            f"the window ends at {end!r} s; it must end {rel} the scenario's end "
+                            f"(duration_s = {scenario_s!r} s)")
+
+
+def _build_faults(table, source, scenario_s):
+    """The ``[faults]`` section as :class:`Faults`, each window checked against the duration."""
+    if not isinstance(table, dict):
+        raise ScenarioError(source, "faults", f"expected a table, got {table!r}")
+    known = [f.name for f in dataclasses.fields(Faults)]
+    kwargs = {}
+    for key, value in table.items():
+        path = f"faults.{key}"
+        if key not in known:
+            raise unknown_key_error(source, path, key, known)
+        if key in FAULT_LISTS:
+            if not isinstance(value, list):
+                raise ScenarioError(source, path, f"expected an array of tables ([[{path}]]), got {value!r}")
+            entries = []
+            for i, entry in enumerate(value):
+                item = build_dataclass(FAULT_LISTS[key], entry, source, f"{path}[{i}]")
+                _check_fault(source, f"{path}[{i}]", key, item, scenario_s)
+                entries.append(item)
+            kwargs[key] = tuple(entries)
+        elif key == "sea_current":
+            kwargs[key] = build_dataclass(SeaCurrent, value, source, path)
+        else:
+            crop = build_dataclass(MapCrop, value, source, path)
+            for lo, hi in (("lat_min_deg", "lat_max_deg"), ("lon_min_deg", "lon_max_deg")):
+                a, b = getattr(crop, lo), getattr(crop, hi)
+                if a is not None and b is not None and not a < b:
+                    raise ScenarioError(source, f"{path}.{hi}", f"value {b!r} must be greater than {lo} = {a!r}")
+            kwargs[key] = crop
+    return Faults(**kwargs)
+
+
+def _check_fault(source, path, kind, item, scenario_s):
+    """Per-kind checks of one fault entry beyond types and ranges."""
+    if kind == "gravimeter_step":
+        if item.start_s >= scenario_s:
+            raise ScenarioError(source, f"{path}.start_s", f"value {item.start_s!r} s is not before the "
+                                                           f"scenario's end (duration_s = {scenario_s!r} s)")
+        if item.magnitude_mgal == 0.0:
+            raise ScenarioError(source, f"{path}.magnitude_mgal", "a step of 0 mGal is no fault; give a non-zero value")
+        return
+    _check_window(source, path, item.start_s, item.duration_s, scenario_s, strict_end=kind == "imu_gap")
+    if kind == "gravimeter_outlier" and (item.rate_hz is None) == (item.count is None):
+        raise ScenarioError(source, path, "an outlier fault needs exactly one of rate_hz or count")
 
 
 def parse_scenario(text, source="<string>"):
@@ -295,18 +491,21 @@ def parse_scenario(text, source="<string>"):
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(source, "<toml>", f"not valid TOML: {exc}") from None
     known = {"scenario", "initial", "segment", "imu", "log", "gravimeter", "depth", "field",
-             "map", "uncertainty", "estimator"}
+             "map", "uncertainty", "estimator", "faults"}
     for key in doc:
         if key not in known:
             raise ScenarioError(source, key, f"unknown section (expected one of {', '.join(sorted(known))})")
     head = doc.get("scenario", {})
+    if not isinstance(head, dict):
+        raise ScenarioError(source, "scenario", f"expected a table, got {head!r}")
     for key in head:
         if key not in ("name", "duration_s", "description"):
-            raise ScenarioError(source, f"scenario.{key}", "unknown key (expected name, duration_s, description)")
+            raise unknown_key_error(source, f"scenario.{key}", key, ["name", "duration_s", "description"])
     if "name" not in head or not isinstance(head["name"], str) or not head["name"]:
         raise ScenarioError(source, "scenario.name", "a non-empty string is required")
     duration = head.get("duration_s")
-    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not duration > 0:
+    if (isinstance(duration, bool) or not isinstance(duration, (int, float)) or not duration > 0
+            or duration == float("inf")):
         raise ScenarioError(source, "scenario.duration_s", f"must be a positive number of seconds, got {duration!r}")
     if "initial" not in doc:
         raise ScenarioError(source, "initial", "the [initial] section is required")
@@ -333,6 +532,7 @@ def parse_scenario(text, source="<string>"):
         map=build_dataclass(MapConfig, doc.get("map", {}), source, "map"),
         uncertainty=build_dataclass(InitialUncertainty, doc.get("uncertainty", {}), source, "uncertainty"),
         estimator=estimator,
+        faults=_build_faults(doc.get("faults", {}), source, float(duration)),
         text=text,
         source=str(source),
     )

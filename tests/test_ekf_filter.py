@@ -84,10 +84,10 @@ def test_monte_carlo_consistency():
 def test_gating_counts_outliers():
     scenario = _scenario(600.0)
     stream, map_db = simulate(scenario, seed=5)
-    used = np.isclose(np.mod(stream.grav_t, 30.0), 0.0)   # the samples the 30-s decimation uses
+    used = np.isclose(np.mod(stream.grav_t, 60.0), 0.0)   # the samples the 60-s decimation uses
     stream.grav_g[used] += 500e-5                          # 500 mGal outliers
     sol = run_ekf(stream, map_db)
-    assert sol.counters["gravity_rejected"] == used.sum() == 20
+    assert sol.counters["gravity_rejected"] == used.sum() == 10
     assert not np.any(sol.innovations["gravity"].accepted[np.abs(sol.innovations["gravity"].z[:, 0]) > 200e-5])
 
 

@@ -16,8 +16,20 @@ Gravity update interval: the paper models V_g as white, but the map's representa
 production errors are correlated along the track over about 1-2 km (60-100 s at 20 m/s,
 measured on the synthetic paper field), so 1-Hz gravity updates over-weight the map and drag
 the Eotvos-coupled east velocity. By default one gravimeter sample is used every
-``gravity_interval_s`` = 30 s, which keeps the white-noise model honest (see the EKF issue
-note for the consistency figures behind this choice); set it to 0 to use every sample.
+``gravity_interval_s`` = 60 s (about one correlation length), which keeps the white-noise
+model honest (position NEES near 2 instead of 4-9 with 1-30 s spacing on 3-h paper-nav-grade
+runs; see the EKF issue note); set it to 0 to use every sample.
+
+Faults (issue 7): dropouts simply leave epochs without updates (the covariance grows on
+propagation alone); outliers and steps meet the chi-square gate and are counted in
+``gravity_rejected``/``log_rejected``. IMU time comes from ``stream.imu_t``, not from a
+uniform count: the samples are placed on their grid t0 + m / imu_rate_hz
+(:class:`gravnav_fg.imu_timeline.ImuTimeline`) and an IMU gap is bridged by mechanizing the mean
+increment of the last second before it (dead reckoning on the last specific force and rate),
+with the covariance propagated across the gap by the same error model plus the white-noise
+equivalent of an unknown constant acceleration ``imu_gap_accel_sigma_m_s2`` and angular rate
+``imu_gap_rate_sigma_deg_s`` (see :mod:`gravnav_fg.faults`); measurements inside a gap are
+used as usual. The bridged time is counted in ``counters["imu_gap_s"]``.
 
 Gyro Markov feedback: the fed-back estimate is the conditional mean of a first-order
 Gauss-Markov process, so the SINS's gyro compensation decays by exp(-dt/tau) between updates;
@@ -34,7 +46,7 @@ from .. import earth, noise
 from ..attitude import dcm_from_quat_single
 from ..measurements import GravityModel, gravity_residual, log_residual_enu, log_residual_body
 from ..scenario import build_dataclass, parse_scenario
-from ..free_inertial import initial_sins_state, stream_heights
+from ..free_inertial import initial_sins_state, stream_timeline
 from ..sins import apply_correction, mechanize
 from ..solution import Innovations, Solution, Track
 from .error_model import DV, EPS, N_STATES, PHI, POS, discretize, system_matrices
@@ -59,13 +71,15 @@ class EkfConfig:
     lookup: str = field(default="bilinear", metadata={"choices": ("bilinear", "bicubic")})
     gradient: str = field(default="nine-point", metadata={"choices": ("nine-point", "full-plane")})
     gate_probability: float = field(default=0.9999, metadata={"min": 0.0, "max": 1.0})
-    gravity_interval_s: float = field(default=30.0, metadata={"min": 0.0})
+    gravity_interval_s: float = field(default=60.0, metadata={"min": 0.0})
     use_gravity: bool = True
     use_log: bool = True
     gravity_sigma_mgal: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
     log_sigma_m_s: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
     markov_sigma_deg_h: float | None = field(default=None, metadata={"min": 0.0})
     markov_tau_s: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
+    imu_gap_accel_sigma_m_s2: float = field(default=0.01, metadata={"min": 0.0})
+    imu_gap_rate_sigma_deg_s: float = field(default=0.01, metadata={"min": 0.0})
 
 
 def ekf_config_from_scenario(scenario):
@@ -145,8 +159,8 @@ def _gated_update(state, p, h_mat, r_mat, z, gate):
     return state, 0.5 * (p + p.T), s, True
 
 
-def _event_indices(stream, n_imu):
-    """IMU indices (number of increments consumed) of every propagation/measurement epoch."""
+def _event_indices(stream):
+    """IMU grid indices (t0 + m / rate) of the log and gravimeter epochs (nearest grid time)."""
     rate = stream.imu_rate_hz
     t0 = stream.nav_init.t0
     idx_log = np.rint((stream.log_t - t0) * rate).astype(np.int64)
@@ -188,10 +202,12 @@ def run_ekf(stream, map_db, config=None, progress=False):
 
     rate = stream.imu_rate_hz
     dt = 1.0 / rate
-    n_imu = len(stream.imu_t)
     t0 = stream.nav_init.t0
-    t_imu = t0 + np.arange(n_imu + 1) * dt
-    heights = stream_heights(stream)
+    timeline, heights = stream_timeline(stream)
+    n_imu = timeline.n
+    t_imu = timeline.times
+    gap_accel_psd = config.imu_gap_accel_sigma_m_s2**2
+    gap_rate_psd = np.deg2rad(config.imu_gap_rate_sigma_deg_s) ** 2
 
     init = stream.nav_init
     state = initial_sins_state(stream, heights[0])
@@ -199,7 +215,7 @@ def run_ekf(stream, map_db, config=None, progress=False):
                            noise.accel_bias_total_sigma(scenario.imu.accel))
     decay_per_s = 1.0 / tuning.markov_tau_s
 
-    idx_log, idx_grav = _event_indices(stream, n_imu)
+    idx_log, idx_grav = _event_indices(stream)
     if config.gravity_interval_s > 0 and len(stream.grav_t) > 1:
         keep = _decimation_mask(stream.grav_t - t0, config.gravity_interval_s)
         idx_grav = np.where(keep, idx_grav, -1)
@@ -216,7 +232,7 @@ def run_ekf(stream, map_db, config=None, progress=False):
     r_grav = np.array([[tuning.gravity_sigma_m_s2**2]])
     r_log = np.eye(2) * tuning.log_sigma_m_s**2
     counters = {"gravity_updates": 0, "gravity_rejected": 0, "gravity_outside_map": 0,
-                "log_updates": 0, "log_rejected": 0}
+                "log_updates": 0, "log_rejected": 0, "imu_gap_s": 0.0}
     rec = {k: [] for k in ("t", "lat", "lon", "h", "v", "q", "sig", "pcov")}
     inn = {"gravity": ([], [], [], []), "log": ([], [], [], [])}
     latency = []
@@ -229,13 +245,20 @@ def run_ekf(stream, map_db, config=None, progress=False):
     for k in iterator:
         k = int(k)
         tick = time.perf_counter()
-        f_body = stream.imu_dv[k_prev:k].sum(axis=0) / ((k - k_prev) * dt)
-        state, _ = mechanize(state, stream.imu_dtheta[k_prev:k], stream.imu_dv[k_prev:k], heights[k_prev:k + 1], dt)
+        dtheta, dv, n_missing, gap_weight = timeline.block(stream.imu_dtheta, stream.imu_dv, k_prev, k)
         interval = (k - k_prev) * dt
+        f_body = dv.sum(axis=0) / interval
+        state, _ = mechanize(state, dtheta, dv, heights[k_prev:k + 1], dt)
         state.gyro_bias_rad_s = state.gyro_bias_rad_s * np.exp(-interval * decay_per_s)
         c_bn = dcm_from_quat_single(state.q_bn)
         a, g = system_matrices(state.lat, state.h, state.v_enu, c_bn @ f_body, c_bn, tuning.markov_tau_s)
-        phi, q_d = discretize(a, g, tuning.q_psd, interval, order=TAYLOR_ORDER)
+        q_psd = tuning.q_psd
+        if n_missing:
+            counters["imu_gap_s"] += n_missing * dt
+            q_psd = q_psd.copy()
+            q_psd[0:3] += gap_rate_psd * gap_weight / interval
+            q_psd[3:6] += gap_accel_psd * gap_weight / interval
+        phi, q_d = discretize(a, g, q_psd, interval, order=TAYLOR_ORDER)
         p = phi @ p @ phi.T + q_d
         k_prev = k
 
