@@ -107,6 +107,12 @@ def claims(name, scenario, map_db, results, stack):
         "ekf_realtime": float(np.mean([scenario.duration_s / res["ekf"].wall_time_s for res in results])),
         "nees_inside": metrics.fraction_inside(np.mean([res["err"].nees_pos for res in results], axis=0),
                                                metrics.chi2_band(2, len(results))),
+        "nees_mean": float(np.mean([res["err"].nees_pos for res in results])),
+        **{f"nis_{kind}_inside": metrics.fraction_inside(
+            np.mean([metrics.nis(res["ekf"].innovations[kind]) for res in results], axis=0),
+            metrics.chi2_band(dof, len(results))) for kind, dof in (("gravity", 1), ("log", 2))},
+        **{f"nis_{kind}_mean": float(np.mean([metrics.nis(res["ekf"].innovations[kind]) for res in results]))
+           for kind in ("gravity", "log")},
     }
 
 
@@ -136,7 +142,12 @@ def markdown(table, runs):
         lambda c: f"{c['pct_of_free_inertial'][1]:.1f} {verdict(c['pct_of_free_inertial'][1] <= 7)}")
     row("horizontal position RMS [m]", lambda c: f"{c['pos_rms_m']:.0f}")
     row("final horizontal error, EKF / free-inertial [m]", lambda c: f"{c['final_pos_m']:.0f} / {c['free_final_m']:.0f}")
-    row("position NEES inside 95 % band [fraction of epochs]", lambda c: f"{c['nees_inside']:.2f}")
+    row("position NEES inside 95 % band [fraction of epochs] (mean NEES, 2 expected)",
+        lambda c: f"{c['nees_inside']:.2f} ({c['nees_mean']:.2f})")
+    row("gravity NIS inside 95 % band (mean NIS, 1 expected)",
+        lambda c: f"{c['nis_gravity_inside']:.2f} ({c['nis_gravity_mean']:.2f})")
+    row("log NIS inside 95 % band (mean NIS, 2 expected)",
+        lambda c: f"{c['nis_log_inside']:.2f} ({c['nis_log_mean']:.2f})")
     row("gravity updates / rejected / outside map",
         lambda c: f"{c['counters']['gravity_updates']} / {c['counters']['gravity_rejected']} / {c['counters']['gravity_outside_map']}")
     return "\n".join(lines) + "\n"
@@ -170,6 +181,9 @@ def main(argv=None):
         print(f"figure: {key}_lon_pct_after_50min = {c['pct_of_free_inertial'][0]:.2f} %")
         print(f"figure: {key}_lat_pct_after_50min = {c['pct_of_free_inertial'][1]:.2f} %")
         print(f"figure: {key}_ekf_realtime_ratio = {c['ekf_realtime']:.0f} x")
+        print(f"figure: {key}_nees_inside_fraction = {c['nees_inside']:.3f}")
+        print(f"figure: {key}_nis_gravity_inside_fraction = {c['nis_gravity_inside']:.3f}")
+        print(f"figure: {key}_nis_log_inside_fraction = {c['nis_log_inside']:.3f}")
     print(f"figures and table in {args.out} ({time.perf_counter() - started:.0f} s)")
     return 0
 
