@@ -84,6 +84,14 @@ def normal_gravity_dlat(lat, h):
 
 
 @njit(cache=True)
+def normal_gravity_dh(lat, h):
+    """Partial derivative d gamma / d h (1/s^2) of :func:`normal_gravity`."""
+    s2 = np.sin(lat) ** 2
+    gamma0 = GAMMA_E * (1.0 + K_SOMIGLIANA * s2) / np.sqrt(1.0 - E2 * s2)
+    return gamma0 * (-2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * s2) + 6.0 * h / A**2)
+
+
+@njit(cache=True)
 def earth_rate_enu(lat):
     """Earth rate in ENU, (omega_E, omega_N, omega_U) = (0, W cos phi, W sin phi) (rad/s)."""
     return 0.0 * lat, OMEGA_IE * np.cos(lat), OMEGA_IE * np.sin(lat)
@@ -130,6 +138,13 @@ def eotvos_partials(lat, h, v_e, v_n):
              - v_e**2 * dr_n / (r_n + h) ** 2
              - v_n**2 * dr_m / (r_m + h) ** 2)
     return d_ve, d_vn, d_lat
+
+
+@njit(cache=True)
+def eotvos_dh(lat, h, v_e, v_n):
+    """Partial derivative d E_c / d h (1/s^2) of :func:`eotvos`."""
+    r_m, r_n = radii(lat)
+    return -v_e**2 / (r_n + h) ** 2 - v_n**2 / (r_m + h) ** 2
 
 
 @njit(cache=True)

@@ -19,6 +19,22 @@ from . import earth
 from .attitude import dcm_from_quat, skew
 
 
+#: Default spacing (s) of the gravimeter samples the estimators use: the map's representation
+#: and production errors are correlated along the track over ~60-100 s at 20 m/s, so using
+#: every 1-Hz sample would over-weight the map (see :mod:`gravnav_fg.ekf.filter`).
+GRAVITY_INTERVAL_S = 60.0
+
+
+def gravity_sample_mask(t, interval_s):
+    """True for the first of times ``t`` (s from start) in each ``interval_s``-long bin: the
+    gravimeter samples an estimator uses. All True for ``interval_s`` <= 0."""
+    t = np.asarray(t, float)
+    if interval_s <= 0 or t.size == 0:
+        return np.ones(t.shape, bool)
+    bins = np.floor(t / interval_s + 1e-9).astype(np.int64)
+    return np.concatenate([[True], bins[1:] != bins[:-1]])
+
+
 @dataclass(frozen=True)
 class GravityModel:
     """How the gravity measurement reads the map database.
@@ -72,6 +88,11 @@ def gravity_residual(map_db, lat, lon, h, v_e, v_n, g_meas, model=GravityModel()
                                        dgy_dlat + earth.normal_gravity_dlat(lat, h) - de_dlat,
                                        dgy_dlon), -1)
     return z, jac, np.logical_and(inside, inside_grad)
+
+
+def gravity_residual_dh(lat, h, v_e, v_n):
+    """d Z_g / d h (1/s^2): dg_b/dh - dE_c/dh (the factor graph has height in its state)."""
+    return earth.normal_gravity_dh(lat, h) - earth.eotvos_dh(lat, h, v_e, v_n)
 
 
 def log_residual_enu(v_enu, v_log):

@@ -44,7 +44,8 @@ from scipy.stats import chi2
 
 from .. import earth, noise
 from ..attitude import dcm_from_quat_single
-from ..measurements import GravityModel, gravity_residual, log_residual_enu, log_residual_body
+from ..measurements import (GRAVITY_INTERVAL_S, GravityModel, gravity_residual, gravity_sample_mask,
+                            log_residual_body, log_residual_enu)
 from ..scenario import build_dataclass, parse_scenario
 from ..free_inertial import initial_sins_state, stream_timeline
 from ..sins import apply_correction, mechanize
@@ -71,7 +72,7 @@ class EkfConfig:
     lookup: str = field(default="bilinear", metadata={"choices": ("bilinear", "bicubic")})
     gradient: str = field(default="nine-point", metadata={"choices": ("nine-point", "full-plane")})
     gate_probability: float = field(default=0.9999, metadata={"min": 0.0, "max": 1.0})
-    gravity_interval_s: float = field(default=60.0, metadata={"min": 0.0})
+    gravity_interval_s: float = field(default=GRAVITY_INTERVAL_S, metadata={"min": 0.0})
     use_gravity: bool = True
     use_log: bool = True
     gravity_sigma_mgal: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
@@ -168,12 +169,6 @@ def _event_indices(stream):
     return idx_log, idx_grav
 
 
-def _decimation_mask(t, interval_s):
-    """True for the first sample in each ``interval_s``-long bin of times ``t``."""
-    bins = np.floor(np.asarray(t) / interval_s + 1e-9).astype(np.int64)
-    return np.concatenate([[True], bins[1:] != bins[:-1]])
-
-
 def run_ekf(stream, map_db, config=None, progress=False):
     """Run the closed-loop EKF over a stream.
 
@@ -217,7 +212,7 @@ def run_ekf(stream, map_db, config=None, progress=False):
 
     idx_log, idx_grav = _event_indices(stream)
     if config.gravity_interval_s > 0 and len(stream.grav_t) > 1:
-        keep = _decimation_mask(stream.grav_t - t0, config.gravity_interval_s)
+        keep = gravity_sample_mask(stream.grav_t - t0, config.gravity_interval_s)
         idx_grav = np.where(keep, idx_grav, -1)
     step = max(1, int(round(config.propagation_interval_s * rate)))
     idx_prop = np.arange(step, n_imu + 1, step)

@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from .. import earth, noise
+from .. import earth, measurements, noise
+from ..imu_timeline import ImuTimeline
 from ..attitude import dcm_from_quat
 from ..measurements import GravityModel
 from ..scenario import build_dataclass
@@ -52,9 +53,16 @@ class GraphConfig:
     Noise values left at ``None`` come from the sensor specifications (:mod:`gravnav_fg.noise`);
     every sigma is at least its ``*_floor`` so that error-free specifications still give
     finite information.
+
+    ``gravity_interval_s``: one gravimeter sample is used per interval (the first of each
+    bin, 0 = every sample), the EKF's policy: the map's representation and production errors
+    are correlated along the track over 1-2 km, so 1-Hz gravity factors with a white-noise
+    model over-weight the map (measured: with every sample the fixed-lag position error
+    grows to 2x the log-only error over 15 min; see the EKF's module docstring).
     """
 
     dt_kf_s: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})
+    gravity_interval_s: float = field(default=measurements.GRAVITY_INTERVAL_S, metadata={"min": 0.0})
     lag_s: float = field(default=60.0, metadata={"min": 0.0, "exclusive": True})
     lookup: str = field(default="bilinear", metadata={"choices": ("bilinear", "bicubic")})
     gradient: str = field(default="nine-point", metadata={"choices": ("nine-point", "full-plane")})
@@ -69,6 +77,7 @@ class GraphConfig:
     log_sigma_floor_m_s: float = field(default=1e-3, metadata={"min": 0.0, "exclusive": True})
     depth_sigma_floor_m: float = field(default=1e-3, metadata={"min": 0.0, "exclusive": True})
     height_sigma_floor_m: float = field(default=0.01, metadata={"min": 0.0, "exclusive": True})
+    fixed_lag_factors: str = field(default="frozen", metadata={"choices": ("frozen", "custom")})
     relinearize_m: float = field(default=20.0, metadata={"min": 0.0, "exclusive": True})
     relinearize_every: int = field(default=30, metadata={"min": 1})
     relinearize_window_s: float = field(default=600.0, metadata={"min": 0.0})
@@ -116,11 +125,14 @@ class KeyframeData:
     height_mid: np.ndarray
 
 
-def keyframe_data(stream, dt_kf_s):
-    """Arrange a stream's measurements per keyframe (see :class:`KeyframeData`)."""
+def keyframe_data(stream, dt_kf_s, gravity_interval_s=0.0):
+    """Arrange a stream's measurements per keyframe (see :class:`KeyframeData`), using one
+    gravimeter sample per ``gravity_interval_s``
+    (:func:`gravnav_fg.measurements.gravity_sample_mask`)."""
     rate = stream.imu_rate_hz
     step = max(1, int(round(dt_kf_s * rate)))
-    n_kf = len(stream.imu_t) // step + 1
+    timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, rate, source=stream.meta.get("path", "<stream>"))
+    n_kf = timeline.n // step + 1
     t0 = stream.nav_init.t0
     t = t0 + np.arange(n_kf) * step / rate
 
@@ -133,7 +145,8 @@ def keyframe_data(stream, dt_kf_s):
             return sums / (count.reshape((-1,) + (1,) * (sums.ndim - 1))), count
 
     log_v, log_n = mean(stream.log_t, np.asarray(stream.log_v, float).reshape(-1, 2))
-    grav_g, grav_n = mean(stream.grav_t, stream.grav_g)
+    keep = measurements.gravity_sample_mask(np.asarray(stream.grav_t) - t0, gravity_interval_s)
+    grav_g, grav_n = mean(np.asarray(stream.grav_t)[keep], np.asarray(stream.grav_g)[keep])
     depth_h, depth_n = mean(stream.depth_t, stream.depth_h)
     t_mid = 0.5 * (t[1:] + t[:-1])
     height_mid = (np.interp(t_mid, stream.depth_t, stream.depth_h) if len(stream.depth_t)
@@ -155,7 +168,9 @@ class GraphBuilder:
 
     def __init__(self, stream, map_db, scenario, config):
         self.stream, self.map_db, self.scenario, self.config = stream, map_db, scenario, config
-        self.kf = keyframe_data(stream, config.dt_kf_s)
+        self.kf = keyframe_data(stream, config.dt_kf_s, config.gravity_interval_s)
+        self.timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz,
+                                    source=stream.meta.get("path", "<stream>"))
         self.n_kf = len(self.kf.t)
         self.imu = pre.imu_noise(scenario.imu)
         self.dt_imu = 1.0 / stream.imu_rate_hz
@@ -204,7 +219,10 @@ class GraphBuilder:
     def preintegrate(self, k, bias):
         """(params, pim) of interval k -> k+1, linearized at ``bias``."""
         a, b = k * self.kf.step, (k + 1) * self.kf.step
-        omega, acc = pre.compensated_rates(self.stream.imu_dtheta[a:b], self.stream.imu_dv[a:b], self.dt_imu)
+        # IMU gaps are bridged as in every estimator (gravnav_fg.imu_timeline); the graph does
+        # not add the gap's extra process noise.
+        dtheta, dv, _, _ = self.timeline.block(self.stream.imu_dtheta, self.stream.imu_dv, a, b)
+        omega, acc = pre.compensated_rates(dtheta, dv, self.dt_imu)
         params = pre.interval_params(self.imu, np.zeros(3))
         return params, pre.preintegrate(params, omega, acc, np.full(b - a, self.dt_imu), bias)
 

@@ -15,19 +15,19 @@ a native ``gtsam.LinearContainerFactor`` linearized at given values, to be re-ma
 caller when the estimate moves.
 """
 
+from functools import lru_cache
+
 import gtsam
 import numpy as np
 
 from .. import earth, measurements
 from ..attitude import quat_from_dcm
 
-#: Height step (m) of the central difference giving d Z_g / d h. Z_g is quadratic in h in the
-#: normal-gravity term and nearly so in the Eotvos term, so the difference is exact to ~1e-12.
-GRAVITY_DH_STEP_M = 1.0
-
-
 def geodetic_jacobian(pose, v_e):
     """Navigation quantities of a keyframe and their Jacobian with respect to its tangent.
+
+    Memoized on the exact state (the factors of one keyframe are linearized at the same
+    values one after another); the returned arrays are copies.
 
     Parameters
     ----------
@@ -51,9 +51,15 @@ def geodetic_jacobian(pose, v_e):
     d e_N/d lambda = -sin(phi) e_E, d e_E/d lambda = sin(phi) e_N - cos(phi) e_U,
     d e_U/d phi = e_N, d e_U/d lambda = cos(phi) e_E.
     """
-    r_e = pose.translation()
-    rot = pose.rotation().matrix()
-    v_e = np.asarray(v_e, float)
+    q, jac = _geodetic_jacobian(tuple(pose.translation()), tuple(pose.rotation().matrix().ravel()),
+                                tuple(np.asarray(v_e, float)))
+    return q.copy(), jac.copy()
+
+
+@lru_cache(maxsize=64)
+def _geodetic_jacobian(r_e, rot, v_e):
+    rot = np.array(rot).reshape(3, 3)
+    v_e = np.array(v_e)
     lat, lon, h = (float(x) for x in earth.ecef_to_geodetic(*r_e))
     c_ne = earth.enu_to_ecef_matrix(lat, lon)
     e_e, e_n, e_u = c_ne[:, 0], c_ne[:, 1], c_ne[:, 2]
@@ -123,7 +129,7 @@ def gravity_terms(map_db, pose, v_e, g_meas, model=measurements.GravityModel()):
         d Z_g / d(v_E, v_N, phi, lambda), the EKF's H_g entries, Eq. (5)
         (:func:`gravnav_fg.measurements.gravity_residual`).
     dz_dh : float
-        d Z_g / d h (normal-gravity height term and Eotvos radius), central difference.
+        d Z_g / d h (:func:`gravnav_fg.measurements.gravity_residual_dh`).
     jac : ndarray (1, 9)
         d Z_g / d [pose tangent, velocity] = [jac4, dz_dh] chained with
         :func:`geodetic_jacobian`.
@@ -132,10 +138,7 @@ def gravity_terms(map_db, pose, v_e, g_meas, model=measurements.GravityModel()):
     q, jac_q = geodetic_jacobian(pose, v_e)
     v_east, v_north, _, lat, lon, h = q
     z, jac4, inside = measurements.gravity_residual(map_db, lat, lon, h, v_east, v_north, g_meas, model)
-    step = GRAVITY_DH_STEP_M
-    z_up, _, _ = measurements.gravity_residual(map_db, lat, lon, h + step, v_east, v_north, g_meas, model)
-    z_dn, _, _ = measurements.gravity_residual(map_db, lat, lon, h - step, v_east, v_north, g_meas, model)
-    dz_dh = (z_up - z_dn) / (2.0 * step)
+    dz_dh = measurements.gravity_residual_dh(lat, h, v_east, v_north)
     jac4 = np.asarray(jac4, float)
     row = np.array([jac4[0], jac4[1], 0.0, jac4[2], jac4[3], dz_dh])
     return float(z), jac4, float(dz_dh), (row @ jac_q)[None, :], bool(inside)

@@ -10,7 +10,11 @@ entry :func:`run_graph` used by :mod:`gravnav_fg.estimators`. Tracks in the solu
   (and for every keyframe before the final estimate).
 - ``fixed-lag``: ``causal`` and ``lagged`` (each keyframe's estimate when it leaves the
   window, ``lag_s`` after it; primary). The last keyframes of the run are reported with the
-  lag they reached. Python custom factors are used directly (the window bounds their cost).
+  lag they reached. Measurement factors are frozen at the keyframe's prediction
+  (``fixed_lag_factors = "frozen"``, default; the log and depth models are linear in the
+  state up to the ENU axes' turn with position, ~1e-5 per 100 m, and the map is linear over
+  the prediction error) or used as Python custom factors (``"custom"``, relinearized by the
+  smoother, ~2x slower).
 - ``batch``: ``smoothed`` from Levenberg-Marquardt over the whole run (QR), initialized from
   the fixed-lag solution (default) or dead reckoning; the measurement factors are frozen at
   the current estimate, and the IMU factors' gravitation re-set, before each outer iteration.
@@ -76,7 +80,7 @@ def _step(builder, k, pose, vel, bias):
 
 
 def run_isam2(builder, progress=None):
-    """Full-history ISAM2, one update per keyframe. Returns (tracks, latencies)."""
+    """Full-history ISAM2, one update per keyframe. Returns (tracks, latencies, info)."""
     cfg = builder.config
     isam = gtsam.ISAM2(isam2_params())
     state, bias = builder.initial_state()
@@ -111,12 +115,38 @@ def run_isam2(builder, progress=None):
         latency.append(time.perf_counter() - tick)
         if progress:
             progress(k + 1)
-    _refreeze(isam, builder, frozen, imu_params, range(builder.n_kf), threshold=0.0)
-    isam.update()
+    native = gtsam.NonlinearFactorGraph()
+    stored = isam.getFactorsUnsafe()
+    linear = {i for k in range(builder.n_kf) for i in frozen[k][1]}
+    for i in range(stored.size()):
+        f = stored.at(i)
+        if f is not None and i not in linear:
+            native.add(f)
+    custom = [f for k in range(builder.n_kf) for f in frozen[k][0]]
+    info = {"graph_factors": int(stored.nrFactors()), "graph_variables": int(isam.size())}
+    smoothed = _final_solve(builder, native, custom, imu_params, isam.calculateEstimate(), stride=1)
+    return {"causal": causal.track(), "smoothed": smoothed}, np.array(latency), info
+
+
+def _final_solve(builder, native, custom, imu_params, values, stride):
+    """One more Gauss-Newton step with every measurement factor frozen at ``values`` and the
+    IMU gravitation re-set there, in a fresh QR ISAM2 (whose marginals are cheap); returns the
+    smoothed Track with marginal covariances every ``stride`` keyframes."""
+    _set_all_gravitation(builder, imu_params, values)
+    graph = gtsam.NonlinearFactorGraph(native)
+    for f in custom:
+        graph.add(factors.freeze(f, values))
+    isam = gtsam.ISAM2(isam2_params())
+    isam.update(graph, values)
     smoothed = TrackRecorder()
     for k in range(builder.n_kf):
-        _record(smoothed, isam, builder, k)
-    return {"causal": causal.track(), "smoothed": smoothed.track()}, np.array(latency)
+        _record(smoothed, isam, builder, k, covariance=k % stride == 0 or k == builder.n_kf - 1)
+    return smoothed.track()
+
+
+def _set_all_gravitation(builder, imu_params, values):
+    for k, params in enumerate(imu_params):
+        builder.set_gravitation(k, params, values.atPose3(X(k)).translation(), values.atPose3(X(k + 1)).translation())
 
 
 def _refreeze(isam, builder, frozen, imu_params, keyframes, threshold=None):
@@ -144,7 +174,13 @@ def _refreeze(isam, builder, frozen, imu_params, keyframes, threshold=None):
         order.append((k, len(custom)))
     if not order:
         return
-    new = list(isam.update(graph, gtsam.Values(), remove).getNewFactorsIndices())
+    # Keep the newest keyframe in the root clique (as a plain update does): otherwise the
+    # re-elimination may bury it, and its marginal covariance costs O(graph) afterwards.
+    newest = max(keyframes)
+    last = gtsam.KeyGroupMap()
+    for key in (X(newest), V(newest), B(newest)):
+        last.insert2(key, 1)
+    new = list(isam.update(graph, gtsam.Values(), remove, last).getNewFactorsIndices())
     start = 0
     for k, n in order:
         frozen[k][1] = new[start:start + n]
@@ -152,7 +188,7 @@ def _refreeze(isam, builder, frozen, imu_params, keyframes, threshold=None):
 
 
 def run_fixed_lag(builder, progress=None):
-    """IncrementalFixedLagSmoother with custom measurement factors. Returns (tracks, latencies)."""
+    """IncrementalFixedLagSmoother. Returns (tracks, latencies, info)."""
     cfg = builder.config
     smoother = gtsam.IncrementalFixedLagSmoother(cfg.lag_s, isam2_params())
     state, bias = builder.initial_state()
@@ -162,15 +198,19 @@ def run_fixed_lag(builder, progress=None):
         return {X(k): t[k], V(k): t[k], B(k): t[k]}
 
     graph = builder.priors(state, bias)
+    values = keyframe_values(0, state.pose(), state.velocity(), bias)
+    frozen = cfg.fixed_lag_factors == "frozen"
     for f in builder.measurement_factors(0, state.pose(), state.velocity()):
-        graph.add(f)
-    smoother.update(graph, keyframe_values(0, state.pose(), state.velocity(), bias), stamps(0))
+        graph.add(factors.freeze(f, values) if frozen else f)
+    smoother.update(graph, values, stamps(0))
     causal, lagged, latency = TrackRecorder(), TrackRecorder(), []
     pose, vel, bias = _record(causal, smoother, builder, 0)
     lag_kf = max(0, int(np.floor(cfg.lag_s / cfg.dt_kf_s)) - 1)
     for k in range(builder.n_kf - 1):
         tick = time.perf_counter()
         imu_factor, _, _, meas, values = _step(builder, k, pose, vel, bias)
+        if frozen:
+            meas = [factors.freeze(f, values) for f in meas]
         smoother.update(_graph([imu_factor] + meas), values, stamps(k + 1))
         pose, vel, bias = _record(causal, smoother, builder, k + 1)
         if k + 1 - lag_kf >= 0:
@@ -180,7 +220,9 @@ def run_fixed_lag(builder, progress=None):
             progress(k + 1)
     for j in range(max(0, builder.n_kf - lag_kf), builder.n_kf):
         _record(lagged, smoother, builder, j)
-    return {"causal": causal.track(), "lagged": lagged.track()}, np.array(latency)
+    info = {"graph_factors": int(smoother.getFactors().nrFactors()),
+            "graph_variables": int(smoother.calculateEstimate().size())}
+    return {"causal": causal.track(), "lagged": lagged.track()}, np.array(latency), info
 
 
 def dead_reckoning(builder):
@@ -197,7 +239,8 @@ def dead_reckoning(builder):
 
 
 def run_batch(builder, init_track=None, progress=None):
-    """Levenberg-Marquardt over the whole run. Returns (tracks, per-outer-iteration times)."""
+    """Levenberg-Marquardt over the whole run. Returns (tracks, per-outer-iteration times,
+    info)."""
     cfg = builder.config
     builder.counters = dict.fromkeys(builder.counters, 0)
     poses, vels, biases = states_from_track(init_track) if init_track is not None else dead_reckoning(builder)
@@ -229,27 +272,16 @@ def run_batch(builder, init_track=None, progress=None):
         moved = max(np.linalg.norm(result.atPose3(X(k)).translation() - values.atPose3(X(k)).translation())
                     for k in range(builder.n_kf))
         values = result
-        for k in range(builder.n_kf - 1):
-            builder.set_gravitation(k, imu_params[k], values.atPose3(X(k)).translation(),
-                                    values.atPose3(X(k + 1)).translation())
+        _set_all_gravitation(builder, imu_params, values)
         times.append(time.perf_counter() - tick)
         if progress:
             progress(it + 1)
         if moved < 0.1:
             break
-    graph = gtsam.NonlinearFactorGraph(native)
-    for f in custom:
-        graph.add(factors.freeze(f, values))
-    isam = gtsam.ISAM2(isam2_params())
-    isam.update(graph, values)
-    smoothed = TrackRecorder()
-    for k in range(builder.n_kf):
-        cov = k % cfg.batch_covariance_stride == 0 or k == builder.n_kf - 1
-        smoothed.add(builder.kf.t[k], values.atPose3(X(k)), values.atVector(V(k)),
-                     values.atConstantBias(B(k)),
-                     isam.marginalCovariance(X(k)) if cov else None,
-                     isam.marginalCovariance(V(k)) if cov else None)
-    return {"smoothed": smoothed.track()}, np.array(times)
+    smoothed = _final_solve(builder, native, custom, imu_params, values, cfg.batch_covariance_stride)
+    info = {"graph_factors": int(native.size() + len(custom)), "graph_variables": int(values.size()),
+            "outer_iterations": len(times)}
+    return {"smoothed": smoothed}, np.array(times), info
 
 
 def run(stream, map_db, config=None, mode="isam2", progress=False):
@@ -284,20 +316,21 @@ def run(stream, map_db, config=None, mode="isam2", progress=False):
     tick = (lambda n: bar.update(1)) if bar else None
     meta = {"mode": mode, "dt_kf_s": config.dt_kf_s, "lookup": config.lookup, "gradient": config.gradient}
     if mode == "isam2":
-        tracks, latency = run_isam2(builder, tick)
+        tracks, latency, info = run_isam2(builder, tick)
         primary = "smoothed"
     elif mode == "fixed-lag":
-        tracks, latency = run_fixed_lag(builder, tick)
+        tracks, latency, info = run_fixed_lag(builder, tick)
         primary = "lagged"
         meta["lag_s"] = config.lag_s
     else:
         init = None
         if config.batch_init == "fixed-lag":
             init = run_fixed_lag(builder, tick)[0]["lagged"]
-        tracks, latency = run_batch(builder, init)
+            meta["init_wall_s"] = time.perf_counter() - started
+        tracks, latency, info = run_batch(builder, init)
         primary = "smoothed"
-        meta.update(batch_init=config.batch_init, batch_covariance_stride=config.batch_covariance_stride,
-                    outer_iterations=len(latency))
+        meta.update(batch_init=config.batch_init, batch_covariance_stride=config.batch_covariance_stride)
+    meta.update(info)
     if bar:
         bar.close()
     return Solution(estimator=mode, tracks=tracks, primary=primary, counters=dict(builder.counters),

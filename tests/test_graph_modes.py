@@ -1,0 +1,134 @@
+"""Smoother modes: closure on a short manoeuvring stream with error-free sensors and an exact
+map (every mode must reproduce the truth), and the per-keyframe arrangement of measurements."""
+
+import numpy as np
+import pytest
+
+from gravnav_fg import earth
+from gravnav_fg.graph import modes
+from gravnav_fg.graph.builder import graph_config_from_scenario, keyframe_data
+from gravnav_fg.scenario import parse_scenario
+from gravnav_fg.simulate import simulate
+
+CLOSURE = """
+[scenario]
+name = "closure"
+duration_s = 300.0
+[initial]
+lat_deg = 30.7
+lon_deg = 124.2
+height_m = -20.0
+speed_m_s = 5.0
+heading_deg = 30.0
+[[segment]]
+kind = "cruise"
+duration_s = 20.0
+[[segment]]
+kind = "accelerate"
+to_speed_m_s = 10.0
+accel_m_s2 = 0.1
+[[segment]]
+kind = "turn"
+rate_deg_s = 2.0
+duration_s = 60.0
+[[segment]]
+kind = "depth"
+to_height_m = -40.0
+vertical_rate_m_s = 0.5
+[[segment]]
+kind = "turn"
+rate_deg_s = -1.0
+duration_s = 200.0
+[log]
+white_m_s = 0.0
+[gravimeter]
+white_mgal = 0.0
+[depth]
+white_m = 0.0
+[field]
+kind = "analytic"
+std_mgal = 20.0
+corner_wavelength_km = 20.0
+resolution_deg = 0.01
+margin_deg = 0.1
+[map]
+resolution_deg = 0.01
+white_error_mgal = 0.0
+[uncertainty]
+level_arcmin = 0.0
+heading_arcmin = 0.0
+velocity_m_s = 0.0
+position_m = 0.0
+[estimator.graph]
+lag_s = 30.0
+"""
+
+
+@pytest.fixture(scope="module")
+def closure_stream():
+    """Error-free stream; the gravimeter readings are made consistent with the map database
+    at the truth (an exact map: Z_g = 0 at the true state)."""
+    scenario = parse_scenario(CLOSURE)
+    stream, map_db = simulate(scenario, seed=1)
+    tr = stream.truth
+    idx = np.rint((stream.grav_t - tr.t[0]) * 10).astype(int)
+    assert np.allclose(tr.t[idx], stream.grav_t)
+    g_y, inside = map_db.anomaly(tr.lat[idx], tr.lon[idx])
+    assert inside.all()
+    stream.grav_g = (earth.normal_gravity(tr.lat[idx], tr.h[idx]) + g_y
+                     - earth.eotvos(tr.lat[idx], tr.h[idx], tr.v_enu[idx, 0], tr.v_enu[idx, 1]))
+    return stream, map_db, scenario
+
+
+def track_errors(track, truth):
+    """Max horizontal position (m), height (m) and velocity (m/s) error against the truth."""
+    i = np.rint((track.t - truth.t[0]) * 10).astype(int)
+    assert np.allclose(truth.t[i], track.t)
+    r_m, r_n = earth.radii(truth.lat[i])
+    d_n = (track.lat - truth.lat[i]) * (r_m + truth.h[i])
+    d_e = (track.lon - truth.lon[i]) * (r_n + truth.h[i]) * np.cos(truth.lat[i])
+    return (np.hypot(d_e, d_n).max(), np.abs(track.h - truth.h[i]).max(),
+            np.abs(track.v_enu - truth.v_enu[i]).max())
+
+
+@pytest.mark.parametrize("mode", modes.MODES)
+def test_closure_every_mode_reproduces_truth(closure_stream, mode):
+    stream, map_db, scenario = closure_stream
+    sol = modes.run(stream, map_db, mode=mode)
+    expected = {"isam2": {"causal", "smoothed"}, "fixed-lag": {"causal", "lagged"}, "batch": {"smoothed"}}[mode]
+    assert set(sol.tracks) == expected and sol.primary in expected
+    assert sol.counters["gravity_factors"] == 6 and sol.counters["gravity_outside_map"] == 0   # t = 1, 60, ..., 300 s
+    for name, track in sol.tracks.items():
+        assert len(track.t) == 301
+        np.testing.assert_allclose(np.diff(track.t), 1.0)
+        horiz, vert, vel = track_errors(track, stream.truth)
+        assert horiz < 5e-3 and vert < 1e-3 and vel < 1e-4, (name, horiz, vert, vel)  # measured 0.3 mm
+        assert np.all(np.isfinite(track.sigma_att_rad)) and np.all(track.sigma_att_rad > 0)
+        assert np.all(np.linalg.eigvalsh(track.pos_cov_m2) > 0)
+
+
+def test_keyframe_data_averages_nearest_readings(closure_stream):
+    stream, _, _ = closure_stream
+    kf = keyframe_data(stream, 2.0)
+    assert kf.step == 200 and len(kf.t) == 151
+    # 1-Hz readings, keyframes every 2 s: keyframe 5 (t = 10 s) averages the readings at
+    # 9, 10 and 11 s that are nearest to it (halfway cases round to the even keyframe index)
+    idx = np.rint(stream.log_t / 2.0).astype(int)
+    members = stream.log_v[idx == 5]
+    assert 1 <= len(members) <= 3 and kf.log_n[5] == len(members)
+    assert np.isclose(stream.log_t[idx == 5], 10.0).any()
+    np.testing.assert_allclose(kf.log_v[5], members.mean(axis=0))
+    assert kf.log_n.sum() == len(stream.log_t)
+    assert kf.grav_n.sum() == len(stream.grav_t)
+    every_30 = keyframe_data(stream, 1.0, gravity_interval_s=30.0)
+    # t = 1 s (first of bin 0), then 30, 60, ..., 300 s
+    np.testing.assert_array_equal(np.flatnonzero(every_30.grav_n), [1] + list(range(30, 301, 30)))
+    np.testing.assert_allclose(kf.height_mid, np.interp(kf.t[:-1] + 1.0, stream.depth_t, stream.depth_h))
+
+
+def test_config_from_scenario_and_unknown_mode(closure_stream):
+    stream, map_db, scenario = closure_stream
+    assert graph_config_from_scenario(scenario).lag_s == 30.0
+    assert graph_config_from_scenario(scenario, lag_s=5.0).lag_s == 5.0
+    with pytest.raises(ValueError, match="unknown smoother mode"):
+        modes.run(stream, map_db, mode="ekf")
