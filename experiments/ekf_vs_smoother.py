@@ -9,7 +9,7 @@ resumes it.
 Usage::
 
     python experiments/ekf_vs_smoother.py                 # 20 runs, 300 min, all estimators
-    python experiments/ekf_vs_smoother.py --quick         # 3 runs of 10 min, isam2 left out
+    python experiments/ekf_vs_smoother.py --quick         # 3 runs of 10 min
 
 Prints ``figure: <estimator>_pos_rms_m``, ``batch_vs_ekf_p_value``, ``fixedlag_vs_ekf_p_value``
 and each estimator's cost; exits 1 when an estimator could not be measured.
@@ -40,14 +40,14 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--seed", type=int, default=2026)
-    parser.add_argument("--estimators", help="default ekf,isam2,fixed-lag,batch (--quick: ekf,fixed-lag,batch)")
+    parser.add_argument("--estimators", default="ekf,isam2,fixed-lag,batch")
     parser.add_argument("--lag", type=float, default=60.0)
     parser.add_argument("--quick", action="store_true", help="3 runs of 10 min")
     parser.add_argument("--workers", type=int)
     parser.add_argument("--study-dir", type=Path, default=Path(tempfile.gettempdir()) / "gravnav_ekf_vs_smoother")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
-    estimators = args.estimators or ("ekf,fixed-lag,batch" if args.quick else "ekf,isam2,fixed-lag,batch")
+    estimators = args.estimators
     runs = 3 if args.quick else args.runs
     study_dir = args.study_dir / ("quick" if args.quick else "full")
     study = run_study(study_dir, estimators, scenario=SCENARIO, runs=runs, seed=args.seed, lag_s=args.lag,

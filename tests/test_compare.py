@@ -21,9 +21,8 @@ from gravnav_fg.stream import read_stream, stream_hash, write_stream
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
-#: Estimators of the full study test. "isam2" is left out while it needs ~330 s for a 180-s
-#: stream on this machine; adding it back is this one line.
-STUDY_ESTIMATORS = ("ekf", "fixed-lag", "batch")
+#: Estimators of the full study test: every aided estimator.
+STUDY_ESTIMATORS = ("ekf", "isam2", "fixed-lag", "batch")
 STUDY_DURATION_S = 180.0
 
 

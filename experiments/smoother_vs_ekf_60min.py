@@ -1,0 +1,60 @@
+"""Issue 5 acceptance check: on 60-min seeded paper-nav-grade streams, is the batch smoother's
+position RMS <= the EKF's, and the fixed-lag estimate at the lag <= the EKF's?
+
+    python experiments/smoother_vs_ekf_60min.py [--seeds 2024 2025 ...] [--quick]
+
+Prints per seed and ``figure: <estimator>_60min_pos_rms_m`` (mean over seeds) plus
+``figure: batch_le_ekf_fraction`` / ``fixedlag_le_ekf_fraction`` (fraction of seeds where the
+smoother is at least as accurate). ``--quick`` uses one seed of 20 min. Exits 1 when a run
+could not be measured (non-finite result).
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gravnav_fg import metrics  # noqa: E402
+from gravnav_fg.estimators import run_estimator  # noqa: E402
+from gravnav_fg.scenario import parse_scenario  # noqa: E402
+from gravnav_fg.simulate import simulate  # noqa: E402
+
+PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
+ESTIMATORS = ("ekf", "fixed-lag", "batch")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[2024, 2025, 2026])
+    parser.add_argument("--quick", action="store_true", help="one seed, 20 min")
+    args = parser.parse_args(argv)
+    duration = 1200.0 if args.quick else 3600.0
+    seeds = args.seeds[:1] if args.quick else args.seeds
+    scenario = parse_scenario(PAPER.read_text().replace("duration_s = 18000.0", f"duration_s = {duration}", 1),
+                              f"paper-nav-grade-{duration:.0f}s.toml")
+    rms = {name: [] for name in ESTIMATORS}
+    for seed in seeds:
+        stream, map_db = simulate(scenario, seed)
+        for name in ESTIMATORS:
+            sol = run_estimator(name, stream, map_db, lag_s=60.0)
+            rms[name].append(float(metrics.rms(metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m)))
+        print(f"seed {seed}: " + ", ".join(f"{n} {rms[n][-1]:.1f} m" for n in ESTIMATORS), flush=True)
+    values = np.array([rms[n] for n in ESTIMATORS])
+    if not np.all(np.isfinite(values)):
+        print("could not measure: non-finite position RMS", file=sys.stderr)
+        return 1
+    print(f"{len(seeds)} seed(s), {duration / 60:.0f} min" + (" (--quick)" if args.quick else ""))
+    for name in ESTIMATORS:
+        print(f"figure: {name.replace('-', '')}_60min_pos_rms_m = {np.mean(rms[name]):.1f} m")
+    for name in ("batch", "fixed-lag"):
+        frac = float(np.mean(np.array(rms[name]) <= np.array(rms["ekf"])))
+        print(f"figure: {name.replace('-', '')}_le_ekf_fraction = {frac:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
