@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gravnav_fg.ekf.filter import run_ekf  # noqa: E402
-from gravnav_fg.scenario import load_scenario, parse_scenario  # noqa: E402
+from gravnav_fg.scenario import load_scenario, parse_scenario, with_duration  # noqa: E402
 from gravnav_fg.simulate import simulate  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
@@ -32,9 +32,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     scenario = load_scenario(SCENARIO)
     if args.quick:
-        scenario = parse_scenario(scenario.text.replace("duration_s = 18000.0", "duration_s = 1800.0"), str(SCENARIO))
+        scenario = parse_scenario(with_duration(scenario.text, 1800.0), str(SCENARIO))
     stream, map_db = simulate(scenario, args.seed)
-    short = parse_scenario(scenario.text.replace(f"duration_s = {scenario.duration_s}", "duration_s = 30.0"), "warm-up")
+    short = parse_scenario(with_duration(scenario.text, 30.0), "warm-up")
     run_ekf(*simulate(short, 0))
     best = None
     for _ in range(args.repeat):

@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from gravnav_fg import metrics, sins  # noqa: E402
 from gravnav_fg.free_inertial import initial_sins_state, run_free_inertial, stream_timeline  # noqa: E402
-from gravnav_fg.scenario import load_scenario, parse_scenario  # noqa: E402
+from gravnav_fg.scenario import load_scenario, parse_scenario, with_duration  # noqa: E402
 from gravnav_fg.simulate import simulate  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
@@ -48,8 +48,8 @@ def main(argv=None):
 
     scenario = load_scenario(SCENARIO)
     if args.quick:
-        scenario = parse_scenario(scenario.text.replace("duration_s = 18000.0", "duration_s = 1800.0"), str(SCENARIO))
-    simulate(parse_scenario(scenario.text.replace("duration_s = 18000.0", "duration_s = 10.0"), "warm-up"), 0)
+        scenario = parse_scenario(with_duration(scenario.text, 1800.0), str(SCENARIO))
+    simulate(parse_scenario(with_duration(scenario.text, 10.0), "warm-up"), 0)
     t_sim, (stream, _) = best_time(lambda: simulate(scenario, args.seed), args.repeat)
     duration = scenario.duration_s
 

@@ -30,15 +30,9 @@ def figure(name, value, unit=""):
 
 
 def horizontal_rms(track, truth):
-    """RMS horizontal position error (m) of a track at the truth's sample times."""
-    from gravnav_fg import earth
-    i = np.searchsorted(truth.t, track.t - 1e-6)
-    ok = (i < len(truth.t)) & np.isclose(truth.t[np.minimum(i, len(truth.t) - 1)], track.t)
-    i, lat, lon = i[ok], track.lat[ok], track.lon[ok]
-    r_m, r_n = earth.radii(truth.lat[i])
-    d_n = (lat - truth.lat[i]) * (r_m + truth.h[i])
-    d_e = (lon - truth.lon[i]) * (r_n + truth.h[i]) * np.cos(truth.lat[i])
-    return float(np.sqrt(np.mean(d_n**2 + d_e**2)))
+    """RMS horizontal position error (m) of a track against the stream's truth."""
+    from gravnav_fg import metrics
+    return float(metrics.rms(metrics.track_errors(track, truth).horizontal_m))
 
 
 def make_stream(duration_s, seed):

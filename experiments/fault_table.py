@@ -41,8 +41,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gravnav_fg import metrics  # noqa: E402
-from gravnav_fg.estimators import ESTIMATORS, run_estimator  # noqa: E402
-from gravnav_fg.scenario import parse_scenario  # noqa: E402
+from gravnav_fg.estimators import AIDED, run_estimator  # noqa: E402
+from gravnav_fg.scenario import parse_scenario, with_duration  # noqa: E402
 from gravnav_fg.simulate import build_field_and_map, simulate  # noqa: E402
 from gravnav_fg.trajectory import generate_truth  # noqa: E402
 
@@ -54,7 +54,7 @@ SHOWN = ("rejected", "outside", "gap")
 
 def straight_text(duration_s):
     """The paper-nav-grade scenario shortened to ``duration_s``."""
-    return SCENARIO.read_text().replace("duration_s = 18000.0", f"duration_s = {duration_s}")
+    return with_duration(SCENARIO.read_text(), duration_s, str(SCENARIO))
 
 
 def out_and_back_text(duration_s):
@@ -161,8 +161,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="20-min runs (default 60 min)")
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--estimators", default=",".join(ESTIMATORS),
-                        help=f"comma-separated subset of {', '.join(ESTIMATORS)} (default all)")
+    parser.add_argument("--estimators", default=",".join(AIDED),
+                        help=f"comma-separated subset of {', '.join(AIDED)} (default all)")
     parser.add_argument("--timeout-s", type=float, default=None,
                         help="limit per estimator run (default 600 s, 240 s with --quick)")
     parser.add_argument("--only", help="comma-separated subset of the faults")

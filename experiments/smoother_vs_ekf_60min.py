@@ -20,7 +20,7 @@ sys.path.insert(0, str(ROOT))
 
 from gravnav_fg import metrics  # noqa: E402
 from gravnav_fg.estimators import run_estimator  # noqa: E402
-from gravnav_fg.scenario import parse_scenario  # noqa: E402
+from gravnav_fg.scenario import parse_scenario, with_duration  # noqa: E402
 from gravnav_fg.simulate import simulate  # noqa: E402
 
 PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
@@ -34,8 +34,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     duration = 1200.0 if args.quick else 3600.0
     seeds = args.seeds[:1] if args.quick else args.seeds
-    scenario = parse_scenario(PAPER.read_text().replace("duration_s = 18000.0", f"duration_s = {duration}", 1),
-                              f"paper-nav-grade-{duration:.0f}s.toml")
+    scenario = parse_scenario(with_duration(PAPER.read_text(), duration), f"paper-nav-grade-{duration:.0f}s.toml")
     rms = {name: [] for name in ESTIMATORS}
     for seed in seeds:
         stream, map_db = simulate(scenario, seed)

@@ -54,10 +54,10 @@ import numpy as np
 import xarray as xr
 
 from . import __version__, metrics
-from .errors import InputError, ScenarioError
+from .errors import InputError
 from .estimators import ESTIMATORS, REFERENCE, run_estimator
 from .report.html import write_text_atomic
-from .scenario import parse_scenario
+from .scenario import parse_scenario, with_duration
 from .solution import write_solution
 from .stream import read_stream, stream_hash, write_dataset_atomic, write_stream
 
@@ -114,29 +114,6 @@ def code_version():
 
 def _key(obj):
     return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def with_value(text, table, key, value, source="<scenario>"):
-    """Scenario text with ``key = value`` of TOML table ``[table]`` replaced (the line's
-    comment is dropped); the result must parse and carry the new value."""
-    lines = text.splitlines(keepends=True)
-    section = None
-    for i, line in enumerate(lines):
-        stripped = line.split("#", 1)[0].strip()
-        if stripped.startswith("["):
-            section = stripped
-        elif section == f"[{table}]" and re.match(rf"{re.escape(key)}\s*=", stripped):
-            lines[i] = f"{key} = {json.dumps(value)}\n"
-            new = "".join(lines)
-            parse_scenario(new, source)
-            return new
-    raise ScenarioError(source, f"{table}.{key}", f"cannot be rewritten (expected a line '{key} = ...' in the "
-                                                  f"[{table}] table)")
-
-
-def with_duration(text, duration_s, source="<scenario>"):
-    """Scenario text with ``[scenario] duration_s`` replaced (the motion is cut there)."""
-    return with_value(text, "scenario", "duration_s", float(duration_s), source)
 
 
 def stream_path(spec, run):

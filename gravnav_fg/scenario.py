@@ -35,6 +35,8 @@ A map offset or misregistration is ``[map] offset_mgal / shift_north_m / shift_e
 """
 
 import dataclasses
+import json
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -548,3 +550,26 @@ def load_scenario(path):
     except UnicodeDecodeError:
         raise ScenarioError(path, "<file>", "is not UTF-8 text") from None
     return parse_scenario(text, source=str(path))
+
+
+def with_value(text, table, key, value, source="<scenario>"):
+    """Scenario text with ``key = value`` of TOML table ``[table]`` replaced (the line's
+    comment is dropped); the result must parse and carry the new value."""
+    lines = text.splitlines(keepends=True)
+    section = None
+    for i, line in enumerate(lines):
+        stripped = line.split("#", 1)[0].strip()
+        if stripped.startswith("["):
+            section = stripped
+        elif section == f"[{table}]" and re.match(rf"{re.escape(key)}\s*=", stripped):
+            lines[i] = f"{key} = {json.dumps(value)}\n"
+            new = "".join(lines)
+            parse_scenario(new, source)
+            return new
+    raise ScenarioError(source, f"{table}.{key}", f"cannot be rewritten (expected a line '{key} = ...' in the "
+                                                  f"[{table}] table)")
+
+
+def with_duration(text, duration_s, source="<scenario>"):
+    """Scenario text with ``[scenario] duration_s`` replaced (the motion is cut there)."""
+    return with_value(text, "scenario", "duration_s", float(duration_s), source)

@@ -14,7 +14,8 @@ import pytest
 import xarray as xr
 
 from gravnav_fg import metrics
-from gravnav_fg.compare import (REFERENCE, find_pair, result_path, run_seed, run_study, stream_path, with_duration)
+from gravnav_fg.compare import REFERENCE, find_pair, result_path, run_seed, run_study, stream_path
+from gravnav_fg.scenario import with_duration
 from gravnav_fg.scenario import parse_scenario
 from gravnav_fg.simulate import simulate
 from gravnav_fg.stream import read_stream, stream_hash, write_stream

@@ -1,33 +1,14 @@
 """The paper's EKF on simulated streams: closure, consistency, and the gain over free inertial."""
 
-import re
-
 import numpy as np
-import pytest
 
 from gravnav_fg import metrics
 from gravnav_fg.ekf.filter import EkfConfig, run_ekf
 from gravnav_fg.free_inertial import run_free_inertial
-from gravnav_fg.scenario import parse_scenario
 from gravnav_fg.simulate import build_field_and_map, simulate
 from gravnav_fg.trajectory import generate_truth
 
-from pathlib import Path
-
-PAPER = (Path(__file__).resolve().parents[1] / "data" / "scenarios" / "paper-nav-grade.toml").read_text()
-ERROR_KEYS = ["bias_deg_h", "random_constant_deg_h", "markov_sigma_deg_h", "arw_deg_sqrt_h", "misalignment_arcsec",
-              "scale_factor_ppm", "bias_ug", "vrw_ug_sqrt_hz", "white_m_s", "white_mgal", "white_m",
-              "white_error_mgal"]
-
-
-def _scenario(duration_s, error_free=False):
-    text = PAPER.replace("duration_s = 18000.0", f"duration_s = {duration_s}")
-    if error_free:
-        for key in ERROR_KEYS:
-            text = re.sub(rf"^{key} = .*$", f"{key} = 0.0", text, flags=re.M)
-        for key in ("level_arcmin", "heading_arcmin", "velocity_m_s", "position_m"):
-            text = re.sub(rf"^{key} = .*$", f"{key} = 1e-6", text, flags=re.M)
-    return parse_scenario(text, f"paper-{duration_s}.toml")
+from _paper import paper_scenario as _scenario
 
 
 def test_error_free_sensors_and_exact_map_stay_on_truth():

@@ -1,8 +1,5 @@
 """Sensor faults: what the simulator injects, and how the EKF survives each of them."""
 
-import re
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -17,21 +14,13 @@ from gravnav_fg.simulate import build_field_and_map, simulate
 from gravnav_fg.stream import read_stream, write_stream
 from gravnav_fg.trajectory import generate_truth
 
-PAPER = (Path(__file__).resolve().parents[1] / "data" / "scenarios" / "paper-nav-grade.toml").read_text()
-ERROR_KEYS = ["bias_deg_h", "random_constant_deg_h", "markov_sigma_deg_h", "arw_deg_sqrt_h", "misalignment_arcsec",
-              "scale_factor_ppm", "bias_ug", "vrw_ug_sqrt_hz", "white_m_s", "white_mgal", "white_m",
-              "white_error_mgal"]
+from _paper import PAPER, paper_text
+
 MGAL = 1e-5
 
 
 def paper(duration_s, faults="", error_free=False, log_model="enu"):
-    text = PAPER.replace("duration_s = 18000.0", f"duration_s = {duration_s}")
-    text = text.replace('model = "enu"', f'model = "{log_model}"')
-    if error_free:
-        for key in ERROR_KEYS:
-            text = re.sub(rf"^{key} = .*$", f"{key} = 0.0", text, flags=re.M)
-        for key in ("level_arcmin", "heading_arcmin", "velocity_m_s", "position_m"):
-            text = re.sub(rf"^{key} = .*$", f"{key} = 1e-6", text, flags=re.M)
+    text = paper_text(duration_s, error_free).replace('model = "enu"', f'model = "{log_model}"')
     return parse_scenario(text + "\n" + faults, f"paper-{duration_s}.toml")
 
 
@@ -220,7 +209,7 @@ def test_ekf_leaves_the_cropped_map_and_comes_back():
     """North from 30.62 N, turn round at 560 s. The map is cropped at 30.76 N: nodes up to 30.75,
     so the nine-point gradient (one node in from the edge) is defined up to 30.70 N, left at
     about 445 s and regained at about 790 s."""
-    text = PAPER.replace("duration_s = 18000.0", "duration_s = 1200.0", 1)
+    text = paper_text(1200.0)
     text = text.replace("lat_deg = 30.7", "lat_deg = 30.62").replace("heading_deg = 45.0", "heading_deg = 0.0")
     text = text.replace('[[segment]]\nkind = "cruise"\nduration_s = 18000.0',
                         '[[segment]]\nkind = "cruise"\nduration_s = 560.0\n'

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from gravnav_fg.cli import main
-from gravnav_fg.compare import run_study, with_duration
+from gravnav_fg.compare import run_study
+from gravnav_fg.scenario import with_duration
 from gravnav_fg.ekf.filter import run_ekf
 from gravnav_fg.errors import InputError
 from gravnav_fg.gravity.io import write_grid

@@ -20,9 +20,10 @@ from gravnav_fg.scenario import parse_scenario
 from gravnav_fg.simulate import build_field_and_map, simulate
 from gravnav_fg.stream import write_stream
 
+from _paper import PAPER, paper_text
+
 ROOT = Path(__file__).resolve().parents[1]
-PAPER = (ROOT / "data" / "scenarios" / "paper-nav-grade.toml").read_text()
-SHORT = PAPER.replace("duration_s = 18000.0", "duration_s = 60.0")
+SHORT = paper_text(60.0)
 
 
 def scenario_text(extra="", replace=None):
@@ -57,7 +58,7 @@ def run_cli(argv, capsys):
     (("seed = 7", "seed = 7.5"), "map.seed", ("expected an integer", "7.5")),
     (("white_mgal = 5.0", "white_mgal = -5.0"), "gravimeter.white_mgal", ("-5.0", ">= 0")),
     (("white_m_s = 0.8", "white_m_s = nan"), "log.white_m_s", ("finite",)),
-    (("[[segment]]\nkind = \"cruise\"\nduration_s = 60.0", "[[segment]]\nkind = \"cruise\"\nduration_s = 0.0"),
+    (("[[segment]]\nkind = \"cruise\"\nduration_s = 18000.0", "[[segment]]\nkind = \"cruise\"\nduration_s = 0.0"),
      "segment[0].duration_s", ("> 0",)),
     (("duration_s = 60.0\n", "duration_s = 0.0\n"), "scenario.duration_s", ("positive",)),
     (('kind = "cruise"', "kind = [1]"), "segment[0].kind", ("[1]",)),
@@ -72,7 +73,7 @@ def test_bad_scenario_values_are_refused_naming_the_key(replace, key, words):
     (("white_m_s = 0.8", "white_knots = 1.5"), "log.white_knots", "white_m_s"),
     (("markov_tau_s = 3600.0", "markov_tau_min = 60.0"), "imu.gyro.markov_tau_min", "markov_tau_s"),
     (("white_mgal = 5.0", "white_gu = 50.0"), "gravimeter.white_gu", "white_mgal"),
-    (("[[segment]]\nkind = \"cruise\"\nduration_s = 60.0", "[[segment]]\nkind = \"cruise\"\nduration_min = 1.0"),
+    (("[[segment]]\nkind = \"cruise\"\nduration_s = 18000.0", "[[segment]]\nkind = \"cruise\"\nduration_min = 1.0"),
      "segment[0].duration_min", "duration_s"),
     (("duration_s = 60.0\n", "duration_h = 1.0\n"), "scenario.duration_h", "duration_s"),
 ])

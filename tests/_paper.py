@@ -1,0 +1,30 @@
+"""Shared test scenarios: the paper-nav-grade file shortened, optionally error-free."""
+
+import re
+from pathlib import Path
+
+from gravnav_fg.scenario import parse_scenario, with_duration
+
+PAPER_PATH = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "paper-nav-grade.toml"
+PAPER = PAPER_PATH.read_text()
+#: Every sensor-error key of the paper scenario (set to zero for an error-free run).
+ERROR_KEYS = ("bias_deg_h", "random_constant_deg_h", "markov_sigma_deg_h", "arw_deg_sqrt_h", "misalignment_arcsec",
+              "scale_factor_ppm", "bias_ug", "vrw_ug_sqrt_hz", "white_m_s", "white_mgal", "white_m",
+              "white_error_mgal")
+
+
+def paper_text(duration_s, error_free=False):
+    """The paper-nav-grade text cut to ``duration_s``; error-free: no sensor errors and a
+    vanishing initial uncertainty (the SINS starts on the truth)."""
+    text = with_duration(PAPER, duration_s, str(PAPER_PATH))
+    if error_free:
+        for key in ERROR_KEYS:
+            text = re.sub(rf"^{key} = .*$", f"{key} = 0.0", text, flags=re.M)
+        for key in ("level_arcmin", "heading_arcmin", "velocity_m_s", "position_m"):
+            text = re.sub(rf"^{key} = .*$", f"{key} = 1e-6", text, flags=re.M)
+    return text
+
+
+def paper_scenario(duration_s, error_free=False, extra=""):
+    """:func:`paper_text` (plus ``extra`` TOML) parsed."""
+    return parse_scenario(paper_text(duration_s, error_free) + extra, f"paper-{duration_s}.toml")
