@@ -1,7 +1,11 @@
 """Issue 5 acceptance check: on 60-min seeded paper-nav-grade streams, is the batch smoother's
 position RMS <= the EKF's, and the fixed-lag estimate at the lag <= the EKF's?
 
-    python experiments/smoother_vs_ekf_60min.py [--seeds 2024 2025 ...] [--quick]
+    python experiments/smoother_vs_ekf_60min.py [--seeds 2024 2025 ...] [--vary-map] [--quick]
+
+All seeds of one scenario fly over the same true field and map, so they share one realization of
+the map's error; ``--vary-map`` also sets the field and map seeds from the run seed, so that each
+run has its own map error (an independent sample of the comparison).
 
 Prints per seed and ``figure: <estimator>_60min_pos_rms_m`` (mean over seeds) plus
 ``figure: batch_le_ekf_fraction`` / ``fixedlag_le_ekf_fraction`` (fraction of seeds where the
@@ -20,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 
 from gravnav_fg import metrics  # noqa: E402
 from gravnav_fg.estimators import run_estimator  # noqa: E402
-from gravnav_fg.scenario import parse_scenario, with_duration  # noqa: E402
+from gravnav_fg.scenario import parse_scenario, with_duration, with_value  # noqa: E402
 from gravnav_fg.simulate import simulate  # noqa: E402
 
 PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
@@ -30,23 +34,32 @@ ESTIMATORS = ("ekf", "fixed-lag", "batch")
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[2024, 2025, 2026])
+    parser.add_argument("--vary-map", action="store_true", help="a new true field and map per seed")
     parser.add_argument("--quick", action="store_true", help="one seed, 20 min")
     args = parser.parse_args(argv)
     duration = 1200.0 if args.quick else 3600.0
     seeds = args.seeds[:1] if args.quick else args.seeds
-    scenario = parse_scenario(with_duration(PAPER.read_text(), duration), f"paper-nav-grade-{duration:.0f}s.toml")
+    base = with_duration(PAPER.read_text(), duration)
     rms = {name: [] for name in ESTIMATORS}
+    final = {name: [] for name in ESTIMATORS}
     for seed in seeds:
-        stream, map_db = simulate(scenario, seed)
+        text = base
+        if args.vary_map:
+            text = with_value(with_value(text, "field", "seed", seed), "map", "seed", seed)
+        stream, map_db = simulate(parse_scenario(text, f"paper-nav-grade-{duration:.0f}s.toml"), seed)
         for name in ESTIMATORS:
             sol = run_estimator(name, stream, map_db, lag_s=60.0)
-            rms[name].append(float(metrics.rms(metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m)))
-        print(f"seed {seed}: " + ", ".join(f"{n} {rms[n][-1]:.1f} m" for n in ESTIMATORS), flush=True)
+            horizontal = metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m
+            rms[name].append(float(metrics.rms(horizontal)))
+            final[name].append(float(horizontal[-1]))
+        print(f"seed {seed}: RMS " + ", ".join(f"{n} {rms[n][-1]:.1f} m" for n in ESTIMATORS)
+              + "; final " + ", ".join(f"{n} {final[n][-1]:.1f} m" for n in ESTIMATORS), flush=True)
     values = np.array([rms[n] for n in ESTIMATORS])
     if not np.all(np.isfinite(values)):
         print("could not measure: non-finite position RMS", file=sys.stderr)
         return 1
-    print(f"{len(seeds)} seed(s), {duration / 60:.0f} min" + (" (--quick)" if args.quick else ""))
+    print(f"{len(seeds)} seed(s), {duration / 60:.0f} min" + (" (--quick)" if args.quick else "")
+          + (", a new map per seed" if args.vary_map else ", one shared map"))
     for name in ESTIMATORS:
         print(f"figure: {name.replace('-', '')}_60min_pos_rms_m = {np.mean(rms[name]):.1f} m")
     for name in ("batch", "fixed-lag"):

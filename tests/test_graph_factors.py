@@ -157,7 +157,7 @@ def test_custom_factor_whitening_and_freeze():
     values.insert(X0, pose)
     values.insert(V0, vel)
     sigma = 5e-5
-    fac = factors.gravity_factor(X0, V0, map_db, 9.79, factors.gravity_noise(sigma))
+    fac = factors.gravity_factor(X0, V0, map_db, 9.79, factors.noise_model(1, sigma))
     err, (j_pose, _) = factors.gravity_error(map_db, pose, vel, 9.79)
     lin = fac.linearize(values)
     a, b = lin.jacobian()
@@ -170,3 +170,20 @@ def test_custom_factor_whitening_and_freeze():
     moved.insert(V0, vel + np.array([0.2, -0.1, 0.0]))
     assert frozen.error(moved) == pytest.approx(fac.error(moved), rel=1e-3)
     assert abs(frozen.error(moved) - fac.error(values)) > 1e-3 * fac.error(values)
+
+
+@pytest.mark.parametrize("robust", ["huber", "cauchy"])
+def test_robust_kernels_down_weight_outliers_only(robust):
+    gaussian, kernel = factors.noise_model(2, 0.8), factors.noise_model(2, 0.8, robust)
+    state = navstate_from_geodetic(np.deg2rad(30.7), np.deg2rad(124.2), 0.0, np.zeros(3), np.array([1.0, 0, 0, 0]))
+    values = gtsam.Values()
+    values.insert(X0, state.pose())
+    values.insert(V0, state.velocity())
+    for residual_sigmas, close in ((0.3, True), (60.0, False)):
+        v_log = np.array([0.8 * residual_sigmas, 0.0])
+        plain = factors.log_enu_factor(X0, V0, v_log, gaussian).error(values)
+        robust_error = factors.log_enu_factor(X0, V0, v_log, kernel).error(values)
+        if close:
+            assert robust_error == pytest.approx(plain, rel=0.05)
+        else:
+            assert robust_error < 0.1 * plain

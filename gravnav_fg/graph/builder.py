@@ -54,6 +54,10 @@ class GraphConfig:
     every sigma is at least its ``*_floor`` so that error-free specifications still give
     finite information.
 
+    ``robust``: robust kernel on the gravity and log factors (``"none"``, ``"huber"`` or
+    ``"cauchy"``; threshold ``robust_k`` sigmas, default :data:`.factors.ROBUST_KERNELS`). With
+    frozen factors the kernel's weight is taken at the linearization point's residual.
+
     ``gravity_interval_s``: one gravimeter sample is used per interval (the first of each
     bin, 0 = every sample), the EKF's policy: the map's representation and production errors
     are correlated along the track over 1-2 km, so 1-Hz gravity factors with a white-noise
@@ -69,7 +73,8 @@ class GraphConfig:
     use_gravity: bool = True
     use_log: bool = True
     use_depth: bool = True
-    huber_k: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
+    robust: str = field(default="none", metadata={"choices": ("none", "huber", "cauchy")})
+    robust_k: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
     gravity_sigma_mgal: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
     log_sigma_m_s: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
     depth_sigma_m: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
@@ -251,18 +256,17 @@ class GraphBuilder:
         reading is used only where (pose, vel) is inside the map."""
         kf, cfg, out = self.kf, self.config, []
         if cfg.use_log and kf.log_n[k]:
-            sigma = self.log_sigma / np.sqrt(kf.log_n[k])
+            noise = factors.noise_model(2, self.log_sigma / np.sqrt(kf.log_n[k]), cfg.robust, cfg.robust_k)
             make = factors.log_enu_factor if self.stream.log_model == "enu" else factors.log_body_factor
-            out.append(make(X(k), V(k), kf.log_v[k], sigma))
+            out.append(make(X(k), V(k), kf.log_v[k], noise))
             self.counters["log_factors"] += 1
         if cfg.use_depth and kf.depth_n[k]:
             out.append(factors.depth_factor(X(k), V(k), kf.depth_h[k], self.depth_sigma / np.sqrt(kf.depth_n[k])))
             self.counters["depth_factors"] += 1
         if cfg.use_gravity and kf.grav_n[k]:
             if factors.gravity_terms(self.map_db, pose, vel, kf.grav_g[k], self.gravity_model)[4]:
-                noise_model = factors.gravity_noise(self.gravity_sigma / np.sqrt(kf.grav_n[k]), cfg.huber_k)
-                out.append(factors.gravity_factor(X(k), V(k), self.map_db, kf.grav_g[k], noise_model,
-                                                  self.gravity_model))
+                noise = factors.noise_model(1, self.gravity_sigma / np.sqrt(kf.grav_n[k]), cfg.robust, cfg.robust_k)
+                out.append(factors.gravity_factor(X(k), V(k), self.map_db, kf.grav_g[k], noise, self.gravity_model))
                 self.counters["gravity_factors"] += 1
             else:
                 self.counters["gravity_outside_map"] += 1

@@ -167,18 +167,33 @@ def _custom(noise_model, pose_key, vel_key, error_fn):
     return gtsam.CustomFactor(noise_model, [pose_key, vel_key], callback)
 
 
-def log_enu_factor(pose_key, vel_key, v_log, sigma):
-    """ENU log factor (paper's log model, Eqs. (6)-(7)); ``sigma`` m/s per component."""
-    v_log = np.array(v_log, float)
-    return _custom(gtsam.noiseModel.Isotropic.Sigma(2, sigma), pose_key, vel_key,
-                   lambda pose, v: log_enu_error(pose, v, v_log))
+#: Robust kernels and their default thresholds in sigmas (95 % efficiency for Gaussian data;
+#: Zhang, Z. (1997), Parameter estimation techniques, *Image Vis. Comput.* 15(1), 59-76).
+ROBUST_KERNELS = {"huber": 1.345, "cauchy": 2.3849}
 
 
-def log_body_factor(pose_key, vel_key, v_log, sigma):
-    """Body-frame (lateral, forward) log factor; ``sigma`` m/s per component."""
+def noise_model(dim, sigma, robust="none", robust_k=None):
+    """Isotropic Gaussian noise of ``dim`` components with ``sigma``, optionally wrapped in a
+    robust kernel (``"huber"`` or ``"cauchy"``, threshold ``robust_k`` in sigmas; default from
+    :data:`ROBUST_KERNELS`)."""
+    base = gtsam.noiseModel.Isotropic.Sigma(dim, sigma)
+    if robust == "none":
+        return base
+    k = ROBUST_KERNELS[robust] if robust_k is None else robust_k
+    kernel = {"huber": gtsam.noiseModel.mEstimator.Huber, "cauchy": gtsam.noiseModel.mEstimator.Cauchy}[robust]
+    return gtsam.noiseModel.Robust.Create(kernel.Create(k), base)
+
+
+def log_enu_factor(pose_key, vel_key, v_log, noise):
+    """ENU log factor (paper's log model, Eqs. (6)-(7)); ``noise`` a 2-D noise model (m/s)."""
     v_log = np.array(v_log, float)
-    return _custom(gtsam.noiseModel.Isotropic.Sigma(2, sigma), pose_key, vel_key,
-                   lambda pose, v: log_body_error(pose, v, v_log))
+    return _custom(noise, pose_key, vel_key, lambda pose, v: log_enu_error(pose, v, v_log))
+
+
+def log_body_factor(pose_key, vel_key, v_log, noise):
+    """Body-frame (lateral, forward) log factor; ``noise`` a 2-D noise model (m/s)."""
+    v_log = np.array(v_log, float)
+    return _custom(noise, pose_key, vel_key, lambda pose, v: log_body_error(pose, v, v_log))
 
 
 def depth_factor(pose_key, vel_key, h_meas, sigma):
@@ -186,15 +201,6 @@ def depth_factor(pose_key, vel_key, h_meas, sigma):
     h_meas = float(h_meas)
     return _custom(gtsam.noiseModel.Isotropic.Sigma(1, sigma), pose_key, vel_key,
                    lambda pose, v: depth_error(pose, v, h_meas))
-
-
-def gravity_noise(sigma, huber_k=None):
-    """Noise model of the gravity factor: Gaussian ``sigma`` (m/s^2), optionally Huber with
-    threshold ``huber_k`` (in sigmas)."""
-    base = gtsam.noiseModel.Isotropic.Sigma(1, sigma)
-    if huber_k is None:
-        return base
-    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), base)
 
 
 def gravity_factor(pose_key, vel_key, map_db, g_meas, noise_model, model=measurements.GravityModel()):

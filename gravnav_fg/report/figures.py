@@ -18,6 +18,16 @@ ERROR_KINDS = {
 }
 
 
+def _finish(fig, ax, path, title, ylabel):
+    """Label a one-panel figure, save it as PNG and close it; returns ``path``."""
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_errors(series, kind, path, title=None):
     """Error components versus time, one panel per component, estimators overlaid.
 
@@ -71,14 +81,9 @@ def plot_consistency(series, band, path, title, ylabel):
     ax.axhspan(band[0], band[1], color="0.5", alpha=0.2, label="95 % chi-square band")
     ax.set_yscale("log")
     ax.set_xlabel("time [min]")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, ax, path, title, ylabel)
 
 
 def plot_boxes(values, path, title, ylabel):
@@ -86,13 +91,8 @@ def plot_boxes(values, path, title, ylabel):
     fig, ax = plt.subplots(figsize=(6, 3.5))
     labels = list(values)
     ax.boxplot([np.asarray(values[k]) for k in labels], tick_labels=labels)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
     ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, ax, path, title, ylabel)
 
 
 def plot_bars(values, path, title, ylabel, log=False):
@@ -102,13 +102,8 @@ def plot_bars(values, path, title, ylabel, log=False):
     ax.bar(labels, [values[k] for k in labels], color=[f"C{i}" for i in range(len(labels))])
     if log:
         ax.set_yscale("log")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
     ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, ax, path, title, ylabel)
 
 
 def plot_innovations(series, path, title, unit, scale=1.0):
