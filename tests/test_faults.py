@@ -14,7 +14,7 @@ from gravnav_fg.simulate import build_field_and_map, simulate
 from gravnav_fg.stream import read_stream, write_stream
 from gravnav_fg.trajectory import generate_truth
 
-from _paper import PAPER, paper_text
+from _paper import paper_text
 
 MGAL = 1e-5
 

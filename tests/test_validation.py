@@ -13,14 +13,14 @@ import pytest
 import xarray as xr
 
 from gravnav_fg import cli
-from gravnav_fg.errors import MapError, ScenarioError, StreamError
+from gravnav_fg.errors import MapError, ScenarioError
 from gravnav_fg.gravity.io import read_grid, write_grid
 from gravnav_fg.gravity.mapdb import MapDatabase
 from gravnav_fg.scenario import parse_scenario
 from gravnav_fg.simulate import build_field_and_map, simulate
 from gravnav_fg.stream import write_stream
 
-from _paper import PAPER, paper_text
+from _paper import paper_text
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = paper_text(60.0)
