@@ -18,14 +18,19 @@ ERROR_KINDS = {
 }
 
 
-def _finish(fig, ax, path, title, ylabel):
-    """Label a one-panel figure, save it as PNG and close it; returns ``path``."""
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
+def _save(fig, path):
+    """Save a figure as PNG and close it; returns ``path``."""
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _finish(fig, ax, path, title, ylabel):
+    """Label a one-panel figure, save it and close it; returns ``path``."""
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    return _save(fig, path)
 
 
 def plot_errors(series, kind, path, title=None):
@@ -64,10 +69,7 @@ def plot_errors(series, kind, path, title=None):
     axes[0, 0].set_title(title or name)
     axes[-1, 0].set_xlabel("time [min]")
     axes[0, 0].legend(fontsize=7, ncol=2, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_consistency(series, band, path, title, ylabel):
@@ -129,7 +131,4 @@ def plot_innovations(series, path, title, unit, scale=1.0):
     axes[0, 0].set_title(title)
     axes[-1, 0].set_xlabel("time [min]")
     axes[0, 0].legend(fontsize=7, ncol=2, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
