@@ -103,8 +103,13 @@ def test_closure_every_mode_reproduces_truth(closure_stream, mode):
         np.testing.assert_allclose(np.diff(track.t), 1.0)
         horiz, vert, vel = track_errors(track, stream.truth)
         assert horiz < 5e-3 and vert < 1e-3 and vel < 1e-4, (name, horiz, vert, vel)  # measured 0.3 mm
-        assert np.all(np.isfinite(track.sigma_att_rad)) and np.all(track.sigma_att_rad > 0)
-        assert np.all(np.linalg.eigvalsh(track.pos_cov_m2) > 0)
+        # marginal covariances every covariance_stride (10) keyframes and at the last one
+        stride = sol.meta["covariance_stride"]
+        has_cov = np.all(np.isfinite(track.sigma_att_rad), axis=1)
+        expected_cov = (np.arange(301) % stride == 0) | (np.arange(301) == 300)
+        np.testing.assert_array_equal(has_cov, expected_cov)
+        assert np.all(track.sigma_att_rad[has_cov] > 0)
+        assert np.all(np.linalg.eigvalsh(track.pos_cov_m2[has_cov]) > 0)
 
 
 def test_keyframe_data_averages_nearest_readings(closure_stream):
@@ -132,3 +137,23 @@ def test_config_from_scenario_and_unknown_mode(closure_stream):
     assert graph_config_from_scenario(scenario, lag_s=5.0).lag_s == 5.0
     with pytest.raises(ValueError, match="unknown smoother mode"):
         modes.run(stream, map_db, mode="ekf")
+
+
+def test_causal_estimate_equals_the_ekf_without_gravity():
+    """The causal (filtered) estimate of a smoother is the Kalman filter's when both use the same
+    models: with log and depth only, the online modes must track the EKF on a noisy 180-s
+    paper-nav-grade stream (a relinearizing ISAM2 drifted 15 m from it here, see modes.py)."""
+    from gravnav_fg.ekf.filter import run_ekf
+    from _paper import paper_scenario
+
+    off = "[estimator.ekf]\nuse_gravity = false\n[estimator.graph]\nuse_gravity = false\n"
+    stream, map_db = simulate(paper_scenario(180.0, extra=off), seed=2024)
+    ekf = run_ekf(stream, map_db).tracks["filtered"]
+    for mode in ("isam2", "fixed-lag"):
+        causal = modes.run(stream, map_db, mode=mode).tracks["causal"]
+        i = np.searchsorted(causal.t, ekf.t)
+        r_m, r_n = earth.radii(ekf.lat)
+        d_n = (causal.lat[i] - ekf.lat) * r_m
+        d_e = (causal.lon[i] - ekf.lon) * r_n * np.cos(ekf.lat)
+        assert np.hypot(d_e, d_n).max() < 1.5, mode     # measured 0.66 m (10-14 m when relinearizing)
+        assert np.abs(causal.v_enu[i, :2] - ekf.v_enu[:, :2]).max() < 5e-3, mode    # measured 2 mm/s

@@ -63,6 +63,10 @@ class GraphConfig:
     are correlated along the track over 1-2 km, so 1-Hz gravity factors with a white-noise
     model over-weight the map (measured: with every sample the fixed-lag position error
     grows to 2x the log-only error over 15 min; see the EKF's module docstring).
+
+    ``covariance_stride``: marginal covariances (the tracks' 1-sigma and position
+    covariance) every N keyframes and at the last one, NaN in between; 1 = every keyframe at
+    about twice the fixed-lag cost (see :mod:`.modes`).
     """
 
     dt_kf_s: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})
@@ -82,14 +86,9 @@ class GraphConfig:
     log_sigma_floor_m_s: float = field(default=1e-3, metadata={"min": 0.0, "exclusive": True})
     depth_sigma_floor_m: float = field(default=1e-3, metadata={"min": 0.0, "exclusive": True})
     height_sigma_floor_m: float = field(default=0.01, metadata={"min": 0.0, "exclusive": True})
-    fixed_lag_factors: str = field(default="frozen", metadata={"choices": ("frozen", "custom")})
-    relinearize_m: float = field(default=20.0, metadata={"min": 0.0, "exclusive": True})
-    relinearize_every: int = field(default=30, metadata={"min": 1})
-    relinearize_window_s: float = field(default=600.0, metadata={"min": 0.0})
     batch_init: str = field(default="fixed-lag", metadata={"choices": ("fixed-lag", "dead-reckoning")})
-    batch_outer_iterations: int = field(default=4, metadata={"min": 1})
-    batch_lm_iterations: int = field(default=10, metadata={"min": 1})
-    batch_covariance_stride: int = field(default=1, metadata={"min": 1})
+    batch_iterations: int = field(default=6, metadata={"min": 1})
+    covariance_stride: int = field(default=10, metadata={"min": 1})
 
 
 def graph_config_from_scenario(scenario, **overrides):
@@ -282,45 +281,53 @@ def keyframe_values(k, pose, vel, bias):
     return values
 
 
-def enu_covariances(pose, pose_cov, vel_cov):
+def enu_covariances(r_e, c_be, pose_cov, vel_cov):
     """Marginal covariances -> (sigma_att ENU (3,), sigma_vel E,N (2,), pos_cov E,N (2,2)).
 
     The Pose3 tangent is body-frame [rotation, translation]: the platform error angle is
     phi = -C_b^n d_rot and the ENU position error C_b^n d_trans; the velocity key is ECEF.
+    Vectorized over a leading axis: ``r_e`` (..., 3), ``c_be`` (..., 3, 3), ``pose_cov``
+    (..., 6, 6), ``vel_cov`` (..., 3, 3).
     """
-    lat, lon, _ = earth.ecef_to_geodetic(*pose.translation())
-    c_ne = earth.enu_to_ecef_matrix(float(lat), float(lon))
-    c_bn = c_ne.T @ pose.rotation().matrix()
-    att = c_bn @ pose_cov[:3, :3] @ c_bn.T
-    pos = c_bn @ pose_cov[3:, 3:] @ c_bn.T
-    vel = c_ne.T @ vel_cov @ c_ne
-    return np.sqrt(np.diag(att)), np.sqrt(np.diag(vel)[:2]), pos[:2, :2]
+    r_e = np.asarray(r_e, float)
+    lat, lon, _ = earth.ecef_to_geodetic(r_e[..., 0], r_e[..., 1], r_e[..., 2])
+    c_ne = earth.enu_to_ecef_matrix(lat, lon)
+    c_bn = np.einsum("...ji,...jk->...ik", c_ne, c_be)
+
+    def rotated(c, cov):              # c cov c^T
+        return np.einsum("...ij,...jk,...lk->...il", c, cov, c)
+
+    att = rotated(c_bn, pose_cov[..., :3, :3])
+    pos = rotated(c_bn, pose_cov[..., 3:, 3:])
+    vel = rotated(np.swapaxes(c_ne, -1, -2), vel_cov)
+    diag = np.diagonal
+    return (np.sqrt(diag(att, 0, -2, -1)), np.sqrt(diag(vel, 0, -2, -1)[..., :2]), pos[..., :2, :2])
 
 
 class TrackRecorder:
-    """Collects keyframe estimates (and optional marginal covariances) into a Track."""
+    """Collects keyframe estimates (and optional marginal covariances) in ECEF and turns
+    them into an ENU Track in one vectorized pass at the end."""
 
     def __init__(self):
         self.rows = []
 
     def add(self, t, pose, vel, bias, pose_cov=None, vel_cov=None):
-        lat, lon, h, v_enu, q_bn = pre.geodetic_from_ecef(pose.translation(), np.asarray(vel, float),
-                                                          pose.rotation().matrix())
         if pose_cov is None:
-            sig_att, sig_vel, pos_cov = np.full(3, np.nan), np.full(2, np.nan), np.full((2, 2), np.nan)
-        else:
-            sig_att, sig_vel, pos_cov = enu_covariances(pose, pose_cov, vel_cov)
-        self.rows.append((t, lat, lon, h, v_enu, q_bn, sig_att, sig_vel, pos_cov, bias.vector()))
+            pose_cov, vel_cov = np.full((6, 6), np.nan), np.full((3, 3), np.nan)
+        self.rows.append((t, pose.translation(), pose.rotation().matrix(), np.asarray(vel, float),
+                          bias.vector(), pose_cov, vel_cov))
 
     def track(self):
         """The Track, sorted by time; ``extra["bias"]`` (K, 6) is [accel, gyro] bias."""
         rows = sorted(self.rows, key=lambda r: r[0])
-        cols = list(zip(*rows)) if rows else [[]] * 10
-        arr = [np.array(c, float) for c in cols]
-        shapes = [(-1,), (-1,), (-1,), (-1,), (-1, 3), (-1, 4), (-1, 3), (-1, 2), (-1, 2, 2), (-1, 6)]
-        arr = [a.reshape(s) for a, s in zip(arr, shapes)]
-        return Track(t=arr[0], lat=arr[1], lon=arr[2], h=arr[3], v_enu=arr[4], q_bn=arr[5],
-                     sigma_att_rad=arr[6], sigma_vel_m_s=arr[7], pos_cov_m2=arr[8], extra={"bias": arr[9]})
+        shapes = [(-1,), (-1, 3), (-1, 3, 3), (-1, 3), (-1, 6), (-1, 6, 6), (-1, 3, 3)]
+        cols = list(zip(*rows)) if rows else [[]] * len(shapes)
+        t, r_e, c_be, v_e, bias, pose_cov, vel_cov = (np.array(c, float).reshape(s) for c, s in zip(cols, shapes))
+        lat, lon, h, v_enu, q_bn = pre.geodetic_from_ecef(r_e, v_e, c_be)
+        sig_att, sig_vel, pos_cov = enu_covariances(r_e, c_be, pose_cov, vel_cov)
+        return Track(t=t, lat=np.atleast_1d(lat), lon=np.atleast_1d(lon), h=np.atleast_1d(h), v_enu=v_enu,
+                     q_bn=q_bn, sigma_att_rad=sig_att, sigma_vel_m_s=sig_vel, pos_cov_m2=pos_cov,
+                     extra={"bias": bias})
 
 
 def states_from_track(track):

@@ -4,25 +4,33 @@ One interface, :func:`run` (``run(stream, map_db, config) -> Solution``), and th
 entry :func:`run_graph` used by :mod:`gravnav_fg.estimators`. Tracks in the solution:
 
 - ``isam2``: ``causal`` (the estimate of each keyframe right after its own update, i.e.
-  filtered) and ``smoothed`` (the whole trajectory at the end; primary). Measurement factors
-  are frozen into native linear factors and re-made when a keyframe of the last
-  ``relinearize_window_s`` moved more than ``relinearize_m`` from its linearization point
-  (and for every keyframe before the final estimate).
+  filtered) and ``smoothed`` (the whole trajectory at the end, refined by one Gauss-Newton
+  step with every factor re-linearized there; primary).
 - ``fixed-lag``: ``causal`` and ``lagged`` (each keyframe's estimate when it leaves the
   window, ``lag_s`` after it; primary). The last keyframes of the run are reported with the
-  lag they reached. Measurement factors are frozen at the keyframe's prediction
-  (``fixed_lag_factors = "frozen"``, default; the log and depth models are linear in the
-  state up to the ENU axes' turn with position, ~1e-5 per 100 m, and the map is linear over
-  the prediction error) or used as Python custom factors (``"custom"``, relinearized by the
-  smoother, ~2x slower).
-- ``batch``: ``smoothed`` from Levenberg-Marquardt over the whole run (QR), initialized from
-  the fixed-lag solution (default) or dead reckoning; the measurement factors are frozen at
-  the current estimate, and the IMU factors' gravitation re-set, before each outer iteration.
+  lag they reached.
+- ``batch``: ``smoothed`` from Gauss-Newton over the whole run (QR), initialized from the
+  fixed-lag solution (default) or dead reckoning; every iteration re-linearizes the
+  measurement factors and re-sets the IMU factors' gravitation at the current estimate.
+
+The online modes linearize each measurement factor once, at the keyframe's prediction (as the
+EKF does), into a native linear factor (:func:`.factors.freeze`), and run ISAM2 without
+relinearization. Relinearizing would be wrong here, not just slow: GTSAM's
+``LinearContainerFactor`` keeps its Jacobian in the tangent space of its own linearization
+point, and the Pose3 tangent's translation is in the body frame, which turns with every
+attitude correction; after ISAM2 moves the pose's linearization point, a frozen depth factor
+(0.1 m) then reads horizontal position corrections as height changes (measured: the causal
+track drifts 15 m from the EKF's in 120 s; without relinearization the two agree to 0.4 m).
+The IMU factors are nearly linear over the corrections of an online run (their residual is
+linear in position, velocity and bias for a fixed attitude; attitude corrections are < 1e-3
+rad).
 
 All solvers use QR factorization: Cholesky fails on navigation-grade noise (DESIGN.md 5).
 1-sigma values come from marginal covariances of a QR Bayes tree, rotated to ENU
-(:func:`.builder.enu_covariances`); the batch mode computes them every
-``batch_covariance_stride`` keyframes (NaN in between).
+(:func:`.builder.enu_covariances`), every ``covariance_stride`` keyframes of every track and
+at its last keyframe (NaN in between; default 10, i.e. every 10 s): a marginal away from the
+Bayes tree's root costs more than the update itself (measured, fixed-lag, 60-s lag: 2.6 ms
+for the lagged pose against 0.8 ms for the update).
 """
 
 import time
@@ -38,14 +46,25 @@ from .builder import (B, GraphBuilder, TrackRecorder, V, X, graph_config_from_sc
 from . import preintegration as pre
 
 MODES = ("isam2", "fixed-lag", "batch")
+#: Gauss-Newton has converged when no keyframe moved more than this in an iteration (m).
+CONVERGED_M = 0.1
 
 
-def isam2_params():
-    """ISAM2 parameters: QR factorization, relinearization every 10 updates."""
+def isam2_params(wildfire_threshold=0.001):
+    """ISAM2 parameters: QR factorization, no relinearization (see the module docstring).
+
+    ``wildfire_threshold``: after an update, back-substitution goes down the Bayes tree only
+    where the solution changed by more than this (GTSAM's default 0.001). ``np.inf`` solves
+    just the re-eliminated cliques, which hold the newest keyframe: its estimate is exact, the
+    older ones are left stale until ``calculateBestEstimate`` (the ``isam2`` mode, whose
+    per-update cost otherwise grows with the run: 1.7 -> 12 ms over 60 min, measured).
+    """
     params = gtsam.ISAM2Params()
     params.setFactorization("QR")
-    params.setRelinearizeThreshold(0.01)
-    params.relinearizeSkip = 10
+    params.enableRelinearization = False
+    wildfire = gtsam.ISAM2GaussNewtonParams()
+    wildfire.setWildfireThreshold(float(wildfire_threshold))
+    params.setOptimizationParams(wildfire)
     return params
 
 
@@ -54,9 +73,11 @@ def _estimate(solver, k):
             solver.calculateEstimateConstantBias(B(k)))
 
 
-def _record(recorder, solver, builder, k, covariance=True):
+def _record(recorder, solver, builder, k):
+    """Add keyframe k's estimate to ``recorder``, with its marginal covariances every
+    ``covariance_stride`` keyframes and at the last keyframe."""
     pose, vel, bias = _estimate(solver, k)
-    if covariance:
+    if k % builder.config.covariance_stride == 0 or k == builder.n_kf - 1:
         recorder.add(builder.kf.t[k], pose, vel, bias, solver.marginalCovariance(X(k)),
                      solver.marginalCovariance(V(k)))
     else:
@@ -71,77 +92,85 @@ def _graph(factor_list):
     return graph
 
 
-def _step(builder, k, pose, vel, bias):
-    """New factors and values of keyframe k+1 from the estimate of keyframe k: the IMU
-    factor, the prediction, and the custom measurement factors at the prediction."""
-    factor, params, end = builder.imu_factor(k, gtsam.NavState(pose, vel), bias)
-    meas = builder.measurement_factors(k + 1, end.pose(), end.velocity())
-    return factor, params, end, meas, keyframe_values(k + 1, end.pose(), end.velocity(), bias)
+def _online(builder, update, record, progress=None, keep=False):
+    """The keyframe loop shared by the online modes.
+
+    Keyframe 0 gets the priors; each next keyframe the IMU factor and the prediction from the
+    last causal estimate, and its measurement factors frozen at that prediction. After each
+    solver update ``update(graph, values, k)``, ``record(k)`` stores the estimates and returns
+    keyframe k's causal (pose, velocity, bias).
+
+    Returns (latencies (K-1,) s, kept) where ``kept`` is (native factors, measurement
+    factors, IMU params) of the whole run when ``keep`` (for a final re-linearization), else
+    None: the fixed-lag mode keeps nothing, so its memory does not grow with the run.
+    """
+    state, bias = builder.initial_state()
+    values = keyframe_values(0, state.pose(), state.velocity(), bias)
+    graph = builder.priors(state, bias)
+    meas = builder.measurement_factors(0, state.pose(), state.velocity())
+    native, custom, imu_params = gtsam.NonlinearFactorGraph(graph), list(meas), []
+    for f in meas:
+        graph.add(factors.freeze(f, values))
+    update(graph, values, 0)
+    pose, vel, bias = record(0)
+    latency = []
+    for k in range(builder.n_kf - 1):
+        tick = time.perf_counter()
+        imu_factor, params, end = builder.imu_factor(k, gtsam.NavState(pose, vel), bias)
+        meas = builder.measurement_factors(k + 1, end.pose(), end.velocity())
+        values = keyframe_values(k + 1, end.pose(), end.velocity(), bias)
+        graph = _graph([imu_factor] + [factors.freeze(f, values) for f in meas])
+        update(graph, values, k + 1)
+        pose, vel, bias = record(k + 1)
+        latency.append(time.perf_counter() - tick)
+        if keep:
+            native.add(imu_factor)
+            custom.extend(meas)
+            imu_params.append(params)
+        if progress:
+            progress(k + 1)
+    return np.array(latency), ((native, custom, imu_params) if keep else None)
 
 
 def run_isam2(builder, progress=None):
     """Full-history ISAM2, one update per keyframe. Returns (tracks, latencies, info)."""
-    cfg = builder.config
-    isam = gtsam.ISAM2(isam2_params())
-    state, bias = builder.initial_state()
-    frozen = {}          # k -> [custom factors, factor indices in isam, linearization pose]
-    imu_params = []
+    isam = gtsam.ISAM2(isam2_params(wildfire_threshold=np.inf))
+    causal = TrackRecorder()
+    latency, (native, custom, imu_params) = _online(
+        builder, lambda graph, values, k: isam.update(graph, values),
+        lambda k: _record(causal, isam, builder, k), progress, keep=True)
+    info = {"graph_factors": int(isam.getFactorsUnsafe().nrFactors()), "graph_variables": int(isam.size())}
+    smoothed, _ = _gauss_newton(builder, native, custom, imu_params, isam.calculateBestEstimate(), 1)
+    return {"causal": causal.track(), "smoothed": smoothed}, latency, info
 
-    def add_frozen(k, custom, values, graph):
-        frozen[k] = [custom, None, values.atPose3(X(k))]
+
+def _gauss_newton(builder, native, custom, imu_params, values, iterations, progress=None):
+    """Gauss-Newton over a whole run, QR: each iteration re-sets the IMU gravitation and
+    re-linearizes every measurement factor at the current estimate and solves in a fresh
+    ISAM2 (whose marginals are cheap); stops after ``iterations`` or when no keyframe moved
+    more than :data:`CONVERGED_M`. Returns (smoothed Track, seconds per iteration)."""
+    times = []
+    for it in range(iterations):
+        tick = time.perf_counter()
+        _set_all_gravitation(builder, imu_params, values)
+        graph = gtsam.NonlinearFactorGraph(native)
         for f in custom:
             graph.add(factors.freeze(f, values))
-
-    values = keyframe_values(0, state.pose(), state.velocity(), bias)
-    graph = builder.priors(state, bias)
-    n_prior = graph.size()
-    add_frozen(0, builder.measurement_factors(0, state.pose(), state.velocity()), values, graph)
-    result = isam.update(graph, values)
-    frozen[0][1] = list(result.getNewFactorsIndices())[n_prior:]
-    causal, latency = TrackRecorder(), []
-    pose, vel, bias = _record(causal, isam, builder, 0)
-    window = int(round(cfg.relinearize_window_s / cfg.dt_kf_s))
-    for k in range(builder.n_kf - 1):
-        tick = time.perf_counter()
-        imu_factor, params, end, meas, values = _step(builder, k, pose, vel, bias)
-        imu_params.append(params)
-        graph = _graph([imu_factor])
-        add_frozen(k + 1, meas, values, graph)
-        result = isam.update(graph, values)
-        frozen[k + 1][1] = list(result.getNewFactorsIndices())[1:]
-        if (k + 1) % cfg.relinearize_every == 0:
-            _refreeze(isam, builder, frozen, imu_params, range(max(0, k + 1 - window), k + 2))
-        pose, vel, bias = _record(causal, isam, builder, k + 1)
-        latency.append(time.perf_counter() - tick)
+        isam = gtsam.ISAM2(isam2_params())
+        isam.update(graph, values)
+        result = isam.calculateEstimate()
+        moved = max(np.linalg.norm(result.atPose3(X(k)).translation() - values.atPose3(X(k)).translation())
+                    for k in range(builder.n_kf))
+        values = result
+        times.append(time.perf_counter() - tick)
         if progress:
-            progress(k + 1)
-    native = gtsam.NonlinearFactorGraph()
-    stored = isam.getFactorsUnsafe()
-    linear = {i for k in range(builder.n_kf) for i in frozen[k][1]}
-    for i in range(stored.size()):
-        f = stored.at(i)
-        if f is not None and i not in linear:
-            native.add(f)
-    custom = [f for k in range(builder.n_kf) for f in frozen[k][0]]
-    info = {"graph_factors": int(stored.nrFactors()), "graph_variables": int(isam.size())}
-    smoothed = _final_solve(builder, native, custom, imu_params, isam.calculateEstimate(), stride=1)
-    return {"causal": causal.track(), "smoothed": smoothed}, np.array(latency), info
-
-
-def _final_solve(builder, native, custom, imu_params, values, stride):
-    """One more Gauss-Newton step with every measurement factor frozen at ``values`` and the
-    IMU gravitation re-set there, in a fresh QR ISAM2 (whose marginals are cheap); returns the
-    smoothed Track with marginal covariances every ``stride`` keyframes."""
-    _set_all_gravitation(builder, imu_params, values)
-    graph = gtsam.NonlinearFactorGraph(native)
-    for f in custom:
-        graph.add(factors.freeze(f, values))
-    isam = gtsam.ISAM2(isam2_params())
-    isam.update(graph, values)
+            progress(it + 1)
+        if moved < CONVERGED_M:
+            break
     smoothed = TrackRecorder()
     for k in range(builder.n_kf):
-        _record(smoothed, isam, builder, k, covariance=k % stride == 0 or k == builder.n_kf - 1)
-    return smoothed.track()
+        _record(smoothed, isam, builder, k)
+    return smoothed.track(), np.array(times)
 
 
 def _set_all_gravitation(builder, imu_params, values):
@@ -149,80 +178,28 @@ def _set_all_gravitation(builder, imu_params, values):
         builder.set_gravitation(k, params, values.atPose3(X(k)).translation(), values.atPose3(X(k + 1)).translation())
 
 
-def _refreeze(isam, builder, frozen, imu_params, keyframes, threshold=None):
-    """Re-make the frozen factors of ``keyframes`` whose pose moved more than ``threshold``
-    (default ``relinearize_m``) from its linearization point, and re-set the gravitation of
-    the IMU intervals next to them; one ISAM2 update."""
-    threshold = builder.config.relinearize_m if threshold is None else threshold
-    estimate = isam.calculateEstimate()
-    graph, remove, order = gtsam.NonlinearFactorGraph(), [], []
-    for k in keyframes:
-        custom, indices, lin_pose = frozen[k]
-        pose = estimate.atPose3(X(k))
-        if np.linalg.norm(pose.translation() - lin_pose.translation()) <= threshold:
-            continue
-        for j in (k - 1, k):
-            if 0 <= j < len(imu_params):
-                builder.set_gravitation(j, imu_params[j], estimate.atPose3(X(j)).translation(),
-                                        estimate.atPose3(X(j + 1)).translation())
-        if not custom:
-            continue
-        remove.extend(indices)
-        frozen[k][2] = pose
-        for f in custom:
-            graph.add(factors.freeze(f, estimate))
-        order.append((k, len(custom)))
-    if not order:
-        return
-    # Keep the newest keyframe in the root clique (as a plain update does): otherwise the
-    # re-elimination may bury it, and its marginal covariance costs O(graph) afterwards.
-    newest = max(keyframes)
-    last = gtsam.KeyGroupMap()
-    for key in (X(newest), V(newest), B(newest)):
-        last.insert2(key, 1)
-    new = list(isam.update(graph, gtsam.Values(), remove, last).getNewFactorsIndices())
-    start = 0
-    for k, n in order:
-        frozen[k][1] = new[start:start + n]
-        start += n
-
-
 def run_fixed_lag(builder, progress=None):
     """IncrementalFixedLagSmoother. Returns (tracks, latencies, info)."""
     cfg = builder.config
     smoother = gtsam.IncrementalFixedLagSmoother(cfg.lag_s, isam2_params())
-    state, bias = builder.initial_state()
     t = builder.kf.t
-
-    def stamps(k):
-        return {X(k): t[k], V(k): t[k], B(k): t[k]}
-
-    graph = builder.priors(state, bias)
-    values = keyframe_values(0, state.pose(), state.velocity(), bias)
-    frozen = cfg.fixed_lag_factors == "frozen"
-    for f in builder.measurement_factors(0, state.pose(), state.velocity()):
-        graph.add(factors.freeze(f, values) if frozen else f)
-    smoother.update(graph, values, stamps(0))
-    causal, lagged, latency = TrackRecorder(), TrackRecorder(), []
-    pose, vel, bias = _record(causal, smoother, builder, 0)
+    causal, lagged = TrackRecorder(), TrackRecorder()
     lag_kf = max(0, int(np.floor(cfg.lag_s / cfg.dt_kf_s)) - 1)
-    for k in range(builder.n_kf - 1):
-        tick = time.perf_counter()
-        imu_factor, _, _, meas, values = _step(builder, k, pose, vel, bias)
-        if frozen:
-            meas = [factors.freeze(f, values) for f in meas]
-        smoother.update(_graph([imu_factor] + meas), values, stamps(k + 1))
-        pose, vel, bias = _record(causal, smoother, builder, k + 1)
-        if k + 1 - lag_kf >= 0:
-            _record(lagged, smoother, builder, k + 1 - lag_kf)
-        latency.append(time.perf_counter() - tick)
-        if progress:
-            progress(k + 1)
+
+    def update(graph, values, k):
+        smoother.update(graph, values, {X(k): t[k], V(k): t[k], B(k): t[k]})
+
+    def record(k):
+        if k - lag_kf >= 0:
+            _record(lagged, smoother, builder, k - lag_kf)
+        return _record(causal, smoother, builder, k)
+
+    latency, _ = _online(builder, update, record, progress)
     for j in range(max(0, builder.n_kf - lag_kf), builder.n_kf):
         _record(lagged, smoother, builder, j)
     info = {"graph_factors": int(smoother.getFactors().nrFactors()),
             "graph_variables": int(smoother.calculateEstimate().size())}
-    return {"causal": causal.track(), "lagged": lagged.track()}, np.array(latency), info
+    return {"causal": causal.track(), "lagged": lagged.track()}, latency, info
 
 
 def dead_reckoning(builder):
@@ -239,9 +216,7 @@ def dead_reckoning(builder):
 
 
 def run_batch(builder, init_track=None, progress=None):
-    """Levenberg-Marquardt over the whole run. Returns (tracks, per-outer-iteration times,
-    info)."""
-    cfg = builder.config
+    """Gauss-Newton over the whole run. Returns (tracks, per-iteration times, info)."""
     builder.counters = dict.fromkeys(builder.counters, 0)
     poses, vels, biases = states_from_track(init_track) if init_track is not None else dead_reckoning(builder)
     state0, bias0 = builder.initial_state()
@@ -254,34 +229,15 @@ def run_batch(builder, init_track=None, progress=None):
     imu_params, custom = [], []
     for k in range(builder.n_kf - 1):
         factor, params, _ = builder.imu_factor(k, gtsam.NavState(poses[k], vels[k]), biases[k])
-        builder.set_gravitation(k, params, poses[k].translation(), poses[k + 1].translation())
         native.add(factor)
         imu_params.append(params)
     for k in range(builder.n_kf):
         custom.extend(builder.measurement_factors(k, poses[k], vels[k]))
-    lm = gtsam.LevenbergMarquardtParams()
-    lm.setLinearSolverType("MULTIFRONTAL_QR")
-    lm.setMaxIterations(cfg.batch_lm_iterations)
-    times = []
-    for it in range(cfg.batch_outer_iterations):
-        tick = time.perf_counter()
-        graph = gtsam.NonlinearFactorGraph(native)
-        for f in custom:
-            graph.add(factors.freeze(f, values))
-        result = gtsam.LevenbergMarquardtOptimizer(graph, values, lm).optimize()
-        moved = max(np.linalg.norm(result.atPose3(X(k)).translation() - values.atPose3(X(k)).translation())
-                    for k in range(builder.n_kf))
-        values = result
-        _set_all_gravitation(builder, imu_params, values)
-        times.append(time.perf_counter() - tick)
-        if progress:
-            progress(it + 1)
-        if moved < 0.1:
-            break
-    smoothed = _final_solve(builder, native, custom, imu_params, values, cfg.batch_covariance_stride)
+    smoothed, times = _gauss_newton(builder, native, custom, imu_params, values, builder.config.batch_iterations,
+                                    progress)
     info = {"graph_factors": int(native.size() + len(custom)), "graph_variables": int(values.size()),
-            "outer_iterations": len(times)}
-    return {"smoothed": smoothed}, np.array(times), info
+            "iterations": len(times)}
+    return {"smoothed": smoothed}, times, info
 
 
 def run(stream, map_db, config=None, mode="isam2", progress=False):
@@ -314,7 +270,8 @@ def run(stream, map_db, config=None, mode="isam2", progress=False):
         from tqdm import tqdm
         bar = tqdm(total=builder.n_kf - 1, desc=mode, unit="kf", mininterval=1.0)
     tick = (lambda n: bar.update(1)) if bar else None
-    meta = {"mode": mode, "dt_kf_s": config.dt_kf_s, "lookup": config.lookup, "gradient": config.gradient}
+    meta = {"mode": mode, "dt_kf_s": config.dt_kf_s, "lookup": config.lookup, "gradient": config.gradient,
+            "covariance_stride": config.covariance_stride}
     if mode == "isam2":
         tracks, latency, info = run_isam2(builder, tick)
         primary = "smoothed"
@@ -329,7 +286,7 @@ def run(stream, map_db, config=None, mode="isam2", progress=False):
             meta["init_wall_s"] = time.perf_counter() - started
         tracks, latency, info = run_batch(builder, init)
         primary = "smoothed"
-        meta.update(batch_init=config.batch_init, batch_covariance_stride=config.batch_covariance_stride)
+        meta["batch_init"] = config.batch_init
     meta.update(info)
     if bar:
         bar.close()

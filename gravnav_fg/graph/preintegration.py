@@ -112,10 +112,16 @@ def navstate_from_geodetic(lat, lon, h, v_enu, q_bn):
 
 
 def geodetic_from_ecef(r_e, v_e, c_be):
-    """ECEF position, velocity and C_b^e -> (lat, lon, h, v_enu (3,), q_bn (4,))."""
-    lat, lon, h = (float(x) for x in earth.ecef_to_geodetic(*r_e))
+    """ECEF position, velocity and C_b^e -> (lat, lon, h, v_enu (3,), q_bn (4,)).
+
+    Vectorized: ``r_e`` and ``v_e`` (..., 3), ``c_be`` (..., 3, 3).
+    """
+    r_e = np.asarray(r_e, float)
+    lat, lon, h = earth.ecef_to_geodetic(r_e[..., 0], r_e[..., 1], r_e[..., 2])
     c_ne = earth.enu_to_ecef_matrix(lat, lon)
-    return lat, lon, h, c_ne.T @ v_e, quat_from_dcm(c_ne.T @ c_be)
+    v_enu = np.einsum("...ji,...j->...i", c_ne, np.asarray(v_e, float))
+    c_bn = np.einsum("...ji,...jk->...ik", c_ne, np.asarray(c_be, float))
+    return lat[()], lon[()], h[()], v_enu, quat_from_dcm(c_bn)
 
 
 def geodetic_from_navstate(state):

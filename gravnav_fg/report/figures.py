@@ -57,7 +57,8 @@ def plot_errors(series, kind, path, title=None):
             ax.plot(t_min, np.asarray(s["error"])[:, j] * scale, color=color, lw=0.9, label=label)
             if s.get("sigma") is not None:
                 sig = np.asarray(s["sigma"])[:, j] * scale
-                ax.fill_between(t_min, -sig, sig, color=color, alpha=0.15, lw=0,
+                ok = np.isfinite(sig)         # smoothers may give 1-sigma every N epochs only
+                ax.fill_between(t_min[ok], -sig[ok], sig[ok], color=color, alpha=0.15, lw=0,
                                 label=f"{label} ±1σ (estimated)")
             if s.get("spread") is not None:
                 spr = np.asarray(s["spread"])[:, j] * scale
