@@ -182,7 +182,8 @@ def simulate_task(spec, run):
     return {"run": run, "stream": str(path), "sha256": stream_hash(path)}
 
 
-def _proc_status_mb(field):
+def proc_status_mb(field):
+    """A memory field of /proc/self/status (``VmRSS``, ``VmHWM``, ...) in MB (Linux)."""
     match = re.search(rf"^{field}:\s+(\d+)\s+kB", Path("/proc/self/status").read_text(), re.M)
     return int(match.group(1)) / 1024.0
 
@@ -192,14 +193,14 @@ def measured(fn):
     peak_increase_mb, memory_method). See the module docstring for the memory method."""
     try:
         Path("/proc/self/clear_refs").write_text("5")
-        start_mb, method = _proc_status_mb("VmRSS"), "VmHWM"
+        start_mb, method = proc_status_mb("VmRSS"), "VmHWM"
     except OSError:
         start_mb, method = float("nan"), "ru_maxrss (process lifetime)"
     started = time.perf_counter()
     result = fn()
     wall = time.perf_counter() - started
     if method == "VmHWM":
-        peak = _proc_status_mb("VmHWM")
+        peak = proc_status_mb("VmHWM")
     else:
         import resource
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

@@ -161,18 +161,30 @@ def ecef_to_geodetic(x, y, z):
     """ECEF (m) to geodetic latitude, longitude (rad) and height (m).
 
     Fixed-point iteration on latitude, converged to < 1e-13 rad (below 1 micrometre) for any
-    point farther than 1 km from the Earth's centre.
+    point farther than 1 km from the Earth's centre. Vectorized (numba kernel over the
+    broadcast inputs); scalars in, scalars out.
     """
-    x, y, z = np.asarray(x, float), np.asarray(y, float), np.asarray(z, float)
-    lon = np.arctan2(y, x)
-    p = np.hypot(x, y)
-    lat = np.arctan2(z, p * (1.0 - E2))
-    for _ in range(10):
-        r_n = A / np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
-        h = p * np.cos(lat) + z * np.sin(lat) - A * A / r_n
-        lat = np.arctan2(z, p * (1.0 - E2 * r_n / (r_n + h)))
-    r_n = A / np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
-    h = p * np.cos(lat) + z * np.sin(lat) - A * A / r_n
+    x, y, z = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float), np.asarray(z, float))
+    lat, lon, h = _ecef_to_geodetic_flat(x.ravel(), y.ravel(), z.ravel())
+    shape = x.shape
+    return lat.reshape(shape)[()], lon.reshape(shape)[()], h.reshape(shape)[()]
+
+
+@njit(cache=True)
+def _ecef_to_geodetic_flat(x, y, z):
+    n = x.size
+    lat, lon, h = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        p = np.hypot(x[i], y[i])
+        phi = np.arctan2(z[i], p * (1.0 - E2))
+        for _ in range(10):
+            r_n = A / np.sqrt(1.0 - E2 * np.sin(phi) ** 2)
+            height = p * np.cos(phi) + z[i] * np.sin(phi) - A * A / r_n
+            phi = np.arctan2(z[i], p * (1.0 - E2 * r_n / (r_n + height)))
+        r_n = A / np.sqrt(1.0 - E2 * np.sin(phi) ** 2)
+        lat[i] = phi
+        lon[i] = np.arctan2(y[i], x[i])
+        h[i] = p * np.cos(phi) + z[i] * np.sin(phi) - A * A / r_n
     return lat, lon, h
 
 
@@ -182,12 +194,19 @@ def enu_to_ecef_matrix(lat, lon):
     Vectorized: returns shape ``lat.shape + (3, 3)``. Its transpose maps ECEF to ENU.
     """
     lat, lon = np.broadcast_arrays(np.asarray(lat, float), np.asarray(lon, float))
-    sl, cl = np.sin(lat), np.cos(lat)
-    so, co = np.sin(lon), np.cos(lon)
-    zero = np.zeros_like(lat)
-    return np.stack([np.stack([-so, -sl * co, cl * co], -1),
-                     np.stack([co, -sl * so, cl * so], -1),
-                     np.stack([zero, cl, sl], -1)], -2)
+    return _enu_to_ecef_flat(lat.ravel(), lon.ravel()).reshape(lat.shape + (3, 3))
+
+
+@njit(cache=True)
+def _enu_to_ecef_flat(lat, lon):
+    out = np.empty((lat.size, 3, 3))
+    for i in range(lat.size):
+        sl, cl = np.sin(lat[i]), np.cos(lat[i])
+        so, co = np.sin(lon[i]), np.cos(lon[i])
+        out[i, 0, 0], out[i, 0, 1], out[i, 0, 2] = -so, -sl * co, cl * co
+        out[i, 1, 0], out[i, 1, 1], out[i, 1, 2] = co, -sl * so, cl * so
+        out[i, 2, 0], out[i, 2, 1], out[i, 2, 2] = 0.0, cl, sl
+    return out
 
 
 def gravitation_ecef(lat, lon, h):

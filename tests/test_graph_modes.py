@@ -157,3 +157,49 @@ def test_causal_estimate_equals_the_ekf_without_gravity():
         d_e = (causal.lon[i] - ekf.lon) * r_n * np.cos(ekf.lat)
         assert np.hypot(d_e, d_n).max() < 1.5, mode     # measured 0.66 m (10-14 m when relinearizing)
         assert np.abs(causal.v_enu[i, :2] - ekf.v_enu[:, :2]).max() < 5e-3, mode    # measured 2 mm/s
+
+
+def _flaky(base, fail_at):
+    """A GTSAM solver class whose ``fail_at``-th update (counted over all instances) raises
+    GTSAM's indeterminate-system error, as a degenerate graph would."""
+    calls = {"n": 0}
+
+    class Flaky(base):
+        def update(self, *args):
+            calls["n"] += 1
+            if calls["n"] == fail_at:
+                raise RuntimeError("Indeterminate linear system detected while working near variable 7 (injected)")
+            return super().update(*args)
+
+    return Flaky
+
+
+@pytest.mark.parametrize("mode, cls, fail_at, counter", [
+    ("isam2", "ISAM2", 100, "solver_restarts"),
+    ("fixed-lag", "IncrementalFixedLagSmoother", 100, "solver_restarts"),
+    ("batch", "ISAM2", 1, "solver_regularized"),            # batch_init dead-reckoning: no online run
+])
+def test_solver_recovers_from_indeterminate_system(closure_stream, monkeypatch, mode, cls, fail_at, counter):
+    stream, map_db, scenario = closure_stream
+    import gtsam
+    monkeypatch.setattr(gtsam, cls, _flaky(getattr(gtsam, cls), fail_at))
+    config = graph_config_from_scenario(scenario, batch_init="dead-reckoning")
+    sol = modes.run(stream, map_db, config, mode=mode)
+    assert sol.counters[counter] == 1
+    for name, track in sol.tracks.items():
+        assert len(track.t) >= 301 - 60                 # fixed-lag: the restart drops <= lag keyframes
+        horiz, vert, vel = track_errors(track, stream.truth)
+        assert horiz < 5e-3 and vel < 1e-4, (name, horiz, vel)
+
+
+def test_solver_errors_other_than_indeterminate_propagate(closure_stream, monkeypatch):
+    stream, map_db, scenario = closure_stream
+    import gtsam
+
+    class Broken(gtsam.ISAM2):
+        def update(self, *args):
+            raise RuntimeError("out of memory")
+
+    monkeypatch.setattr(gtsam, "ISAM2", Broken)
+    with pytest.raises(RuntimeError, match="out of memory"):
+        modes.run(stream, map_db, mode="isam2")

@@ -187,7 +187,8 @@ class GraphBuilder:
         self.log_sigma = max(log, cfg.log_sigma_floor_m_s)
         depth = cfg.depth_sigma_m if cfg.depth_sigma_m is not None else noise.depth_sigma(scenario.depth)
         self.depth_sigma = max(depth, cfg.depth_sigma_floor_m)
-        self.counters = {"gravity_factors": 0, "gravity_outside_map": 0, "log_factors": 0, "depth_factors": 0}
+        self.counters = {"gravity_factors": 0, "gravity_outside_map": 0, "log_factors": 0, "depth_factors": 0,
+                         "solver_restarts": 0, "solver_regularized": 0}
 
     # ---------------------------------------------------------------- initial state and priors
 
@@ -196,14 +197,15 @@ class GraphBuilder:
         n = self.stream.nav_init
         return pre.navstate_from_geodetic(n.lat, n.lon, n.h, n.v_enu, n.q_bn), gtsam.imuBias.ConstantBias()
 
-    def priors(self, state, bias):
-        """Prior factors on X(0), V(0), B(0): attitude, velocity and horizontal position
-        1-sigma from ``[uncertainty]`` (ENU axes rotated into the tangent frames), height from
-        the depth sensor, biases from the sensor specifications."""
+    def priors(self, state, bias, k=0, scale=1.0):
+        """Prior factors on X(k), V(k), B(k) at ``state`` and ``bias``: attitude, velocity and
+        horizontal position 1-sigma from ``[uncertainty]`` (ENU axes rotated into the tangent
+        frames), height from the depth sensor, biases from the sensor specifications; every
+        sigma times ``scale``."""
         unc = self.scenario.uncertainty
-        n = self.stream.nav_init
-        c_ne = earth.enu_to_ecef_matrix(n.lat, n.lon)
-        c_bn = dcm_from_quat(n.q_bn)
+        lat, lon, _, _, q_bn = pre.geodetic_from_navstate(state)
+        c_ne = earth.enu_to_ecef_matrix(lat, lon)
+        c_bn = dcm_from_quat(q_bn)
         att = np.array([unc.level_arcmin, unc.level_arcmin, unc.heading_arcmin]) * ARCMIN
         pos = np.array([unc.position_m, unc.position_m, max(self.depth_sigma, self.config.height_sigma_floor_m)])
         floor = 1e-9
@@ -212,10 +214,11 @@ class GraphBuilder:
         cov[3:, 3:] = c_bn.T @ np.diag(np.maximum(pos, floor) ** 2) @ c_bn
         vel_cov = c_ne @ np.diag(np.full(3, max(unc.velocity_m_s, floor) ** 2)) @ c_ne.T
         bias_sig = np.concatenate([np.full(3, self.imu.accel_bias_sigma), np.full(3, self.imu.gyro_bias_sigma)])
+        cov, vel_cov, bias_sig = cov * scale**2, vel_cov * scale**2, bias_sig * scale
         graph = gtsam.NonlinearFactorGraph()
-        graph.add(gtsam.PriorFactorPose3(X(0), state.pose(), gtsam.noiseModel.Gaussian.Covariance(cov)))
-        graph.add(gtsam.PriorFactorVector(V(0), state.velocity(), gtsam.noiseModel.Gaussian.Covariance(vel_cov)))
-        graph.add(gtsam.PriorFactorConstantBias(B(0), bias, gtsam.noiseModel.Diagonal.Sigmas(bias_sig)))
+        graph.add(gtsam.PriorFactorPose3(X(k), state.pose(), gtsam.noiseModel.Gaussian.Covariance(cov)))
+        graph.add(gtsam.PriorFactorVector(V(k), state.velocity(), gtsam.noiseModel.Gaussian.Covariance(vel_cov)))
+        graph.add(gtsam.PriorFactorConstantBias(B(k), bias, gtsam.noiseModel.Diagonal.Sigmas(bias_sig)))
         return graph
 
     # ---------------------------------------------------------------- IMU

@@ -92,13 +92,26 @@ def _graph(factor_list):
     return graph
 
 
-def _online(builder, update, record, progress=None, keep=False):
+#: Start of the message of GTSAM's IndeterminantLinearSystemException (a RuntimeError in Python).
+INDETERMINATE = "Indeterminate linear system"
+
+
+def _is_indeterminate(exc):
+    return INDETERMINATE in str(exc)
+
+
+def _online(builder, solver, record, progress=None, keep=False):
     """The keyframe loop shared by the online modes.
 
     Keyframe 0 gets the priors; each next keyframe the IMU factor and the prediction from the
     last causal estimate, and its measurement factors frozen at that prediction. After each
-    solver update ``update(graph, values, k)``, ``record(k)`` stores the estimates and returns
+    ``solver.update(graph, values, k)``, ``record(k)`` stores the estimates and returns
     keyframe k's causal (pose, velocity, bias).
+
+    Recovery: if GTSAM finds the system indeterminate, ``solver.restart(k)`` replaces the
+    solver by a fresh one, which starts at keyframe k's prediction with the initial
+    uncertainty of ``[uncertainty]`` (the keyframe's measurements are dropped); counted in
+    ``counters["solver_restarts"]``.
 
     Returns (latencies (K-1,) s, kept) where ``kept`` is (native factors, measurement
     factors, IMU params) of the whole run when ``keep`` (for a final re-linearization), else
@@ -111,7 +124,7 @@ def _online(builder, update, record, progress=None, keep=False):
     native, custom, imu_params = gtsam.NonlinearFactorGraph(graph), list(meas), []
     for f in meas:
         graph.add(factors.freeze(f, values))
-    update(graph, values, 0)
+    solver.update(graph, values, 0)
     pose, vel, bias = record(0)
     latency = []
     for k in range(builder.n_kf - 1):
@@ -120,7 +133,16 @@ def _online(builder, update, record, progress=None, keep=False):
         meas = builder.measurement_factors(k + 1, end.pose(), end.velocity())
         values = keyframe_values(k + 1, end.pose(), end.velocity(), bias)
         graph = _graph([imu_factor] + [factors.freeze(f, values) for f in meas])
-        update(graph, values, k + 1)
+        try:
+            solver.update(graph, values, k + 1)
+        except RuntimeError as exc:
+            if not _is_indeterminate(exc):
+                raise
+            builder.counters["solver_restarts"] += 1
+            solver.restart(k + 1)
+            graph, meas = builder.priors(end, bias, k + 1), []
+            native.push_back(graph)
+            solver.update(graph, values, k + 1)
         pose, vel, bias = record(k + 1)
         latency.append(time.perf_counter() - tick)
         if keep:
@@ -132,16 +154,36 @@ def _online(builder, update, record, progress=None, keep=False):
     return np.array(latency), ((native, custom, imu_params) if keep else None)
 
 
+class _Isam2:
+    """Full-history ISAM2 as an online solver of :func:`_online` (wildfire off: only the
+    newest keyframe's estimate is kept up to date, see :func:`isam2_params`)."""
+
+    def __init__(self):
+        self.isam = gtsam.ISAM2(isam2_params(wildfire_threshold=np.inf))
+
+    def update(self, graph, values, k):
+        self.isam.update(graph, values)
+
+    def restart(self, k):
+        self.isam = gtsam.ISAM2(isam2_params(wildfire_threshold=np.inf))
+
+
 def run_isam2(builder, progress=None):
     """Full-history ISAM2, one update per keyframe. Returns (tracks, latencies, info)."""
-    isam = gtsam.ISAM2(isam2_params(wildfire_threshold=np.inf))
-    causal = TrackRecorder()
+    solver, causal = _Isam2(), TrackRecorder()
     latency, (native, custom, imu_params) = _online(
-        builder, lambda graph, values, k: isam.update(graph, values),
-        lambda k: _record(causal, isam, builder, k), progress, keep=True)
+        builder, solver, lambda k: _record(causal, solver.isam, builder, k), progress, keep=True)
+    isam = solver.isam
     info = {"graph_factors": int(isam.getFactorsUnsafe().nrFactors()), "graph_variables": int(isam.size())}
-    smoothed, _ = _gauss_newton(builder, native, custom, imu_params, isam.calculateBestEstimate(), 1)
-    return {"causal": causal.track(), "smoothed": smoothed}, latency, info
+    causal = causal.track()
+    estimate = isam.calculateBestEstimate()
+    if builder.counters["solver_restarts"]:        # keyframes before the last restart: causal
+        estimate = gtsam.Values(estimate)
+        for k, (pose, vel, bias) in enumerate(zip(*states_from_track(causal))):
+            if not estimate.exists(X(k)):
+                estimate.insert(keyframe_values(k, pose, vel, bias))
+    smoothed, _ = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
+    return {"causal": causal, "smoothed": smoothed}, latency, info
 
 
 def _gauss_newton(builder, native, custom, imu_params, values, iterations, progress=None):
@@ -157,7 +199,15 @@ def _gauss_newton(builder, native, custom, imu_params, values, iterations, progr
         for f in custom:
             graph.add(factors.freeze(f, values))
         isam = gtsam.ISAM2(isam2_params())
-        isam.update(graph, values)
+        try:
+            isam.update(graph, values)
+        except RuntimeError as exc:
+            if not _is_indeterminate(exc):
+                raise
+            builder.counters["solver_regularized"] += 1
+            graph.push_back(_weak_priors(builder, values))
+            isam = gtsam.ISAM2(isam2_params())
+            isam.update(graph, values)
         result = isam.calculateEstimate()
         moved = max(np.linalg.norm(result.atPose3(X(k)).translation() - values.atPose3(X(k)).translation())
                     for k in range(builder.n_kf))
@@ -173,30 +223,59 @@ def _gauss_newton(builder, native, custom, imu_params, values, iterations, progr
     return smoothed.track(), np.array(times)
 
 
+def _weak_priors(builder, values, scale=1e3):
+    """Priors at ``values`` on every keyframe with ``scale`` x the initial uncertainty: they
+    make an indeterminate whole-run system solvable while adding no information that matters
+    (1e3 x 100 m on position)."""
+    graph = gtsam.NonlinearFactorGraph()
+    for k in range(builder.n_kf):
+        pose, vel, bias = values.atPose3(X(k)), values.atVector(V(k)), values.atConstantBias(B(k))
+        graph.push_back(builder.priors(gtsam.NavState(pose, vel), bias, k, scale=scale))
+    return graph
+
+
 def _set_all_gravitation(builder, imu_params, values):
     for k, params in enumerate(imu_params):
         builder.set_gravitation(k, params, values.atPose3(X(k)).translation(), values.atPose3(X(k + 1)).translation())
 
 
-def run_fixed_lag(builder, progress=None):
-    """IncrementalFixedLagSmoother. Returns (tracks, latencies, info)."""
+class _FixedLag:
+    """GTSAM's IncrementalFixedLagSmoother as an online solver of :func:`_online`."""
+
+    def __init__(self, builder):
+        self.lag_s, self.t = builder.config.lag_s, builder.kf.t
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, isam2_params())
+        self.first = 0            # first keyframe held by the present smoother
+
+    def update(self, graph, values, k):
+        t = self.t[k]
+        self.smoother.update(graph, values, {X(k): t, V(k): t, B(k): t})
+
+    def restart(self, k):
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, isam2_params())
+        self.first = k
+
+
+def run_fixed_lag(builder, progress=None, recorder=TrackRecorder):
+    """IncrementalFixedLagSmoother. Returns (tracks, latencies, info).
+
+    ``recorder``: the class collecting each track (e.g. one that keeps nothing, to measure the
+    smoother's own memory; experiments/long_run_memory.py)."""
     cfg = builder.config
-    smoother = gtsam.IncrementalFixedLagSmoother(cfg.lag_s, isam2_params())
-    t = builder.kf.t
-    causal, lagged = TrackRecorder(), TrackRecorder()
+    solver = _FixedLag(builder)
+    causal, lagged = recorder(), recorder()
     lag_kf = max(0, int(np.floor(cfg.lag_s / cfg.dt_kf_s)) - 1)
 
-    def update(graph, values, k):
-        smoother.update(graph, values, {X(k): t[k], V(k): t[k], B(k): t[k]})
-
     def record(k):
-        if k - lag_kf >= 0:
-            _record(lagged, smoother, builder, k - lag_kf)
-        return _record(causal, smoother, builder, k)
+        # after a restart, keyframes that left the old smoother un-reported are not reported
+        if k - lag_kf >= solver.first:
+            _record(lagged, solver.smoother, builder, k - lag_kf)
+        return _record(causal, solver.smoother, builder, k)
 
-    latency, _ = _online(builder, update, record, progress)
-    for j in range(max(0, builder.n_kf - lag_kf), builder.n_kf):
-        _record(lagged, smoother, builder, j)
+    latency, _ = _online(builder, solver, record, progress)
+    for j in range(max(solver.first, builder.n_kf - lag_kf), builder.n_kf):
+        _record(lagged, solver.smoother, builder, j)
+    smoother = solver.smoother
     info = {"graph_factors": int(smoother.getFactors().nrFactors()),
             "graph_variables": int(smoother.calculateEstimate().size())}
     return {"causal": causal.track(), "lagged": lagged.track()}, latency, info

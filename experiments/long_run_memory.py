@@ -1,0 +1,113 @@
+"""Long run (issue 7): a 24-hour paper-nav-grade stream through both online estimators, and the
+fixed-lag smoother's memory after 2 h and after 24 h simulated.
+
+    python experiments/long_run_memory.py [--quick] [--lag 60]
+
+1. Simulates the paper scenario stretched to 24 h (``--quick``: 6 h) on one cruise leg.
+2. Smoother memory: runs the fixed-lag smoother with track recorders that keep nothing (so the
+   solution it hands back, which must grow with the run, is not counted) and reads the process's
+   resident memory (``VmRSS``) before it starts and after 2 h and at the end of the run
+   simulated. The smoother's memory is RSS minus the RSS before it started (stream, map and
+   code already loaded).
+3. Runs the EKF and the fixed-lag smoother to the end as users do (``run_estimator``) and
+   reports wall time, ratio to real time, peak RSS and horizontal position RMS.
+
+Figures: ``fixedlag_memory_2h_mb``, ``fixedlag_memory_end_mb``, ``fixedlag_memory_growth_pct``
+(acceptance: < 20 %), ``fixedlag_graph_variables_end``, per estimator
+``<name>_24h_realtime_ratio``, ``<name>_24h_pos_rms_m``, ``<name>_24h_peak_rss_mb``. Exits 1 when a
+figure could not be measured.
+"""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gravnav_fg import metrics  # noqa: E402
+from gravnav_fg.compare import measured, proc_status_mb  # noqa: E402
+from gravnav_fg.estimators import run_estimator  # noqa: E402
+from gravnav_fg.graph import modes  # noqa: E402
+from gravnav_fg.graph.builder import GraphBuilder, graph_config_from_scenario  # noqa: E402
+from gravnav_fg.scenario import parse_scenario, with_duration  # noqa: E402
+from gravnav_fg.simulate import simulate  # noqa: E402
+
+PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
+
+
+def figure(name, value, unit=""):
+    print(f"figure: {name} = {value:.6g} {unit}".rstrip(), flush=True)
+
+
+class KeepLast:
+    """Track recorder that keeps only its last keyframe (see module docstring, step 2)."""
+
+    def add(self, *row):
+        self.last = row
+
+    def track(self):
+        return None
+
+
+def smoother_memory(stream, map_db, lag_s, probe_kf):
+    """Fixed-lag run with nothing recorded; returns (smoother MB at ``probe_kf``, at the last
+    keyframe, graph variables at the end)."""
+    scenario = parse_scenario(stream.scenario_text)
+    builder = GraphBuilder(stream, map_db, scenario, graph_config_from_scenario(scenario, lag_s=lag_s))
+    base = proc_status_mb("VmRSS")
+    probes = {}
+
+    def probe(k):
+        if k in (probe_kf, builder.n_kf - 1):
+            probes[k] = proc_status_mb("VmRSS") - base
+
+    _, _, info = modes.run_fixed_lag(builder, progress=probe, recorder=KeepLast)
+    return probes[probe_kf], probes[builder.n_kf - 1], info["graph_variables"]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="6 h instead of 24 h")
+    ap.add_argument("--lag", type=float, default=60.0, help="fixed-lag window (s)")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args(argv)
+    hours = 6.0 if args.quick else 24.0
+    duration = hours * 3600.0
+    tick = time.perf_counter()
+    text = with_duration(PAPER.read_text(encoding="utf-8"), duration, str(PAPER))
+    stream, map_db = simulate(parse_scenario(text, f"paper-nav-grade-{hours:.0f}h.toml"), args.seed)
+    print(f"simulated {hours:.0f} h in {time.perf_counter() - tick:.0f} s; RSS {proc_status_mb('VmRSS'):.0f} MB",
+          flush=True)
+    ok = True
+    m2, m_end, n_end = smoother_memory(stream, map_db, args.lag, probe_kf=7200)
+    print(f"fixed-lag smoother memory (RSS above the loaded stream): 2 h {m2:.1f} MB,"
+          f" {hours:.0f} h {m_end:.1f} MB ({n_end} variables in the window at the end)", flush=True)
+    figure("fixedlag_memory_2h_mb", m2, "MB")
+    figure("fixedlag_memory_end_mb", m_end, "MB")
+    growth = 100.0 * (m_end - m2) / m2 if m2 > 0 else float("nan")
+    figure("fixedlag_memory_growth_pct", growth, "%")
+    figure("fixedlag_graph_variables_end", n_end)
+    ok &= bool(np.isfinite(growth))
+    for name in ("ekf", "fixed-lag"):
+        sol, cost = measured(lambda: run_estimator(name, stream, map_db, lag_s=args.lag))
+        horizontal = metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m
+        rms = float(metrics.rms(horizontal))
+        key = name.replace("-", "")
+        print(f"{name}: {hours:.0f} h in {cost['wall_s']:.0f} s, {duration / cost['wall_s']:.0f}x real time,"
+              f" peak RSS {cost['peak_rss_mb']:.0f} MB, horizontal RMS {rms:.1f} m, final {horizontal[-1]:.1f} m,"
+              f" {len(sol.tracks[sol.primary].t)} epochs", flush=True)
+        figure(f"{key}_24h_realtime_ratio", duration / cost["wall_s"], "x")
+        figure(f"{key}_24h_pos_rms_m", rms, "m")
+        figure(f"{key}_24h_peak_rss_mb", cost["peak_rss_mb"], "MB")
+        ok &= bool(np.isfinite(rms))
+    if args.quick:
+        print("(--quick: 6 h instead of 24 h; the '24h' figure names then hold 6-h values)")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
