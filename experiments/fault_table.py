@@ -2,7 +2,8 @@
 
 For each fault a shortened paper-nav-grade run (60 min; ``--quick`` 20 min) is simulated with
 and without it (same run seed, so every other noise realization is shared) and every estimator
-of :mod:`gravnav_fg.estimators` runs on both. Each estimator run happens in a forked child
+of :mod:`gravnav_fg.estimators` runs on both, the smoother modes also with the Cauchy kernel
+(``isam2+cauchy``, ...; their default is the paper's Gaussian model). Each estimator run happens in a forked child
 process with a time limit, so a crash or a hang is reported in the table ('crashed: <error>',
 'timed out after N s') instead of stopping the study; after a time-out that estimator is not
 tried again (the rows say so).
@@ -28,6 +29,7 @@ lines (and ``ekf_pos_rms_baseline_m``). Exits 1 if an EKF run could not be measu
 """
 
 import argparse
+import dataclasses
 import json
 import multiprocessing
 import sys
@@ -48,8 +50,10 @@ from gravnav_fg.trajectory import generate_truth  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 RESULTS = ROOT / "experiments" / "results"
+#: The smoother modes again with the Cauchy kernel on gravity and log factors (default: none).
+ROBUST = ("isam2+cauchy", "fixed-lag+cauchy", "batch+cauchy")
 #: Counters shown in the table (those that count rejected or skipped data).
-SHOWN = ("rejected", "outside", "gap")
+SHOWN = ("rejected", "outside", "gap", "solver")
 
 
 def straight_text(duration_s):
@@ -100,9 +104,19 @@ def summarize(solution, stream):
     return {"finished": bool(np.isfinite(rms)), "rms_m": rms, "counters": shown, "wall_s": solution.wall_time_s}
 
 
+def with_robust_kernel(stream, kernel):
+    """The stream with ``[estimator.graph] robust = kernel`` added to its scenario text."""
+    if "[estimator" in stream.scenario_text:
+        raise ValueError("the scenario already has [estimator] tables; set robust there")
+    return dataclasses.replace(stream, scenario_text=stream.scenario_text + f'\n[estimator.graph]\nrobust = "{kernel}"\n')
+
+
 def _child(conn, name, stream, map_db):
     try:
-        result = summarize(run_estimator(name, stream, map_db), stream)
+        estimator, _, kernel = name.partition("+")       # e.g. "batch+cauchy"
+        if kernel:
+            stream = with_robust_kernel(stream, kernel)
+        result = summarize(run_estimator(estimator, stream, map_db), stream)
     except Exception as exc:  # noqa: BLE001 -- reported in the table, with the traceback on stderr
         traceback.print_exc()
         result = {"finished": False, "error": f"crashed: {type(exc).__name__}: {exc}"}
@@ -161,8 +175,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="20-min runs (default 60 min)")
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--estimators", default=",".join(AIDED),
-                        help=f"comma-separated subset of {', '.join(AIDED)} (default all)")
+    parser.add_argument("--estimators", default=",".join(AIDED + ROBUST),
+                        help=f"comma-separated subset of {', '.join(AIDED)}, a graph mode with '+huber' or"
+                             " '+cauchy' for its robust kernel (default: all, and the smoothers with Cauchy)")
     parser.add_argument("--timeout-s", type=float, default=None,
                         help="limit per estimator run (default 600 s, 240 s with --quick)")
     parser.add_argument("--only", help="comma-separated subset of the faults")

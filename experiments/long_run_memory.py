@@ -72,20 +72,23 @@ def smoother_memory(stream, map_db, lag_s, probe_kf):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="6 h instead of 24 h")
+    ap.add_argument("--hours", type=float, help="run length in hours (> 2; overrides --quick)")
     ap.add_argument("--lag", type=float, default=60.0, help="fixed-lag window (s)")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
-    hours = 6.0 if args.quick else 24.0
+    hours = args.hours or (6.0 if args.quick else 24.0)
+    if hours <= 2.0:
+        ap.error("--hours must exceed 2 (the first memory probe is at 2 h)")
     duration = hours * 3600.0
     tick = time.perf_counter()
     text = with_duration(PAPER.read_text(encoding="utf-8"), duration, str(PAPER))
-    stream, map_db = simulate(parse_scenario(text, f"paper-nav-grade-{hours:.0f}h.toml"), args.seed)
-    print(f"simulated {hours:.0f} h in {time.perf_counter() - tick:.0f} s; RSS {proc_status_mb('VmRSS'):.0f} MB",
+    stream, map_db = simulate(parse_scenario(text, f"paper-nav-grade-{hours:g}h.toml"), args.seed)
+    print(f"simulated {hours:g} h in {time.perf_counter() - tick:.0f} s; RSS {proc_status_mb('VmRSS'):.0f} MB",
           flush=True)
     ok = True
     m2, m_end, n_end = smoother_memory(stream, map_db, args.lag, probe_kf=7200)
     print(f"fixed-lag smoother memory (RSS above the loaded stream): 2 h {m2:.1f} MB,"
-          f" {hours:.0f} h {m_end:.1f} MB ({n_end} variables in the window at the end)", flush=True)
+          f" {hours:g} h {m_end:.1f} MB ({n_end} variables in the window at the end)", flush=True)
     figure("fixedlag_memory_2h_mb", m2, "MB")
     figure("fixedlag_memory_end_mb", m_end, "MB")
     growth = 100.0 * (m_end - m2) / m2 if m2 > 0 else float("nan")
@@ -97,15 +100,15 @@ def main(argv=None):
         horizontal = metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m
         rms = float(metrics.rms(horizontal))
         key = name.replace("-", "")
-        print(f"{name}: {hours:.0f} h in {cost['wall_s']:.0f} s, {duration / cost['wall_s']:.0f}x real time,"
+        print(f"{name}: {hours:g} h in {cost['wall_s']:.0f} s, {duration / cost['wall_s']:.0f}x real time,"
               f" peak RSS {cost['peak_rss_mb']:.0f} MB, horizontal RMS {rms:.1f} m, final {horizontal[-1]:.1f} m,"
               f" {len(sol.tracks[sol.primary].t)} epochs", flush=True)
         figure(f"{key}_24h_realtime_ratio", duration / cost["wall_s"], "x")
         figure(f"{key}_24h_pos_rms_m", rms, "m")
         figure(f"{key}_24h_peak_rss_mb", cost["peak_rss_mb"], "MB")
         ok &= bool(np.isfinite(rms))
-    if args.quick:
-        print("(--quick: 6 h instead of 24 h; the '24h' figure names then hold 6-h values)")
+    if hours != 24.0:
+        print(f"({hours:g} h instead of 24 h: the '24h' figure names hold {hours:g}-h values)")
     return 0 if ok else 1
 
 

@@ -2,10 +2,14 @@
 position RMS <= the EKF's, and the fixed-lag estimate at the lag <= the EKF's?
 
     python experiments/smoother_vs_ekf_60min.py [--seeds 2024 2025 ...] [--vary-map] [--quick]
+        [--exact-map] [--gravimeter-mgal SIGMA]
 
 All seeds of one scenario fly over the same true field and map, so they share one realization of
 the map's error; ``--vary-map`` also sets the field and map seeds from the run seed, so that each
-run has its own map error (an independent sample of the comparison).
+run has its own map error (an independent sample of the comparison). ``--exact-map`` makes the
+map database as fine as the true field (0.005 deg) without production error, and
+``--gravimeter-mgal`` replaces the paper's 5 mGal gravimeter noise: together they show what the
+smoothers do with informative gravity data.
 
 Prints per seed and ``figure: <estimator>_60min_pos_rms_m`` (mean over seeds) plus
 ``figure: batch_le_ekf_fraction`` / ``fixedlag_le_ekf_fraction`` (fraction of seeds where the
@@ -36,10 +40,16 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, nargs="+", default=[2024, 2025, 2026])
     parser.add_argument("--vary-map", action="store_true", help="a new true field and map per seed")
     parser.add_argument("--quick", action="store_true", help="one seed, 20 min")
+    parser.add_argument("--exact-map", action="store_true", help="map as fine as the field, no map error")
+    parser.add_argument("--gravimeter-mgal", type=float, help="gravimeter white noise (paper: 5 mGal)")
     args = parser.parse_args(argv)
     duration = 1200.0 if args.quick else 3600.0
     seeds = args.seeds[:1] if args.quick else args.seeds
     base = with_duration(PAPER.read_text(), duration)
+    if args.exact_map:
+        base = with_value(with_value(base, "map", "resolution_deg", 0.005), "map", "white_error_mgal", 0.0)
+    if args.gravimeter_mgal is not None:
+        base = with_value(base, "gravimeter", "white_mgal", args.gravimeter_mgal)
     rms = {name: [] for name in ESTIMATORS}
     final = {name: [] for name in ESTIMATORS}
     for seed in seeds:
@@ -59,7 +69,9 @@ def main(argv=None):
         print("could not measure: non-finite position RMS", file=sys.stderr)
         return 1
     print(f"{len(seeds)} seed(s), {duration / 60:.0f} min" + (" (--quick)" if args.quick else "")
-          + (", a new map per seed" if args.vary_map else ", one shared map"))
+          + (", a new map per seed" if args.vary_map else ", one shared map")
+          + (", exact map" if args.exact_map else "")
+          + (f", gravimeter {args.gravimeter_mgal} mGal" if args.gravimeter_mgal is not None else ""))
     for name in ESTIMATORS:
         print(f"figure: {name.replace('-', '')}_60min_pos_rms_m = {np.mean(rms[name]):.1f} m")
     for name in ("batch", "fixed-lag"):

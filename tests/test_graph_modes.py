@@ -203,3 +203,47 @@ def test_solver_errors_other_than_indeterminate_propagate(closure_stream, monkey
     monkeypatch.setattr(gtsam, "ISAM2", Broken)
     with pytest.raises(RuntimeError, match="out of memory"):
         modes.run(stream, map_db, mode="isam2")
+
+
+def test_smoothers_beat_the_ekf_with_informative_gravity():
+    """60-min paper-nav-grade stream with informative gravity data (a map as fine as the true
+    field, no map error, a 0.5-mGal gravimeter): the batch smoother's and the fixed-lag lagged
+    estimate's horizontal RMS are <= the EKF's. (With the paper's 5-mGal gravimeter and 0.05-deg
+    map, 60 min of gravity data barely inform the position, 1-sigma 100 -> 98 m, and both
+    smoothers land 1-25 % above the EKF; see experiments/smoother_vs_ekf_60min.py.)"""
+    from gravnav_fg import metrics
+    from gravnav_fg.ekf.filter import run_ekf
+    from gravnav_fg.scenario import with_value
+    from _paper import paper_text
+
+    text = with_value(with_value(paper_text(3600.0), "map", "resolution_deg", 0.005), "map", "white_error_mgal", 0.0)
+    text = with_value(text, "gravimeter", "white_mgal", 0.5)
+    stream, map_db = simulate(parse_scenario(text, "paper-60min-informative.toml"), seed=2024)
+
+    def rms(sol):
+        return float(metrics.rms(metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m))
+
+    ekf = rms(run_ekf(stream, map_db))
+    batch, lagged = rms(modes.run(stream, map_db, mode="batch")), rms(modes.run(stream, map_db, mode="fixed-lag"))
+    assert batch <= ekf, (batch, ekf)          # measured 99.0 m vs 116.7 m
+    assert lagged <= ekf, (lagged, ekf)        # measured 114.7 m vs 116.7 m
+
+
+def test_online_innovations_match_the_ekf():
+    """The online modes' innovations (residual at the prediction, S = H P H^T + R from the
+    prediction's marginals) are the EKF's: same epochs, z and S equal up to the small
+    differences of the two predictions (10-min noisy paper-nav-grade stream)."""
+    from gravnav_fg.ekf.filter import run_ekf
+    from _paper import paper_scenario
+
+    stream, map_db = simulate(paper_scenario(600.0), seed=2024)
+    ekf = run_ekf(stream, map_db).innovations
+    for mode in ("isam2", "fixed-lag"):
+        graph = modes.run(stream, map_db, mode=mode).innovations
+        for kind, dz_max in (("gravity", 1.0 * earth.MGAL), ("log", 0.01)):
+            e, g = ekf[kind], graph[kind]
+            _, ie, ig = np.intersect1d(np.round(e.t, 6), np.round(g.t, 6), return_indices=True)
+            assert len(ig) == len(g.t) and len(ig) >= (10 if kind == "gravity" else 59), (mode, kind)
+            assert np.abs(e.z[ie] - g.z[ig]).max() < dz_max, (mode, kind)     # measured 0.6 mGal, 5 mm/s
+            ratio = np.diagonal(g.s[ig], axis1=1, axis2=2) / np.diagonal(e.s[ie], axis1=1, axis2=2)
+            assert np.abs(ratio - 1).max() < 0.02, (mode, kind)               # measured 0.55 %, 0.02 %

@@ -253,22 +253,31 @@ class GraphBuilder:
 
     # ---------------------------------------------------------------- measurements
 
+    def measurement_sigma(self, kind, k):
+        """1-sigma per component of keyframe k's ``kind`` factor ("log", "depth", "gravity"):
+        the sensor's sigma over sqrt(readings averaged into the keyframe)."""
+        kf = self.kf
+        sigma, n = {"log": (self.log_sigma, kf.log_n), "depth": (self.depth_sigma, kf.depth_n),
+                    "gravity": (self.gravity_sigma, kf.grav_n)}[kind]
+        return sigma / np.sqrt(n[k])
+
     def measurement_factors(self, k, pose, vel):
-        """Custom factors of keyframe k's measurements (log, depth, gravity). A gravity
-        reading is used only where (pose, vel) is inside the map."""
-        kf, cfg, out = self.kf, self.config, []
+        """Custom factors of keyframe k's measurements, ``{"log"|"depth"|"gravity": factor}``.
+        A gravity reading is used only where (pose, vel) is inside the map."""
+        kf, cfg, out = self.kf, self.config, {}
         if cfg.use_log and kf.log_n[k]:
-            noise = factors.noise_model(2, self.log_sigma / np.sqrt(kf.log_n[k]), cfg.robust, cfg.robust_k)
+            noise = factors.noise_model(2, self.measurement_sigma("log", k), cfg.robust, cfg.robust_k)
             make = factors.log_enu_factor if self.stream.log_model == "enu" else factors.log_body_factor
-            out.append(make(X(k), V(k), kf.log_v[k], noise))
+            out["log"] = make(X(k), V(k), kf.log_v[k], noise)
             self.counters["log_factors"] += 1
         if cfg.use_depth and kf.depth_n[k]:
-            out.append(factors.depth_factor(X(k), V(k), kf.depth_h[k], self.depth_sigma / np.sqrt(kf.depth_n[k])))
+            out["depth"] = factors.depth_factor(X(k), V(k), kf.depth_h[k], self.measurement_sigma("depth", k))
             self.counters["depth_factors"] += 1
         if cfg.use_gravity and kf.grav_n[k]:
             if factors.gravity_terms(self.map_db, pose, vel, kf.grav_g[k], self.gravity_model)[4]:
-                noise = factors.noise_model(1, self.gravity_sigma / np.sqrt(kf.grav_n[k]), cfg.robust, cfg.robust_k)
-                out.append(factors.gravity_factor(X(k), V(k), self.map_db, kf.grav_g[k], noise, self.gravity_model))
+                noise = factors.noise_model(1, self.measurement_sigma("gravity", k), cfg.robust, cfg.robust_k)
+                out["gravity"] = factors.gravity_factor(X(k), V(k), self.map_db, kf.grav_g[k], noise,
+                                                        self.gravity_model)
                 self.counters["gravity_factors"] += 1
             else:
                 self.counters["gravity_outside_map"] += 1

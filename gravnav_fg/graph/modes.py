@@ -13,6 +13,9 @@ entry :func:`run_graph` used by :mod:`gravnav_fg.estimators`. Tracks in the solu
   fixed-lag solution (default) or dead reckoning; every iteration re-linearizes the
   measurement factors and re-sets the IMU factors' gravitation at the current estimate.
 
+The online modes record the innovations of the gravity and log factors as the EKF does
+(:class:`InnovationRecorder`); the batch mode has none (it has no prediction step).
+
 The online modes linearize each measurement factor once, at the keyframe's prediction (as the
 EKF does), into a native linear factor (:func:`.factors.freeze`), and run ISAM2 without
 relinearization. Relinearizing would be wrong here, not just slow: GTSAM's
@@ -39,7 +42,7 @@ import gtsam
 import numpy as np
 
 from ..scenario import parse_scenario
-from ..solution import Solution
+from ..solution import Innovations, Solution
 from . import factors
 from .builder import (B, GraphBuilder, TrackRecorder, V, X, graph_config_from_scenario, keyframe_values,
                       states_from_track)
@@ -100,58 +103,117 @@ def _is_indeterminate(exc):
     return INDETERMINATE in str(exc)
 
 
+#: Measurement kinds whose innovations the online modes record (as the EKF does).
+INNOVATION_KINDS = ("gravity", "log")
+
+
+class InnovationRecorder:
+    """Innovations of the online modes: each measurement's residual at the keyframe's
+    prediction and its predicted covariance S = H P H^T + R, from the marginals of the
+    prediction before the measurement update (paper Eq. (2)-(8) in the EKF's notation).
+
+    The X-V cross-covariance is left out of H P H^T (ISAM2 gives single-key marginals):
+    the log's position Jacobian is ~1e-6 per m and the gravity factor's velocity term
+    (Eotvos) dominates its position term, so the omitted term is small next to R (the test
+    compares S with the EKF's). Recorded at every gravity keyframe and every
+    ``covariance_stride``-th log keyframe; not with a robust kernel (its residuals are not
+    chi-square distributed).
+    """
+
+    def __init__(self, builder):
+        self.builder = builder
+        self.rows = {kind: ([], [], []) for kind in INNOVATION_KINDS}
+        self.active = builder.config.robust == "none"
+
+    def due(self, k, meas):
+        """The kinds of keyframe k's factors ``meas`` to record now."""
+        if not self.active:
+            return []
+        stride = self.builder.config.covariance_stride
+        return [kind for kind in meas if kind == "gravity" or (kind == "log" and k % stride == 0)]
+
+    def add(self, k, kind, factor, values, p_pose, p_vel):
+        a, b = factor.linearize(values).jacobian()           # whitened: A = H / sigma, b = -z / sigma
+        sigma = self.builder.measurement_sigma(kind, k)
+        h_p_h = a[:, :6] @ p_pose @ a[:, :6].T + a[:, 6:9] @ p_vel @ a[:, 6:9].T
+        t, z, s = self.rows[kind]
+        t.append(self.builder.kf.t[k])
+        z.append(-b * sigma)
+        s.append((h_p_h + np.eye(len(b))) * sigma**2)
+
+    def innovations(self):
+        out = {}
+        for kind, (t, z, s) in self.rows.items():
+            dim = {"gravity": 1, "log": 2}[kind]
+            out[kind] = Innovations(t=np.array(t, float), z=np.array(z, float).reshape(-1, dim),
+                                    s=np.array(s, float).reshape(-1, dim, dim), accepted=np.ones(len(t), bool))
+        return out
+
+
 def _online(builder, solver, record, progress=None, keep=False):
     """The keyframe loop shared by the online modes.
 
     Keyframe 0 gets the priors; each next keyframe the IMU factor and the prediction from the
     last causal estimate, and its measurement factors frozen at that prediction. After each
     ``solver.update(graph, values, k)``, ``record(k)`` stores the estimates and returns
-    keyframe k's causal (pose, velocity, bias).
+    keyframe k's causal (pose, velocity, bias). Where innovations are due
+    (:class:`InnovationRecorder`), the keyframe is added in two updates: the IMU factor first,
+    then, after the prediction's marginals are read, its measurement factors.
 
     Recovery: if GTSAM finds the system indeterminate, ``solver.restart(k)`` replaces the
     solver by a fresh one, which starts at keyframe k's prediction with the initial
     uncertainty of ``[uncertainty]`` (the keyframe's measurements are dropped); counted in
     ``counters["solver_restarts"]``.
 
-    Returns (latencies (K-1,) s, kept) where ``kept`` is (native factors, measurement
-    factors, IMU params) of the whole run when ``keep`` (for a final re-linearization), else
-    None: the fixed-lag mode keeps nothing, so its memory does not grow with the run.
+    Returns (latencies (K-1,) s, innovations {kind: Innovations}, kept) where ``kept`` is
+    (native factors, measurement factors, IMU params) of the whole run when ``keep`` (for a
+    final re-linearization), else None: the fixed-lag mode keeps nothing, so its memory does
+    not grow with the run.
     """
     state, bias = builder.initial_state()
     values = keyframe_values(0, state.pose(), state.velocity(), bias)
     graph = builder.priors(state, bias)
-    meas = builder.measurement_factors(0, state.pose(), state.velocity())
+    meas = list(builder.measurement_factors(0, state.pose(), state.velocity()).values())
     native, custom, imu_params = gtsam.NonlinearFactorGraph(graph), list(meas), []
     for f in meas:
         graph.add(factors.freeze(f, values))
     solver.update(graph, values, 0)
     pose, vel, bias = record(0)
-    latency = []
+    innovations, latency = InnovationRecorder(builder), []
     for k in range(builder.n_kf - 1):
         tick = time.perf_counter()
         imu_factor, params, end = builder.imu_factor(k, gtsam.NavState(pose, vel), bias)
         meas = builder.measurement_factors(k + 1, end.pose(), end.velocity())
         values = keyframe_values(k + 1, end.pose(), end.velocity(), bias)
-        graph = _graph([imu_factor] + [factors.freeze(f, values) for f in meas])
+        frozen = [factors.freeze(f, values) for f in meas.values()]
+        due = innovations.due(k + 1, meas)
         try:
-            solver.update(graph, values, k + 1)
+            if due:
+                solver.update(_graph([imu_factor]), values, k + 1)
+                p_pose, p_vel = solver.marginals(k + 1)
+                for kind in due:
+                    innovations.add(k + 1, kind, meas[kind], values, p_pose, p_vel)
+                solver.update(_graph(frozen), gtsam.Values(), None)
+            else:
+                solver.update(_graph([imu_factor] + frozen), values, k + 1)
         except RuntimeError as exc:
             if not _is_indeterminate(exc):
                 raise
             builder.counters["solver_restarts"] += 1
             solver.restart(k + 1)
-            graph, meas = builder.priors(end, bias, k + 1), []
+            graph, meas = builder.priors(end, bias, k + 1), {}
             native.push_back(graph)
             solver.update(graph, values, k + 1)
         pose, vel, bias = record(k + 1)
         latency.append(time.perf_counter() - tick)
         if keep:
             native.add(imu_factor)
-            custom.extend(meas)
+            custom.extend(meas.values())
             imu_params.append(params)
         if progress:
             progress(k + 1)
-    return np.array(latency), ((native, custom, imu_params) if keep else None)
+    kept = (native, custom, imu_params) if keep else None
+    return np.array(latency), innovations.innovations(), kept
 
 
 class _Isam2:
@@ -164,6 +226,9 @@ class _Isam2:
     def update(self, graph, values, k):
         self.isam.update(graph, values)
 
+    def marginals(self, k):
+        return self.isam.marginalCovariance(X(k)), self.isam.marginalCovariance(V(k))
+
     def restart(self, k):
         self.isam = gtsam.ISAM2(isam2_params(wildfire_threshold=np.inf))
 
@@ -171,7 +236,7 @@ class _Isam2:
 def run_isam2(builder, progress=None):
     """Full-history ISAM2, one update per keyframe. Returns (tracks, latencies, info)."""
     solver, causal = _Isam2(), TrackRecorder()
-    latency, (native, custom, imu_params) = _online(
+    latency, innovations, (native, custom, imu_params) = _online(
         builder, solver, lambda k: _record(causal, solver.isam, builder, k), progress, keep=True)
     isam = solver.isam
     info = {"graph_factors": int(isam.getFactorsUnsafe().nrFactors()), "graph_variables": int(isam.size())}
@@ -183,6 +248,7 @@ def run_isam2(builder, progress=None):
             if not estimate.exists(X(k)):
                 estimate.insert(keyframe_values(k, pose, vel, bias))
     smoothed, _ = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
+    info["innovations"] = innovations
     return {"causal": causal, "smoothed": smoothed}, latency, info
 
 
@@ -248,8 +314,12 @@ class _FixedLag:
         self.first = 0            # first keyframe held by the present smoother
 
     def update(self, graph, values, k):
-        t = self.t[k]
-        self.smoother.update(graph, values, {X(k): t, V(k): t, B(k): t})
+        """``k``: the keyframe ``values`` adds, or None when they add none."""
+        stamps = {} if k is None else {X(k): self.t[k], V(k): self.t[k], B(k): self.t[k]}
+        self.smoother.update(graph, values, stamps)
+
+    def marginals(self, k):
+        return self.smoother.marginalCovariance(X(k)), self.smoother.marginalCovariance(V(k))
 
     def restart(self, k):
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, isam2_params())
@@ -272,12 +342,12 @@ def run_fixed_lag(builder, progress=None, recorder=TrackRecorder):
             _record(lagged, solver.smoother, builder, k - lag_kf)
         return _record(causal, solver.smoother, builder, k)
 
-    latency, _ = _online(builder, solver, record, progress)
+    latency, innovations, _ = _online(builder, solver, record, progress)
     for j in range(max(solver.first, builder.n_kf - lag_kf), builder.n_kf):
         _record(lagged, solver.smoother, builder, j)
     smoother = solver.smoother
     info = {"graph_factors": int(smoother.getFactors().nrFactors()),
-            "graph_variables": int(smoother.calculateEstimate().size())}
+            "graph_variables": int(smoother.calculateEstimate().size()), "innovations": innovations}
     return {"causal": causal.track(), "lagged": lagged.track()}, latency, info
 
 
@@ -311,7 +381,7 @@ def run_batch(builder, init_track=None, progress=None):
         native.add(factor)
         imu_params.append(params)
     for k in range(builder.n_kf):
-        custom.extend(builder.measurement_factors(k, poses[k], vels[k]))
+        custom.extend(builder.measurement_factors(k, poses[k], vels[k]).values())
     smoothed, times = _gauss_newton(builder, native, custom, imu_params, values, builder.config.batch_iterations,
                                     progress)
     info = {"graph_factors": int(native.size() + len(custom)), "graph_variables": int(values.size()),
@@ -366,11 +436,13 @@ def run(stream, map_db, config=None, mode="isam2", progress=False):
         tracks, latency, info = run_batch(builder, init)
         primary = "smoothed"
         meta["batch_init"] = config.batch_init
+    innovations = info.pop("innovations", {})
     meta.update(info)
     if bar:
         bar.close()
-    return Solution(estimator=mode, tracks=tracks, primary=primary, counters=dict(builder.counters),
-                    wall_time_s=time.perf_counter() - started, update_latency_s=latency, meta=meta)
+    return Solution(estimator=mode, tracks=tracks, primary=primary, innovations=innovations,
+                    counters=dict(builder.counters), wall_time_s=time.perf_counter() - started,
+                    update_latency_s=latency, meta=meta)
 
 
 def run_graph(name, stream, map_db, lag_s=60.0, progress=False):
