@@ -4,8 +4,9 @@ fixed-lag smoother's memory after 2 h and after 24 h simulated.
     python experiments/long_run_memory.py [--quick] [--lag 60]
 
 1. Simulates the paper scenario stretched to 24 h (``--quick``: 6 h) on one cruise leg.
-2. Smoother memory: runs the fixed-lag smoother with track recorders that keep nothing (so the
-   solution it hands back, which must grow with the run, is not counted) and reads the process's
+2. Smoother memory: runs the fixed-lag smoother with track recorders that keep nothing and no
+   innovations recorded (so the solution it hands back, which must grow with the run, is not
+   counted) and reads the process's
    resident memory (``VmRSS``) before it starts and after 2 h and at the end of the run
    simulated. The smoother's memory is RSS minus the RSS before it started (stream, map and
    code already loaded).
@@ -57,7 +58,8 @@ def smoother_memory(stream, map_db, lag_s, probe_kf):
     """Fixed-lag run with nothing recorded; returns (smoother MB at ``probe_kf``, at the last
     keyframe, graph variables at the end)."""
     scenario = parse_scenario(stream.scenario_text)
-    builder = GraphBuilder(stream, map_db, scenario, graph_config_from_scenario(scenario, lag_s=lag_s))
+    config = graph_config_from_scenario(scenario, lag_s=lag_s, innovations=False)
+    builder = GraphBuilder(stream, map_db, scenario, config)
     base = proc_status_mb("VmRSS")
     probes = {}
 

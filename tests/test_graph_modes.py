@@ -247,3 +247,21 @@ def test_online_innovations_match_the_ekf():
             assert np.abs(e.z[ie] - g.z[ig]).max() < dz_max, (mode, kind)     # measured 0.6 mGal, 5 mm/s
             ratio = np.diagonal(g.s[ig], axis1=1, axis2=2) / np.diagonal(e.s[ie], axis1=1, axis2=2)
             assert np.abs(ratio - 1).max() < 0.02, (mode, kind)               # measured 0.55 %, 0.02 %
+
+
+def test_fixed_lag_rebase_keeps_the_solution():
+    """Rebuilding the fixed-lag smoother from its own factors (to drop GTSAM's empty factor
+    slots) every 50 s gives the same estimates as never doing it (noisy 5-min stream)."""
+    from _paper import paper_scenario
+
+    scenario = paper_scenario(300.0)
+    stream, map_db = simulate(scenario, seed=3)
+    runs = [modes.run(stream, map_db, graph_config_from_scenario(scenario, fixed_lag_rebase_s=s), mode="fixed-lag")
+            for s in (50.0, 1e6)]
+    for name in ("causal", "lagged"):
+        a, b = runs[0].tracks[name], runs[1].tracks[name]
+        np.testing.assert_array_equal(a.t, b.t)
+        d_m = np.hypot(a.lat - b.lat, (a.lon - b.lon) * np.cos(a.lat)) * 6.4e6
+        assert d_m.max() < 1e-3, name                          # same solution to 1 mm
+        np.testing.assert_allclose(a.v_enu, b.v_enu, atol=1e-6)
+    assert runs[0].meta["graph_variables"] == runs[1].meta["graph_variables"]

@@ -67,6 +67,12 @@ class GraphConfig:
     ``covariance_stride``: marginal covariances (the tracks' 1-sigma and position
     covariance) every N keyframes and at the last one, NaN in between; 1 = every keyframe at
     about twice the fixed-lag cost (see :mod:`.modes`).
+
+    ``innovations``: the online modes record gravity and log innovations
+    (:class:`.modes.InnovationRecorder`).
+
+    ``fixed_lag_rebase_s``: the fixed-lag smoother is rebuilt from its own factors this often,
+    which keeps its memory flat over long runs (:meth:`.modes._FixedLag.rebase`).
     """
 
     dt_kf_s: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})
@@ -89,6 +95,8 @@ class GraphConfig:
     batch_init: str = field(default="fixed-lag", metadata={"choices": ("fixed-lag", "dead-reckoning")})
     batch_iterations: int = field(default=6, metadata={"min": 1})
     covariance_stride: int = field(default=10, metadata={"min": 1})
+    innovations: bool = True
+    fixed_lag_rebase_s: float = field(default=3600.0, metadata={"min": 0.0, "exclusive": True})
 
 
 def graph_config_from_scenario(scenario, **overrides):

@@ -22,8 +22,9 @@ relinearization. Relinearizing would be wrong here, not just slow: GTSAM's
 ``LinearContainerFactor`` keeps its Jacobian in the tangent space of its own linearization
 point, and the Pose3 tangent's translation is in the body frame, which turns with every
 attitude correction; after ISAM2 moves the pose's linearization point, a frozen depth factor
-(0.1 m) then reads horizontal position corrections as height changes (measured: the causal
-track drifts 15 m from the EKF's in 120 s; without relinearization the two agree to 0.4 m).
+(0.1 m) then reads horizontal position corrections as height changes (measured on a 180-s
+noisy stream without gravity: the causal track drifts 10-14 m from the EKF's; without
+relinearization the two agree to 0.7 m, ``tests/test_graph_modes.py``).
 The IMU factors are nearly linear over the corrections of an online run (their residual is
 linear in position, velocity and bias for a fixed attitude; attitude corrections are < 1e-3
 rad).
@@ -123,7 +124,7 @@ class InnovationRecorder:
     def __init__(self, builder):
         self.builder = builder
         self.rows = {kind: ([], [], []) for kind in INNOVATION_KINDS}
-        self.active = builder.config.robust == "none"
+        self.active = builder.config.innovations and builder.config.robust == "none"
 
     def due(self, k, meas):
         """The kinds of keyframe k's factors ``meas`` to record now."""
@@ -310,6 +311,7 @@ class _FixedLag:
 
     def __init__(self, builder):
         self.lag_s, self.t = builder.config.lag_s, builder.kf.t
+        self.rebase_kf = max(1, int(round(builder.config.fixed_lag_rebase_s / builder.config.dt_kf_s)))
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, isam2_params())
         self.first = 0            # first keyframe held by the present smoother
 
@@ -317,6 +319,23 @@ class _FixedLag:
         """``k``: the keyframe ``values`` adds, or None when they add none."""
         stamps = {} if k is None else {X(k): self.t[k], V(k): self.t[k], B(k): self.t[k]}
         self.smoother.update(graph, values, stamps)
+        if k is not None and k % self.rebase_kf == 0:
+            self.rebase()
+
+    def rebase(self):
+        """Replace the smoother by a fresh one holding the same factors, linearization point
+        and timestamps (the same solution: nothing is relinearized). GTSAM keeps an empty slot
+        for every factor the smoother has marginalized out, four per keyframe here, so its
+        memory otherwise grows with the run (measured: 5 MB above the stream after 2 h,
+        28 MB after 24 h)."""
+        old = self.smoother
+        stored, graph = old.getFactors(), gtsam.NonlinearFactorGraph()
+        for i in range(stored.size()):
+            factor = stored.at(i)
+            if factor is not None:
+                graph.add(factor)
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, isam2_params())
+        self.smoother.update(graph, old.getLinearizationPoint(), old.timestamps())
 
     def marginals(self, k):
         return self.smoother.marginalCovariance(X(k)), self.smoother.marginalCovariance(V(k))
