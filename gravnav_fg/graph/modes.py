@@ -180,7 +180,8 @@ def _online(builder, solver, record, progress=None, keep=False):
         graph.add(factors.freeze(f, values))
     solver.update(graph, values, 0)
     pose, vel, bias = record(0)
-    innovations, latency = InnovationRecorder(builder), []
+    # latencies are preallocated (and written through) so that memory does not grow with the run
+    innovations, latency = InnovationRecorder(builder), np.full(builder.n_kf - 1, np.nan)
     for k in range(builder.n_kf - 1):
         tick = time.perf_counter()
         imu_factor, params, end = builder.imu_factor(k, gtsam.NavState(pose, vel), bias)
@@ -206,7 +207,7 @@ def _online(builder, solver, record, progress=None, keep=False):
             native.push_back(graph)
             solver.update(graph, values, k + 1)
         pose, vel, bias = record(k + 1)
-        latency.append(time.perf_counter() - tick)
+        latency[k] = time.perf_counter() - tick
         if keep:
             native.add(imu_factor)
             custom.extend(meas.values())
@@ -214,7 +215,7 @@ def _online(builder, solver, record, progress=None, keep=False):
         if progress:
             progress(k + 1)
     kept = (native, custom, imu_params) if keep else None
-    return np.array(latency), innovations.innovations(), kept
+    return latency, innovations.innovations(), kept
 
 
 class _Isam2:
