@@ -2,7 +2,8 @@
 streams of the 300-min ``paper-nav-grade`` scenario (issue 6).
 
 Runs :func:`gravnav_fg.compare.run_study` (Monte Carlo, paired tests, report) and copies the
-report, summary, metrics and figures into ``experiments/results/ekf_vs_smoother/``. The study
+report, summary, metrics and figures into ``experiments/results/ekf_vs_smoother/``
+(``--quick``: ``experiments/results/ekf_vs_smoother_quick/``). The study
 directory (streams, solutions; ~120 MB per 300-min run) goes to ``--study-dir``; re-running
 resumes it.
 
@@ -30,6 +31,8 @@ from gravnav_fg.report.html import markdown_table  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 RESULTS = ROOT / "experiments" / "results" / "ekf_vs_smoother"
+#: Where ``--quick`` writes (so that it leaves the full study's report alone).
+RESULTS_QUICK = ROOT / "experiments" / "results" / "ekf_vs_smoother_quick"
 
 
 def figure_key(name):
@@ -45,8 +48,10 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="3 runs of 10 min")
     parser.add_argument("--workers", type=int)
     parser.add_argument("--study-dir", type=Path, default=Path(tempfile.gettempdir()) / "gravnav_ekf_vs_smoother")
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--out", type=Path, help=f"report directory (default {RESULTS.relative_to(ROOT)}, "
+                                                 f"with --quick {RESULTS_QUICK.relative_to(ROOT)})")
     args = parser.parse_args(argv)
+    args.out = args.out or (RESULTS_QUICK if args.quick else RESULTS)
     estimators = args.estimators
     runs = 3 if args.quick else args.runs
     study_dir = args.study_dir / ("quick" if args.quick else "full")
