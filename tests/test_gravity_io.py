@@ -134,6 +134,10 @@ def test_holes_irregular_axes_and_variable_choice(tmp_path):
     lat[4] += 0.02
     with pytest.raises(MapError, match=r"irregular\.nc: lat: irregular axis"):
         read_grid(gmt_file(tmp_path, "irregular.nc", lat=lat))
+    lon = LON.copy()
+    lon[-1] = np.inf
+    with pytest.raises(MapError, match=r"inf_lon\.nc: lon: 1 non-finite coordinates"):
+        read_grid(gmt_file(tmp_path, "inf_lon.nc", lon=lon))
     path = tmp_path / "two.nc"
     xr.Dataset({"a": (("lat", "lon"), VALUES, {"units": "mGal"}),
                 "b": (("lat", "lon"), VALUES + 1, {"units": "mGal"})},

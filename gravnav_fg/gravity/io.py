@@ -231,6 +231,9 @@ def _normalized(lat, lon, values, source, variable, metadata, full_plane_half_wi
     lon = np.asarray(lon, dtype=np.float64)
     if values.size == 0 or lat.size == 0 or lon.size == 0:
         raise MapError(source, variable, f"empty grid (shape {values.shape})")
+    for key, axis in (("lat", lat), ("lon", lon)):
+        if not np.all(np.isfinite(axis)):
+            raise MapError(source, key, f"{np.count_nonzero(~np.isfinite(axis))} non-finite coordinates")
     n_holes = np.count_nonzero(~np.isfinite(values))
     if n_holes:
         raise MapError(source, variable, f"{n_holes} of {values.size} values are NaN or fill "
