@@ -9,10 +9,10 @@ attached to the nearest keyframe; several readings of one kind at a keyframe are
 (sigma / sqrt(n)). Priors on X(0), V(0), B(0) come from the scenario's ``[uncertainty]``
 (the EKF's) and the sensor specifications (:mod:`gravnav_fg.noise`).
 
-Measurement factors are made as Python custom factors (:mod:`.factors`); the modes that keep
-the whole history use them frozen into native linear factors (re-made when the estimate
-moves), because Python factors are slow inside GTSAM's solvers on large graphs
-(DESIGN.md 5).
+Measurement factors are made as Python custom factors (:mod:`.factors`); every mode uses them
+frozen into native linear factors, because Python factors are slow inside GTSAM's solvers on
+large graphs (DESIGN.md 5): the online modes once, at the keyframe's prediction, the
+Gauss-Newton steps anew at each iterate (see :mod:`.modes` for why the two are not mixed).
 """
 
 from dataclasses import dataclass, field
