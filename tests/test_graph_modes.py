@@ -1,5 +1,8 @@
 """Smoother modes: closure on a short manoeuvring stream with error-free sensors and an exact
-map (every mode must reproduce the truth), and the per-keyframe arrangement of measurements."""
+map (every mode must reproduce the truth), the per-keyframe arrangement of measurements, the
+causal estimate and innovations against the EKF's (a filter and a smoother's causal estimate
+coincide under the same models), recovery from GTSAM errors, the fixed-lag rebase, and the
+smoothers' gain over the EKF with informative gravity data."""
 
 import numpy as np
 import pytest
