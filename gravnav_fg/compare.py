@@ -10,6 +10,7 @@ Layout of a study directory ``DIR``::
 
     study.json                              the study's specification
     map.nc                                  the map database every run carries
+    map.key                                 what it was made from (scenario text, code version)
     streams/run0003_<key>.nc                run 3's stream
     solutions/run0003_<estimator>.nc        solution files (``stream_hash`` inside)
     results/run0003_<estimator>_<key>.nc    per-run errors, NEES/NIS series, latencies and
@@ -385,9 +386,15 @@ def _prepare(spec):
     for sub in ("streams", "solutions", "results", "figures"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     write_text_atomic(json.dumps(asdict(spec), indent=1), out / "study.json")
-    if not spec.recorded and not (out / "map.nc").exists():
+    if spec.recorded:
+        return
+    # the map is re-made when the scenario or the code changed (as the streams are, which
+    # carry the identity of the map they were made with)
+    key, stamp = _key({"scenario": spec.scenario_text, "code": spec.code_version}), out / "map.key"
+    if not (out / "map.nc").exists() or not stamp.exists() or stamp.read_text().strip() != key:
         from .gravity.io import write_grid
         write_grid(scenario_products(spec.scenario_text, spec.scenario_source)[2][1], out / "map.nc")
+        write_text_atomic(key + "\n", stamp)
 
 
 def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(), map_path=None, lag_s=60.0,

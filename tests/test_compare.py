@@ -149,6 +149,23 @@ def test_killed_study_resumes_with_only_the_missing_runs(tmp_path):
     assert not list(out.rglob(".*.tmp"))
 
 
+def test_study_directory_of_another_version_gets_a_new_map(tmp_path):
+    """A study directory left by another code version or scenario holds a map the new streams
+    were not made with: it is re-made instead of failing every run on the map identity."""
+    out = tmp_path / "stale"
+    kw = dict(estimators="ekf", scenario=PAPER, runs=1, seed=5, duration_s=120.0, reference=False,
+              workers=1, progress=False)
+    run_study(out, **kw)
+    (out / "map.key").write_text("made by another version\n")
+    from gravnav_fg.gravity.io import read_grid, write_grid
+    from gravnav_fg.gravity.mapdb import MapDatabase
+    old = read_grid(out / "map.nc")
+    write_grid(MapDatabase(old.lat_deg, old.lon_deg, old.values_mgal + 1.0), out / "map.nc")
+    study = run_study(out, **kw)
+    assert not study.failures and "ekf" in study.aggregate
+    assert (out / "map.key").read_text().strip() != "made by another version"
+
+
 def test_dask_executor_gives_the_local_metrics(tmp_path):
     from distributed import LocalCluster
 
