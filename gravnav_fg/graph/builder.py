@@ -324,6 +324,11 @@ def enu_covariances(r_e, c_be, pose_cov, vel_cov):
     return (np.sqrt(diag(att, 0, -2, -1)), np.sqrt(diag(vel, 0, -2, -1)[..., :2]), pos[..., :2, :2])
 
 
+#: Covariance placeholders of keyframes recorded without marginals (read-only, shared).
+_NO_POSE_COV, _NO_VEL_COV = np.full((6, 6), np.nan), np.full((3, 3), np.nan)
+_NO_POSE_COV.flags.writeable = _NO_VEL_COV.flags.writeable = False
+
+
 class TrackRecorder:
     """Collects keyframe estimates (and optional marginal covariances) in ECEF and turns
     them into an ENU Track in one vectorized pass at the end."""
@@ -332,8 +337,8 @@ class TrackRecorder:
         self.rows = []
 
     def add(self, t, pose, vel, bias, pose_cov=None, vel_cov=None):
-        if pose_cov is None:
-            pose_cov, vel_cov = np.full((6, 6), np.nan), np.full((3, 3), np.nan)
+        if pose_cov is None:              # shared read-only placeholders, copied by track()
+            pose_cov, vel_cov = _NO_POSE_COV, _NO_VEL_COV
         self.rows.append((t, pose.translation(), pose.rotation().matrix(), np.asarray(vel, float),
                           bias.vector(), pose_cov, vel_cov))
 

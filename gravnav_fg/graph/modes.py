@@ -133,8 +133,11 @@ class InnovationRecorder:
         stride = self.builder.config.covariance_stride
         return [kind for kind in meas if kind == "gravity" or (kind == "log" and k % stride == 0)]
 
-    def add(self, k, kind, factor, values, p_pose, p_vel):
-        a, b = factor.linearize(values).jacobian()           # whitened: A = H / sigma, b = -z / sigma
+    def add(self, k, kind, frozen, values, p_pose, p_vel):
+        """Record keyframe k's ``kind`` innovation; ``frozen`` is its factor linearized at the
+        prediction ``values`` (:func:`.factors.freeze`), ``p_pose``/``p_vel`` the prediction's
+        marginal covariances."""
+        a, b = frozen.linearize(values).jacobian()           # whitened: A = H / sigma, b = -z / sigma
         sigma = self.builder.measurement_sigma(kind, k)
         h_p_h = a[:, :6] @ p_pose @ a[:, :6].T + a[:, 6:9] @ p_vel @ a[:, 6:9].T
         t, z, s = self.rows[kind]
@@ -187,17 +190,17 @@ def _online(builder, solver, record, progress=None, keep=False):
         imu_factor, params, end = builder.imu_factor(k, gtsam.NavState(pose, vel), bias)
         meas = builder.measurement_factors(k + 1, end.pose(), end.velocity())
         values = keyframe_values(k + 1, end.pose(), end.velocity(), bias)
-        frozen = [factors.freeze(f, values) for f in meas.values()]
+        frozen = {kind: factors.freeze(f, values) for kind, f in meas.items()}
         due = innovations.due(k + 1, meas)
         try:
             if due:
                 solver.update(_graph([imu_factor]), values, k + 1)
                 p_pose, p_vel = solver.marginals(k + 1)
                 for kind in due:
-                    innovations.add(k + 1, kind, meas[kind], values, p_pose, p_vel)
-                solver.update(_graph(frozen), gtsam.Values(), None)
+                    innovations.add(k + 1, kind, frozen[kind], values, p_pose, p_vel)
+                solver.update(_graph(frozen.values()), gtsam.Values(), None)
             else:
-                solver.update(_graph([imu_factor] + frozen), values, k + 1)
+                solver.update(_graph([imu_factor, *frozen.values()]), values, k + 1)
         except RuntimeError as exc:
             if not _is_indeterminate(exc):
                 raise
