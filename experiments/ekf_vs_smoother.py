@@ -1,6 +1,11 @@
 """Headline comparison: the paper's EKF against the factor-graph smoother modes on identical
 streams of the 300-min ``paper-nav-grade`` scenario (issue 6).
 
+Estimators: ``ekf`` (the paper's 10 states, white V_g), ``ekf-map`` (the EKF with the
+scenario's map-error state, 11 states), and the smoother modes (which carry the same map-error
+state, ``[estimator.map_error]``), so that the smoothers are compared both with the paper's
+filter and with a filter of the same model.
+
 Runs :func:`gravnav_fg.compare.run_study` (Monte Carlo, paired tests, report) and copies the
 report, summary, metrics and figures into ``experiments/results/ekf_vs_smoother/``
 (``--quick``: ``experiments/results/ekf_vs_smoother_quick/``). The study
@@ -13,7 +18,7 @@ Usage::
     python experiments/ekf_vs_smoother.py --quick         # 3 runs of 10 min
 
 Prints ``figure: <estimator>_pos_rms_m``, ``batch_vs_ekf_p_value``, ``fixedlag_vs_ekf_p_value``
-and each estimator's cost; exits 1 when an estimator could not be measured.
+(and ``..._vs_ekfmap_p_value``) and each estimator's cost; exits 1 when an estimator could not be measured.
 """
 
 import argparse
@@ -43,7 +48,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--seed", type=int, default=2026)
-    parser.add_argument("--estimators", default="ekf,isam2,fixed-lag,batch")
+    parser.add_argument("--estimators", default="ekf,ekf-map,isam2,fixed-lag,batch")
     parser.add_argument("--lag", type=float, default=60.0)
     parser.add_argument("--quick", action="store_true", help="3 runs of 10 min")
     parser.add_argument("--workers", type=int)
@@ -77,12 +82,13 @@ def main(argv=None):
                                   ("latency_p99_ms", "ms", ".2f")):
             if math.isfinite(agg[metric]):  # e.g. the free-inertial reference has no NEES or latency
                 print(f"figure: {figure_key(name)}_{metric} = {agg[metric]:{fmt}} {unit}")
-    for other in ("batch", "fixed-lag", "isam2"):
-        pair = find_pair(study.paired, other, "ekf")
-        if pair is not None:
-            print(f"figure: {figure_key(other)}_vs_ekf_p_value = {pair['p_value']:.4g} 1")
-            print(f"  {other} vs ekf: {pair['test']} test over {pair['n']} runs, median difference "
-                  f"{pair['median_diff']:.1f} m -> {pair['verdict']}")
+    for ekf in ("ekf", "ekf-map"):
+        for other in ("batch", "fixed-lag", "isam2"):
+            pair = find_pair(study.paired, other, ekf)
+            if pair is not None:
+                print(f"figure: {figure_key(other)}_vs_{figure_key(ekf)}_p_value = {pair['p_value']:.4g} 1")
+                print(f"  {other} vs {ekf}: {pair['test']} test over {pair['n']} runs, median difference "
+                      f"{pair['median_diff']:.1f} m -> {pair['verdict']}")
     print(f"report: {args.out / 'report.html'} (study directory {study_dir})")
     return 0 if ok else 1
 

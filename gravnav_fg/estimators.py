@@ -2,8 +2,9 @@
 
 #: The unaided reference (free-inertial SINS, height from depth).
 REFERENCE = "free-inertial"
-#: The aided estimators: the paper's EKF and the factor-graph modes.
-AIDED = ("ekf", "isam2", "fixed-lag", "batch")
+#: The aided estimators: the paper's EKF, the EKF with the map-error state of
+#: ``[estimator.map_error]`` (11 states) and the factor-graph modes.
+AIDED = ("ekf", "ekf-map", "isam2", "fixed-lag", "batch")
 ESTIMATORS = (REFERENCE, *AIDED)
 
 
@@ -12,9 +13,9 @@ def run_estimator(name, stream, map_db, lag_s=60.0, progress=False):
     if name == REFERENCE:
         from .free_inertial import run_free_inertial
         return run_free_inertial(stream)
-    if name == "ekf":
-        from .ekf.filter import run_ekf
-        return run_ekf(stream, map_db, progress=progress)
+    if name in ("ekf", "ekf-map"):
+        from .ekf.filter import run_ekf_named
+        return run_ekf_named(name, stream, map_db, progress=progress)
     if name in AIDED:
         from .graph.modes import run_graph
         return run_graph(name, stream, map_db, lag_s=lag_s, progress=progress)

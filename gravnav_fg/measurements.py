@@ -9,14 +9,17 @@ quantities with respect to its NavState tangent.
 - Log velocity, paper Eqs. (6)-(8): Z_v = [V_IE - V_CE, V_IN - V_CN] (ENU log), and a
   body-frame (forward/lateral) log extension.
 - Depth: z = h_computed - h_measured.
+- Map error (not in the paper): the map's along-track error as a first-order Gauss-Markov
+  process in distance travelled (:class:`MapErrorModel`), an extra term of Z_g.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import earth
 from .attitude import dcm_from_quat, skew
+from .scenario import build_dataclass
 
 
 #: Default spacing (s) of the gravimeter samples the estimators use: the map's representation
@@ -50,6 +53,55 @@ class GravityModel:
 
     lookup: str = "bilinear"
     gradient: str = "nine-point"
+
+
+@dataclass(frozen=True)
+class MapErrorModel:
+    """The map's error along the track as a first-order Gauss-Markov process in distance.
+
+    The paper's V_g (Eq. (2)) is white, but a gridded map's representation error (the field
+    between the nodes) is correlated over a few km: on the synthetic paper field the 0.05-deg
+    map's error is 3.9 mGal (1 sigma) with an e-folding length of about 3 km along the track
+    (``experiments/map_error_budget.py``). With this model Z_g = H dx + m + v: m is an extra
+    state with dm/ds = -m / L + w, so that over a distance d, m' = exp(-d / L) m + w_d with
+    var(w_d) = sigma^2 (1 - exp(-2 d / L)) (Gelb 1974, Table 3.2-1, with time replaced by
+    distance: the error belongs to the map, not to the clock).
+
+    Set it in a scenario's ``[estimator.map_error]`` table; ``sigma_mgal`` = 0 (the default)
+    switches it off, the paper's white V_g.
+
+    Attributes
+    ----------
+    sigma_mgal : float
+        Stationary 1-sigma of the map error, mGal.
+    length_km : float
+        Correlation (e-folding) length along the track, km.
+    """
+
+    sigma_mgal: float = field(default=0.0, metadata={"min": 0.0})
+    length_km: float = field(default=3.0, metadata={"min": 0.0, "exclusive": True})
+
+    @property
+    def enabled(self):
+        return self.sigma_mgal > 0.0
+
+    @property
+    def sigma_m_s2(self):
+        """Stationary 1-sigma, m/s^2."""
+        return self.sigma_mgal * earth.MGAL
+
+    def transition(self, distance_m):
+        """(phi, sigma_w) of the map error over ``distance_m``: m' = phi m + w, w ~ N(0,
+        sigma_w^2), sigma_w in m/s^2."""
+        phi = np.exp(-np.asarray(distance_m, float) / (self.length_km * 1e3))
+        return phi, self.sigma_m_s2 * np.sqrt(-np.expm1(-2.0 * np.asarray(distance_m, float) / (self.length_km * 1e3)))
+
+
+def map_error_model_from_scenario(scenario):
+    """The scenario's ``[estimator.map_error]`` table as a :class:`MapErrorModel` (shared by
+    the EKF and the factor graph)."""
+    return build_dataclass(MapErrorModel, scenario.estimator.get("map_error", {}), scenario.source,
+                           "estimator.map_error")
 
 
 def gravity_residual(map_db, lat, lon, h, v_e, v_n, g_meas, model=GravityModel()):

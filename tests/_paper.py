@@ -13,10 +13,13 @@ ERROR_KEYS = ("bias_deg_h", "random_constant_deg_h", "markov_sigma_deg_h", "arw_
               "white_error_mgal")
 
 
-def paper_text(duration_s, error_free=False):
+def paper_text(duration_s, error_free=False, map_error=True):
     """The paper-nav-grade text cut to ``duration_s``; error-free: no sensor errors and a
-    vanishing initial uncertainty (the SINS starts on the truth)."""
+    vanishing initial uncertainty (the SINS starts on the truth); without ``map_error``, no
+    ``[estimator.map_error]`` table (the paper's white V_g in every estimator)."""
     text = with_duration(PAPER, duration_s, str(PAPER_PATH))
+    if not map_error:
+        text = re.sub(r"^\[estimator\.map_error\].*\n(?:[^\[\n].*\n|\n)*", "", text, flags=re.M)
     if error_free:
         for key in ERROR_KEYS:
             text = re.sub(rf"^{key} = .*$", f"{key} = 0.0", text, flags=re.M)
@@ -25,6 +28,6 @@ def paper_text(duration_s, error_free=False):
     return text
 
 
-def paper_scenario(duration_s, error_free=False, extra=""):
+def paper_scenario(duration_s, error_free=False, extra="", map_error=True):
     """:func:`paper_text` (plus ``extra`` TOML) parsed."""
-    return parse_scenario(paper_text(duration_s, error_free) + extra, f"paper-{duration_s}.toml")
+    return parse_scenario(paper_text(duration_s, error_free, map_error) + extra, f"paper-{duration_s}.toml")

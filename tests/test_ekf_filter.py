@@ -84,3 +84,29 @@ def test_leaving_the_map_is_counted_not_fatal():
     sol = run_ekf(stream, small, EkfConfig(gravity_interval_s=1.0))
     assert sol.counters["gravity_outside_map"] > 100
     assert np.all(np.isfinite(sol.tracks["filtered"].lat))
+
+
+def test_map_error_state_of_vanishing_sigma_is_the_paper_filter():
+    """The 11-state EKF (map-error state) with a map-error sigma of 1e-6 mGal is the paper's
+    10-state filter: same track to the millimetre, the extra state's 1-sigma stays at it;
+    ``ekf-map`` without a map-error model is refused with the key named."""
+    import pytest
+    from dataclasses import replace
+    from gravnav_fg.errors import ScenarioError
+    from gravnav_fg.estimators import run_estimator
+    from gravnav_fg.ekf.filter import ekf_config_from_scenario
+
+    tiny = "\n[estimator.map_error]\nsigma_mgal = 1e-6\nlength_km = 3.0\n"
+    scenario = _scenario(1200.0, map_error=False, extra=tiny)
+    stream, map_db = simulate(scenario, seed=5)
+    paper = run_ekf(stream, map_db, ekf_config_from_scenario(scenario))
+    eleven = run_ekf(stream, map_db, replace(ekf_config_from_scenario(scenario), map_error_state=True))
+    a, b = paper.tracks["filtered"], eleven.tracks["filtered"]
+    d_m = np.hypot(a.lat - b.lat, (a.lon - b.lon) * np.cos(a.lat)) * 6.4e6
+    assert d_m.max() < 1e-3 and a.extra["sigma_state"].shape[1] == 10 and b.extra["sigma_state"].shape[1] == 11
+    assert np.all(b.extra["sigma_state"][:, 10] <= 1.0001e-6 * 1e-5)
+    assert eleven.estimator == "ekf-map" and paper.estimator == "ekf"
+    stream.scenario_text = _scenario(60.0, map_error=False).text
+    with pytest.raises(ScenarioError, match=r"estimator\.map_error\.sigma_mgal"):
+        run_estimator("ekf-map", stream, map_db)
+

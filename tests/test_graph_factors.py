@@ -187,3 +187,46 @@ def test_robust_kernels_down_weight_outliers_only(robust):
             assert robust_error == pytest.approx(plain, rel=0.05)
         else:
             assert robust_error < 0.1 * plain
+
+
+def test_gravity_factor_with_map_error_state():
+    """With the map-error key the factor's error is Z_g - m, its m Jacobian -1 (numerical
+    check of all three blocks through the custom factor's whitened linearization), and it is
+    inactive (zero error and Jacobians) outside the map."""
+    rng = np.random.default_rng(4)
+    map_db = random_map(rng, smooth=True)
+    m_key = gtsam.symbol("m", 0)
+    sigma = 5.0 * earth.MGAL
+    factor = factors.gravity_factor(X0, V0, map_db, 9.79, gtsam.noiseModel.Isotropic.Sigma(1, sigma),
+                                    map_error_key=m_key)
+    for _ in range(3):
+        pose, vel = pose_vel(random_state(rng))
+        m = np.array([rng.normal(0.0, 4.0) * earth.MGAL])
+        z = factors.gravity_error(map_db, pose, vel, 9.79)[0]
+        values = gtsam.Values()
+        values.insert(X0, pose)
+        values.insert(V0, vel)
+        values.insert(m_key, m)
+        np.testing.assert_allclose(factor.unwhitenedError(values), z - m, rtol=1e-12)
+        a, b = factor.linearize(values).jacobian()
+        np.testing.assert_allclose(a[:, 9] * sigma, [-1.0], rtol=1e-12)
+        f = lambda p, v: factors.gravity_map_error(map_db, p, v, m, 9.79)[0]
+        check_numerical(lambda p, v: (f(p, v), factors.gravity_map_error(map_db, p, v, m, 9.79)[1][:2]),
+                        pose, vel, rtol=1e-6)
+    outside = pose_vel((np.radians(LAT0 + 5.0), np.radians(LON0), 0.0, np.zeros(3), np.array([1.0, 0, 0, 0])))
+    err, jac = factors.gravity_map_error(map_db, *outside, np.array([1e-5]), 9.79)
+    assert err[0] == 0.0 and not any(np.any(j) for j in jac)
+
+
+def test_map_error_link_and_prior_are_the_gauss_markov_model():
+    """The link factor's whitened error is (m1 - phi m0) / sigma_w and the prior's m / sigma,
+    at any values (exactly linear)."""
+    k0, k1 = gtsam.symbol("m", 0), gtsam.symbol("m", 1)
+    model = measurements.MapErrorModel(sigma_mgal=4.0, length_km=3.0)
+    phi, sigma_w = model.transition(500.0)
+    link, prior = factors.map_error_factor(k0, k1, phi, sigma_w), factors.map_error_prior(k0, model.sigma_m_s2)
+    values = gtsam.Values()
+    values.insert(k0, np.array([3e-5]))
+    values.insert(k1, np.array([-2e-5]))
+    np.testing.assert_allclose(2 * link.error(values), ((-2e-5 - phi * 3e-5) / sigma_w) ** 2, rtol=1e-12)
+    np.testing.assert_allclose(2 * prior.error(values), (3e-5 / model.sigma_m_s2) ** 2, rtol=1e-12)

@@ -1,13 +1,16 @@
 """Smoother modes: closure on a short manoeuvring stream with error-free sensors and an exact
 map (every mode must reproduce the truth), the per-keyframe arrangement of measurements, the
 causal estimate and innovations against the EKF's (a filter and a smoother's causal estimate
-coincide under the same models), recovery from GTSAM errors, the fixed-lag rebase, and the
-smoothers' gain over the EKF with informative gravity data."""
+coincide under the same models, with and without the map-error state), recovery from GTSAM
+errors, the fixed-lag rebase, the smoothers' gain over the paper's EKF on the paper scenario
+and with informative gravity data, and a map offset absorbed by the map-error state."""
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from gravnav_fg import earth
+from gravnav_fg import earth, noise
 from gravnav_fg.graph import modes
 from gravnav_fg.graph.builder import graph_config_from_scenario, keyframe_data
 from gravnav_fg.scenario import parse_scenario
@@ -65,6 +68,10 @@ position_m = 0.0
 [estimator.graph]
 lag_s = 30.0
 """
+
+
+#: A map-error model (:class:`gravnav_fg.measurements.MapErrorModel`) as scenario TOML.
+MAP_ERROR = "\n[estimator.map_error]\nsigma_mgal = 3.7\nlength_km = 3.2\n"
 
 
 @pytest.fixture(scope="module")
@@ -211,15 +218,14 @@ def test_solver_errors_other_than_indeterminate_propagate(closure_stream, monkey
 def test_smoothers_beat_the_ekf_with_informative_gravity():
     """60-min paper-nav-grade stream with informative gravity data (a map as fine as the true
     field, no map error, a 0.5-mGal gravimeter): the batch smoother's and the fixed-lag lagged
-    estimate's horizontal RMS are <= the EKF's. (With the paper's 5-mGal gravimeter and 0.05-deg
-    map, 60 min of gravity data barely inform the position, 1-sigma 100 -> 98 m, and both
-    smoothers land 1-25 % above the EKF; see experiments/smoother_vs_ekf_60min.py.)"""
+    estimate's horizontal RMS are <= the EKF's (no map-error model: the map is exact)."""
     from gravnav_fg import metrics
     from gravnav_fg.ekf.filter import run_ekf
     from gravnav_fg.scenario import with_value
     from _paper import paper_text
 
-    text = with_value(with_value(paper_text(3600.0), "map", "resolution_deg", 0.005), "map", "white_error_mgal", 0.0)
+    text = with_value(with_value(paper_text(3600.0, map_error=False), "map", "resolution_deg", 0.005),
+                      "map", "white_error_mgal", 0.0)
     text = with_value(text, "gravimeter", "white_mgal", 0.5)
     stream, map_db = simulate(parse_scenario(text, "paper-60min-informative.toml"), seed=2024)
 
@@ -232,15 +238,42 @@ def test_smoothers_beat_the_ekf_with_informative_gravity():
     assert lagged <= ekf, (lagged, ekf)        # measured 114.7 m vs 116.7 m
 
 
-def test_online_innovations_match_the_ekf():
-    """The online modes' innovations (residual at the prediction, S = H P H^T + R from the
-    prediction's marginals) are the EKF's: same epochs, z and S equal up to the small
-    differences of the two predictions (10-min noisy paper-nav-grade stream)."""
+def test_smoothers_beat_the_paper_ekf_on_the_paper_scenario():
+    """Issue 5's acceptance: on a 60-min seeded paper-nav-grade stream (the shipped scenario:
+    5-mGal gravimeter, 0.05-deg map, the map-error model of its ``[estimator.map_error]``
+    table in the smoothers), the batch smoother's and the fixed-lag lagged estimate's
+    horizontal RMS are <= the paper's 10-state EKF's. (Without the map-error state both were
+    above the EKF on this stream: 196.2 and 188.3 m against 187.1 m; the EKF with the same
+    state, ``ekf-map``, reaches 173.1 m; see experiments/smoother_vs_ekf_60min.py.)"""
+    from gravnav_fg import metrics
     from gravnav_fg.ekf.filter import run_ekf
     from _paper import paper_scenario
 
-    stream, map_db = simulate(paper_scenario(600.0), seed=2024)
-    ekf = run_ekf(stream, map_db).innovations
+    stream, map_db = simulate(paper_scenario(3600.0), seed=2024)
+
+    def rms(sol):
+        return float(metrics.rms(metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m))
+
+    ekf = rms(run_ekf(stream, map_db))
+    batch, lagged = rms(modes.run(stream, map_db, mode="batch")), rms(modes.run(stream, map_db, mode="fixed-lag"))
+    assert batch <= ekf, (batch, ekf)          # measured 174.9 m vs 187.1 m
+    assert lagged <= ekf, (lagged, ekf)        # measured 174.2 m vs 187.1 m
+
+
+@pytest.mark.parametrize("map_error", [False, True])
+def test_online_innovations_match_the_ekf(map_error):
+    """The online modes' innovations (residual at the prediction, S = H P H^T + R from the
+    prediction's marginals) are the EKF's: same epochs, z and S equal up to the small
+    differences of the two predictions (10-min noisy paper-nav-grade stream); with the
+    map-error model in both (the EKF's 11th state, the graph's M chain), S includes the
+    predicted map-error variance in both."""
+    from gravnav_fg.ekf.filter import ekf_config_from_scenario, run_ekf
+    from _paper import paper_scenario
+
+    scenario = paper_scenario(600.0, map_error=False, extra=MAP_ERROR if map_error else "")
+    stream, map_db = simulate(scenario, seed=2024)
+    ekf_config = replace(ekf_config_from_scenario(scenario), map_error_state=map_error)
+    ekf = run_ekf(stream, map_db, ekf_config).innovations
     for mode in ("isam2", "fixed-lag"):
         graph = modes.run(stream, map_db, mode=mode).innovations
         for kind, dz_max in (("gravity", 1.0 * earth.MGAL), ("log", 0.01)):
@@ -249,7 +282,10 @@ def test_online_innovations_match_the_ekf():
             assert len(ig) == len(g.t) and len(ig) >= (10 if kind == "gravity" else 59), (mode, kind)
             assert np.abs(e.z[ie] - g.z[ig]).max() < dz_max, (mode, kind)     # measured 0.6 mGal, 5 mm/s
             ratio = np.diagonal(g.s[ig], axis1=1, axis2=2) / np.diagonal(e.s[ie], axis1=1, axis2=2)
-            assert np.abs(ratio - 1).max() < 0.02, (mode, kind)               # measured 0.55 %, 0.02 %
+            assert np.abs(ratio - 1).max() < 0.02, (mode, kind)   # measured 0.55 % (1.4 % with map error), 0.02 %
+        if map_error:                  # the first gravity epoch predicts the stationary map-error variance
+            r = noise.gravity_sigma(scenario.gravimeter, scenario.map) ** 2
+            assert g.s[0, 0, 0] - r > 0.9 * (3.7 * earth.MGAL) ** 2, mode
 
 
 def test_fixed_lag_rebase_keeps_the_solution():
@@ -268,3 +304,57 @@ def test_fixed_lag_rebase_keeps_the_solution():
         assert d_m.max() < 1e-3, name                          # same solution to 1 mm
         np.testing.assert_allclose(a.v_enu, b.v_enu, atol=1e-6)
     assert runs[0].meta["graph_variables"] == runs[1].meta["graph_variables"]
+
+
+def test_map_error_state_absorbs_a_map_offset():
+    """A map 10 mGal off the true field (``[map] offset_mgal``) drags a white-noise gravity
+    model off the track; a map-error state with a long correlation length (a near-constant
+    map error of 10 mGal sigma) estimates the offset instead, in the EKF (11th state) and in
+    the batch smoother (M chain): each estimator's horizontal RMS drops by a third or more
+    (20-min paper-nav-grade stream, seed 1)."""
+    from gravnav_fg import metrics
+    from gravnav_fg.estimators import run_estimator
+    from _paper import paper_text
+
+    text = paper_text(1200.0, map_error=False).replace("[map]\n", "[map]\noffset_mgal = 10.0\n")
+    stream, map_db = simulate(parse_scenario(text, "paper-20min-map-offset.toml"), seed=1)
+    with_model = text + "\n[estimator.map_error]\nsigma_mgal = 10.0\nlength_km = 1000.0\n"
+
+    def rms(name, scenario_text):
+        stream.scenario_text = scenario_text
+        sol = run_estimator(name, stream, map_db)
+        return float(metrics.rms(metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m))
+
+    ekf, ekf_map = rms("ekf", text), rms("ekf-map", with_model)
+    batch_white, batch_map = rms("batch", text), rms("batch", with_model)
+    assert ekf_map < 0.67 * ekf, (ekf_map, ekf)                   # measured 44.3 m vs 73.7 m
+    assert batch_map < 0.67 * batch_white, (batch_map, batch_white)   # measured 39.4 m vs 124.9 m
+
+
+
+def test_map_error_states_only_where_observed_equal_a_state_per_keyframe(monkeypatch):
+    """Map-error states only at gravity keyframes, linked over the distance travelled, give
+    the same estimates as a state at every keyframe linked keyframe to keyframe (Gauss-Markov
+    transitions compose: phi(d1) phi(d2) = phi(d1 + d2) and the variances add up), in every
+    mode (5-min paper-nav-grade stream, gravity every 60 s)."""
+    from gravnav_fg.graph import builder as builder_module
+    from _paper import paper_scenario
+
+    stream, map_db = simulate(paper_scenario(300.0), seed=8)
+    sparse = {mode: modes.run(stream, map_db, mode=mode) for mode in modes.MODES}
+    init = builder_module.GraphBuilder.__init__
+
+    def every_keyframe(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        assert 0 < self.map_error_kf.sum() < self.n_kf
+        self.map_error_kf[:] = True
+        self.map_error_head = np.arange(self.n_kf)
+
+    monkeypatch.setattr(builder_module.GraphBuilder, "__init__", every_keyframe)
+    for mode, sol in sparse.items():
+        dense = modes.run(stream, map_db, mode=mode)
+        for name, a in sol.tracks.items():
+            b = dense.tracks[name]
+            d_m = np.hypot(a.lat - b.lat, (a.lon - b.lon) * np.cos(a.lat)) * 6.4e6
+            assert d_m.max() < 1e-3, (mode, name)                  # measured < 0.1 mm
+            np.testing.assert_allclose(a.v_enu, b.v_enu, atol=1e-6)

@@ -101,3 +101,45 @@ def test_log_residuals():
 
 def test_depth_residual():
     assert depth_residual(-10.0, -12.5) == pytest.approx(2.5)
+
+
+def test_map_error_transition_is_stationary_gauss_markov():
+    """phi = exp(-d / L) and phi^2 sigma^2 + sigma_w^2 = sigma^2 at any distance (the process
+    keeps its variance); a seeded chain of 20-m steps has the model's variance and an
+    autocorrelation of 1/e at one correlation length."""
+    from gravnav_fg.measurements import MapErrorModel
+
+    model = MapErrorModel(sigma_mgal=4.0, length_km=3.0)
+    d = np.array([0.0, 20.0, 3000.0, 1e6])
+    phi, sigma_w = model.transition(d)
+    np.testing.assert_allclose(phi, np.exp(-d / 3000.0), rtol=1e-12)
+    np.testing.assert_allclose(phi**2 * model.sigma_m_s2**2 + sigma_w**2, model.sigma_m_s2**2, rtol=1e-12)
+    assert sigma_w[0] == 0.0 and not MapErrorModel().enabled and model.enabled
+    rng = np.random.default_rng(5)
+    step_phi, step_w = model.transition(20.0)
+    chains = np.empty((200, 2000))
+    chains[:, 0] = model.sigma_m_s2 * rng.standard_normal(200)
+    for i in range(1, chains.shape[1]):
+        chains[:, i] = step_phi * chains[:, i - 1] + step_w * rng.standard_normal(200)
+    assert abs(chains.std() / model.sigma_m_s2 - 1.0) < 0.05
+    lag = 150                                             # 150 x 20 m = one correlation length
+    corr = np.mean(chains[:, :-lag] * chains[:, lag:]) / model.sigma_m_s2**2
+    assert abs(corr - np.exp(-1.0)) < 0.05
+
+
+def test_map_error_model_from_scenario_table():
+    """``[estimator.map_error]`` gives the model; absent means off; an unknown key or a
+    negative sigma is refused with the key named."""
+    from _paper import paper_scenario
+    from gravnav_fg.errors import ScenarioError
+    from gravnav_fg.measurements import map_error_model_from_scenario
+
+    assert not map_error_model_from_scenario(paper_scenario(60.0, map_error=False)).enabled
+    model = map_error_model_from_scenario(
+        paper_scenario(60.0, map_error=False, extra="\n[estimator.map_error]\nsigma_mgal = 2.5\nlength_km = 4.0\n"))
+    assert (model.sigma_mgal, model.length_km) == (2.5, 4.0)
+    for bad, key in (("sigma_mgal = -1.0", "estimator.map_error.sigma_mgal"),
+                     ("sigma = 1.0", "estimator.map_error.sigma")):
+        with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
+            map_error_model_from_scenario(paper_scenario(60.0, map_error=False,
+                                                         extra=f"\n[estimator.map_error]\n{bad}\n"))

@@ -37,15 +37,16 @@ the residual gyro error then obeys the same Markov model the filter assumes.
 """
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.stats import chi2
 
 from .. import earth, noise
+from ..errors import ScenarioError
 from ..attitude import dcm_from_quat_single
 from ..measurements import (GRAVITY_INTERVAL_S, GravityModel, gravity_residual, gravity_sample_mask,
-                            log_residual_body, log_residual_enu)
+                            log_residual_body, log_residual_enu, MapErrorModel, map_error_model_from_scenario)
 from ..scenario import build_dataclass, parse_scenario
 from ..free_inertial import initial_sins_state, stream_timeline
 from ..sins import apply_correction, mechanize
@@ -66,6 +67,9 @@ class EkfConfig:
 
     Noise values left at ``None`` are derived from the scenario's sensor specifications by
     :mod:`gravnav_fg.noise` (the same numbers the simulator used).
+
+    ``map_error_state``: add the map error of ``[estimator.map_error]`` as an 11th state (see
+    :func:`run_ekf`); off by default, which is the paper's 10-state filter.
     """
 
     propagation_interval_s: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})
@@ -81,6 +85,7 @@ class EkfConfig:
     markov_tau_s: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
     imu_gap_accel_sigma_m_s2: float = field(default=0.01, metadata={"min": 0.0})
     imu_gap_rate_sigma_deg_s: float = field(default=0.01, metadata={"min": 0.0})
+    map_error_state: bool = False
 
 
 def ekf_config_from_scenario(scenario):
@@ -146,18 +151,19 @@ def position_jacobian_m(lat, h):
 def _gated_update(state, p, h_mat, r_mat, z, gate):
     """Chi-square-gated Joseph-form update with closed-loop feedback and error-state reset.
 
-    Returns the corrected SINS state, the posterior covariance, the innovation covariance S
-    and whether the measurement passed the gate (z^T S^-1 z <= gate).
+    Returns the corrected SINS state, the posterior covariance, the innovation covariance S,
+    whether the measurement passed the gate (z^T S^-1 z <= gate) and the estimated error
+    state (zero when gated out; its map-error entry, if any, is the caller's to feed back).
     """
     s = h_mat @ p @ h_mat.T + r_mat
     if float(z @ np.linalg.solve(s, z)) > gate:
-        return state, p, s, False
+        return state, p, s, False, np.zeros(p.shape[0])
     k = np.linalg.solve(s, h_mat @ p).T
     i_kh = np.eye(p.shape[0]) - k @ h_mat
     p = i_kh @ p @ i_kh.T + k @ r_mat @ k.T
     dx = k @ z
     state = apply_correction(state, dx[PHI], dx[DV], dx[5], dx[6], dgyro_bias=dx[EPS])
-    return state, 0.5 * (p + p.T), s, True
+    return state, 0.5 * (p + p.T), s, True, dx
 
 
 def _event_indices(stream):
@@ -188,10 +194,20 @@ def run_ekf(stream, map_db, config=None, progress=False):
     gravnav_fg.solution.Solution
         Track ``filtered`` (posterior at each propagation epoch) with the 1-sigma of every
         state in ``extra["sigma_state"]``, gravity and log innovations, gating counters.
+
+    Notes
+    -----
+    With a map-error model (``[estimator.map_error]``,
+    :class:`gravnav_fg.measurements.MapErrorModel`; not in the paper) the state gets an 11th
+    entry, the map error m (m/s^2): Z_g = H_g dx + m + V_g. Like the gyro Markov error it is
+    fed back (into the estimate ``m_hat`` the gravity residual is corrected by) and reset; it
+    is propagated over the distance travelled, phi = exp(-|v_h| dt / L).
     """
     scenario = parse_scenario(stream.scenario_text, source=stream.meta.get("path", "<stream>"))
     config = config or ekf_config_from_scenario(scenario)
     tuning = tuning_from_scenario(scenario, config)
+    map_error = map_error_model_from_scenario(scenario) if config.map_error_state else MapErrorModel()
+    n_states = N_STATES + (1 if map_error.enabled else 0)
     gmodel = GravityModel(config.lookup, config.gradient)
     started = time.perf_counter()
 
@@ -206,8 +222,13 @@ def run_ekf(stream, map_db, config=None, progress=False):
 
     init = stream.nav_init
     state = initial_sins_state(stream, heights[0])
-    p = initial_covariance(scenario.uncertainty, init.lat, init.h, tuning.markov_sigma_rad_s,
-                           noise.accel_bias_total_sigma(scenario.imu.accel))
+    p = np.zeros((n_states, n_states))
+    p[:N_STATES, :N_STATES] = initial_covariance(scenario.uncertainty, init.lat, init.h, tuning.markov_sigma_rad_s,
+                                                 noise.accel_bias_total_sigma(scenario.imu.accel))
+    m_hat = 0.0                       # fed-back map error estimate (m/s^2), with a map-error model
+    if map_error.enabled:
+        p[N_STATES, N_STATES] = map_error.sigma_m_s2**2
+    phi_full, q_full = np.eye(n_states), np.zeros((n_states, n_states))
     decay_per_s = 1.0 / tuning.markov_tau_s
 
     idx_log, idx_grav = _event_indices(stream)
@@ -254,12 +275,17 @@ def run_ekf(stream, map_db, config=None, progress=False):
             q_psd[0:3] += gap_rate_psd * gap_weight / interval
             q_psd[3:6] += gap_accel_psd * gap_weight / interval
         phi, q_d = discretize(a, g, q_psd, interval, order=TAYLOR_ORDER)
-        p = phi @ p @ phi.T + q_d
+        phi_full[:N_STATES, :N_STATES], q_full[:N_STATES, :N_STATES] = phi, q_d
+        if map_error.enabled:
+            phi_m, sigma_w = map_error.transition(np.hypot(state.v_enu[0], state.v_enu[1]) * interval)
+            phi_full[N_STATES, N_STATES], q_full[N_STATES, N_STATES] = phi_m, sigma_w**2
+            m_hat *= float(phi_m)
+        p = phi_full @ p @ phi_full.T + q_full
         k_prev = k
 
         if k in log_at:
             j = log_at[k]
-            h_mat = np.zeros((2, N_STATES))
+            h_mat = np.zeros((2, n_states))
             if stream.log_model == "enu":
                 z = log_residual_enu(state.v_enu, stream.log_v[j])
                 h_mat[:, DV] = np.eye(2)
@@ -267,7 +293,9 @@ def run_ekf(stream, map_db, config=None, progress=False):
                 z, jac_v, jac_phi = log_residual_body(state.q_bn, state.v_enu, stream.log_v[j])
                 h_mat[:, DV] = jac_v[:, :2]
                 h_mat[:, PHI] = jac_phi
-            state, p, s, accepted = _gated_update(state, p, h_mat, r_log, z, gate_2)
+            state, p, s, accepted, dx = _gated_update(state, p, h_mat, r_log, z, gate_2)
+            if map_error.enabled:         # the log moves m through its correlation with position
+                m_hat += dx[N_STATES]
             counters["log_updates" if accepted else "log_rejected"] += 1
             for lst, val in zip(inn["log"], (stream.log_t[j], z, s, accepted)):
                 lst.append(val)
@@ -278,9 +306,14 @@ def run_ekf(stream, map_db, config=None, progress=False):
             if not inside:
                 counters["gravity_outside_map"] += 1
             else:
-                h_mat = np.zeros((1, N_STATES))
+                h_mat = np.zeros((1, n_states))
                 h_mat[0, 3:7] = jac
-                state, p, s, accepted = _gated_update(state, p, h_mat, r_grav, np.array([z]), gate_1)
+                if map_error.enabled:
+                    h_mat[0, N_STATES] = 1.0
+                    z -= m_hat
+                state, p, s, accepted, dx = _gated_update(state, p, h_mat, r_grav, np.array([z]), gate_1)
+                if map_error.enabled:
+                    m_hat += dx[N_STATES]
                 counters["gravity_updates" if accepted else "gravity_rejected"] += 1
                 for lst, val in zip(inn["gravity"], (stream.grav_t[j], z, s, accepted)):
                     lst.append(val)
@@ -297,7 +330,7 @@ def run_ekf(stream, map_db, config=None, progress=False):
             jpos = position_jacobian_m(state.lat, state.h)
             rec["pcov"].append(jpos @ p[POS, POS] @ jpos.T)
 
-    sig = np.array(rec["sig"]).reshape(-1, N_STATES)
+    sig = np.array(rec["sig"]).reshape(-1, n_states)
     track = Track(t=np.array(rec["t"]), lat=np.array(rec["lat"]), lon=np.array(rec["lon"]), h=np.array(rec["h"]),
                   v_enu=np.array(rec["v"]).reshape(-1, 3), q_bn=np.array(rec["q"]).reshape(-1, 4),
                   sigma_att_rad=sig[:, PHI], sigma_vel_m_s=sig[:, DV], pos_cov_m2=np.array(rec["pcov"]).reshape(-1, 2, 2),
@@ -307,6 +340,19 @@ def run_ekf(stream, map_db, config=None, progress=False):
         t_i, z_i, s_i, a_i = inn[kind]
         innovations[kind] = Innovations(t=np.array(t_i, float), z=np.array(z_i, float).reshape(-1, dim),
                                         s=np.array(s_i, float).reshape(-1, dim, dim), accepted=np.array(a_i, bool))
-    return Solution(estimator="ekf", tracks={"filtered": track}, primary="filtered", innovations=innovations,
+    return Solution(estimator="ekf-map" if map_error.enabled else "ekf", tracks={"filtered": track}, primary="filtered", innovations=innovations,
                     counters=counters, wall_time_s=time.perf_counter() - started,
                     update_latency_s=np.array(latency), meta={"lookup": config.lookup, "gradient": config.gradient})
+
+
+def run_ekf_named(name, stream, map_db, progress=False):
+    """Entry point of :func:`gravnav_fg.estimators.run_estimator`: ``"ekf"`` is the scenario's
+    ``[estimator.ekf]`` configuration, ``"ekf-map"`` the same with ``map_error_state`` on."""
+    scenario = parse_scenario(stream.scenario_text, source=stream.meta.get("path", "<stream>"))
+    config = ekf_config_from_scenario(scenario)
+    if name == "ekf-map":
+        if not map_error_model_from_scenario(scenario).enabled:
+            raise ScenarioError(scenario.source, "estimator.map_error.sigma_mgal",
+                                "the 'ekf-map' estimator needs a map-error model (sigma_mgal > 0)")
+        config = replace(config, map_error_state=True)
+    return run_ekf(stream, map_db, config, progress=progress)

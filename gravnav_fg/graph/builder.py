@@ -9,6 +9,12 @@ attached to the nearest keyframe; several readings of one kind at a keyframe are
 (sigma / sqrt(n)). Priors on X(0), V(0), B(0) come from the scenario's ``[uncertainty]``
 (the EKF's) and the sensor specifications (:mod:`gravnav_fg.noise`).
 
+With a map-error model (``[estimator.map_error]``, :class:`gravnav_fg.measurements.MapErrorModel`)
+keyframe 0 and every keyframe with a gravimeter sample carry the map error M(k), linked to the
+previous one by the Gauss-Markov transition over the distance travelled between them, and the
+gravity factors read Z_g - M(k). (M only where it is observed: one M per keyframe made the
+fixed-lag update 3x slower, measured.)
+
 Measurement factors are made as Python custom factors (:mod:`.factors`); every mode uses them
 frozen into native linear factors, because Python factors are slow inside GTSAM's solvers on
 large graphs (DESIGN.md 5): the online modes once, at the keyframe's prediction, the
@@ -46,6 +52,11 @@ def B(k):
     return gtsam.symbol("b", k)
 
 
+def M(k):
+    """Map-error key of keyframe k (a 1-vector, m/s^2; only with a map-error model)."""
+    return gtsam.symbol("m", k)
+
+
 @dataclass(frozen=True)
 class GraphConfig:
     """Smoother settings; override them in the scenario's ``[estimator.graph]`` table.
@@ -73,6 +84,9 @@ class GraphConfig:
 
     ``fixed_lag_rebase_s``: the fixed-lag smoother is rebuilt from its own factors this often,
     which keeps its memory flat over long runs (:meth:`.modes._FixedLag.rebase`).
+
+    ``map_error_state``: carry the map error of the scenario's ``[estimator.map_error]`` table
+    (if it gives one) as a state of every keyframe (see the module docstring).
     """
 
     dt_kf_s: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})
@@ -97,6 +111,7 @@ class GraphConfig:
     covariance_stride: int = field(default=10, metadata={"min": 1})
     innovations: bool = True
     fixed_lag_rebase_s: float = field(default=3600.0, metadata={"min": 0.0, "exclusive": True})
+    map_error_state: bool = True
 
 
 def graph_config_from_scenario(scenario, **overrides):
@@ -187,6 +202,12 @@ class GraphBuilder:
         self.imu = pre.imu_noise(scenario.imu)
         self.dt_imu = 1.0 / stream.imu_rate_hz
         self.gravity_model = GravityModel(config.lookup, config.gradient)
+        self.map_error = (measurements.map_error_model_from_scenario(scenario) if config.map_error_state
+                          else measurements.MapErrorModel())
+        #: keyframes holding a map-error state, and for each keyframe the last such one <= it
+        self.map_error_kf = (self.kf.grav_n > 0) & self.map_error.enabled
+        self.map_error_kf[0] = self.map_error.enabled
+        self.map_error_head = np.maximum.accumulate(np.where(self.map_error_kf, np.arange(self.n_kf), 0))
         cfg = config
         grav = (cfg.gravity_sigma_mgal * earth.MGAL if cfg.gravity_sigma_mgal is not None
                 else noise.gravity_sigma(scenario.gravimeter, scenario.map))
@@ -197,6 +218,11 @@ class GraphBuilder:
         self.depth_sigma = max(depth, cfg.depth_sigma_floor_m)
         self.counters = {"gravity_factors": 0, "gravity_outside_map": 0, "log_factors": 0, "depth_factors": 0,
                          "solver_restarts": 0, "solver_regularized": 0}
+
+    def state_keys(self, k):
+        """Keys the estimate at keyframe k needs: X, V, B and, with a map-error model, the
+        latest map error M(j), j <= k (the fixed-lag smoother keeps it in its window)."""
+        return [X(k), V(k), B(k)] + ([M(self.map_error_head[k])] if self.map_error.enabled else [])
 
     # ---------------------------------------------------------------- initial state and priors
 
@@ -227,7 +253,21 @@ class GraphBuilder:
         graph.add(gtsam.PriorFactorPose3(X(k), state.pose(), gtsam.noiseModel.Gaussian.Covariance(cov)))
         graph.add(gtsam.PriorFactorVector(V(k), state.velocity(), gtsam.noiseModel.Gaussian.Covariance(vel_cov)))
         graph.add(gtsam.PriorFactorConstantBias(B(k), bias, gtsam.noiseModel.Diagonal.Sigmas(bias_sig)))
+        if self.map_error.enabled:        # on the latest map error, at its stationary sigma
+            graph.add(factors.map_error_prior(M(self.map_error_head[k]), self.map_error.sigma_m_s2 * scale))
         return graph
+
+    # ---------------------------------------------------------------- map error
+
+    def map_error_link(self, j, k, distance_m):
+        """Gauss-Markov factor M(j) -> M(k) over ``distance_m`` travelled between the two."""
+        phi, sigma_w = self.map_error.transition(distance_m)
+        return factors.map_error_factor(M(j), M(k), phi, max(float(sigma_w), 1e-12))
+
+    def predict_map_error(self, m, distance_m):
+        """Map error predicted from ``m`` (1-vector) over ``distance_m`` travelled."""
+        phi, _ = self.map_error.transition(distance_m)
+        return np.asarray(m, float) * phi
 
     # ---------------------------------------------------------------- IMU
 
@@ -285,19 +325,22 @@ class GraphBuilder:
             if factors.gravity_terms(self.map_db, pose, vel, kf.grav_g[k], self.gravity_model)[4]:
                 noise = factors.noise_model(1, self.measurement_sigma("gravity", k), cfg.robust, cfg.robust_k)
                 out["gravity"] = factors.gravity_factor(X(k), V(k), self.map_db, kf.grav_g[k], noise,
-                                                        self.gravity_model)
+                                                        self.gravity_model,
+                                                        M(k) if self.map_error.enabled else None)
                 self.counters["gravity_factors"] += 1
             else:
                 self.counters["gravity_outside_map"] += 1
         return out
 
 
-def keyframe_values(k, pose, vel, bias):
-    """Values holding keyframe k's X, V, B."""
+def keyframe_values(k, pose, vel, bias, map_error=None):
+    """Values holding keyframe k's X, V, B (and M, given its ``map_error`` 1-vector)."""
     values = gtsam.Values()
     values.insert(X(k), pose)
     values.insert(V(k), vel)
     values.insert(B(k), bias)
+    if map_error is not None:
+        values.insert(M(k), np.asarray(map_error, float))
     return values
 
 

@@ -9,7 +9,7 @@ tangent: Pose3 [rotation, translation] in the body frame (retract t -> t + R dt)
 additive velocity.
 
 Each model is a pure function ``(pose, v_e, reading, ...) -> (error, [J_pose, J_vel])``
-(``*_error``) wrapped into a ``gtsam.CustomFactor`` (``*_factor``). Python custom factors are
+(``*_error``; the gravity factor optionally also takes the map-error state, a 1-vector) wrapped into a ``gtsam.CustomFactor`` (``*_factor``). Python custom factors are
 slow inside GTSAM's solvers on large graphs (DESIGN.md 5); :func:`freeze` turns any factor into
 a native ``gtsam.LinearContainerFactor`` linearized at given values, to be re-made by the
 caller when the estimate moves.
@@ -153,18 +153,19 @@ def gravity_error(map_db, pose, v_e, g_meas, model=measurements.GravityModel()):
     return np.array([z]), _split(jac)
 
 
-def _custom(noise_model, pose_key, vel_key, error_fn):
-    """Wrap ``error_fn(pose, v_e) -> (error, [J_pose, J_vel])`` into a gtsam.CustomFactor."""
+def _custom(noise_model, keys, error_fn):
+    """Wrap ``error_fn(pose, v_e, *vectors) -> (error, [J_pose, J_vel, ...])`` into a
+    gtsam.CustomFactor on ``keys`` (a Pose3 key, then vector keys)."""
 
     def callback(this, values, jacobians):
         keys = this.keys()
-        err, jac = error_fn(values.atPose3(keys[0]), values.atVector(keys[1]))
+        err, jac = error_fn(values.atPose3(keys[0]), *(values.atVector(key) for key in keys[1:]))
         if jacobians is not None:
-            jacobians[0] = jac[0]
-            jacobians[1] = jac[1]
+            for i, block in enumerate(jac):
+                jacobians[i] = block
         return err
 
-    return gtsam.CustomFactor(noise_model, [pose_key, vel_key], callback)
+    return gtsam.CustomFactor(noise_model, list(keys), callback)
 
 
 #: Robust kernels and their default thresholds in sigmas (95 % efficiency for Gaussian data;
@@ -187,39 +188,77 @@ def noise_model(dim, sigma, robust="none", robust_k=None):
 def log_enu_factor(pose_key, vel_key, v_log, noise):
     """ENU log factor (paper's log model, Eqs. (6)-(7)); ``noise`` a 2-D noise model (m/s)."""
     v_log = np.array(v_log, float)
-    return _custom(noise, pose_key, vel_key, lambda pose, v: log_enu_error(pose, v, v_log))
+    return _custom(noise, [pose_key, vel_key], lambda pose, v: log_enu_error(pose, v, v_log))
 
 
 def log_body_factor(pose_key, vel_key, v_log, noise):
     """Body-frame (lateral, forward) log factor; ``noise`` a 2-D noise model (m/s)."""
     v_log = np.array(v_log, float)
-    return _custom(noise, pose_key, vel_key, lambda pose, v: log_body_error(pose, v, v_log))
+    return _custom(noise, [pose_key, vel_key], lambda pose, v: log_body_error(pose, v, v_log))
 
 
 def depth_factor(pose_key, vel_key, h_meas, sigma):
     """Depth/height factor; ``sigma`` in m."""
     h_meas = float(h_meas)
-    return _custom(gtsam.noiseModel.Isotropic.Sigma(1, sigma), pose_key, vel_key,
+    return _custom(gtsam.noiseModel.Isotropic.Sigma(1, sigma), [pose_key, vel_key],
                    lambda pose, v: depth_error(pose, v, h_meas))
 
 
-def gravity_factor(pose_key, vel_key, map_db, g_meas, noise_model, model=measurements.GravityModel()):
+def gravity_map_error(map_db, pose, v_e, m, g_meas, model=measurements.GravityModel()):
+    """Gravity-map error with the map-error state ``m`` (1-vector, m/s^2;
+    :class:`gravnav_fg.measurements.MapErrorModel`): Z_g - m and Jacobians [J_pose, J_vel,
+    J_m = -1]; zero error and Jacobians outside the map."""
+    z, _, _, jac, inside = gravity_terms(map_db, pose, v_e, g_meas, model)
+    if not inside:
+        return np.zeros(1), [*_split(np.zeros((1, 9))), np.zeros((1, 1))]
+    return np.array([z - float(m[0])]), [*_split(jac), -np.ones((1, 1))]
+
+
+def gravity_factor(pose_key, vel_key, map_db, g_meas, noise_model, model=measurements.GravityModel(),
+                   map_error_key=None):
     """Gravity-map factor: error Z_g of the paper's Eq. (3) at the keyframe's position and
-    velocity, Jacobian from the EKF's H_g (Eq. (5)) chained to the tangent."""
+    velocity, Jacobian from the EKF's H_g (Eq. (5)) chained to the tangent; with
+    ``map_error_key`` (a 1-vector key), Z_g minus the map-error state."""
     g_meas = float(g_meas)
-    return _custom(noise_model, pose_key, vel_key,
-                   lambda pose, v: gravity_error(map_db, pose, v, g_meas, model))
+    if map_error_key is None:
+        return _custom(noise_model, [pose_key, vel_key],
+                       lambda pose, v: gravity_error(map_db, pose, v, g_meas, model))
+    return _custom(noise_model, [pose_key, vel_key, map_error_key],
+                   lambda pose, v, m: gravity_map_error(map_db, pose, v, m, g_meas, model))
+
+
+def map_error_factor(key_from, key_to, phi, sigma_w):
+    """Gauss-Markov link of the map-error state, m_to - phi m_from ~ N(0, sigma_w^2)
+    (:meth:`gravnav_fg.measurements.MapErrorModel.transition`): exactly linear, so a native
+    linear factor (linearized at zero)."""
+    jacobian = gtsam.JacobianFactor(key_from, np.array([[-float(phi)]]), key_to, np.eye(1), np.zeros(1),
+                                    gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_w)))
+    return gtsam.LinearContainerFactor(jacobian, _zeros(key_from, key_to))
+
+
+def map_error_prior(key, sigma):
+    """Prior m ~ N(0, sigma^2) on a map-error state (m/s^2), a native linear factor."""
+    jacobian = gtsam.JacobianFactor(key, np.eye(1), np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, float(sigma)))
+    return gtsam.LinearContainerFactor(jacobian, _zeros(key))
+
+
+def _zeros(*keys):
+    values = gtsam.Values()
+    for key in keys:
+        values.insert(key, np.zeros(1))
+    return values
 
 
 def freeze(factor, values):
     """A native ``gtsam.LinearContainerFactor`` equal to ``factor`` linearized at ``values``.
 
-    ``factor`` is one of this module's factors (keys: a Pose3, then a velocity). Its error at
+    ``factor`` is one of this module's factors (keys: a Pose3, then vectors). Its error at
     other values is that of the linearization, evaluated through the keys' local coordinates;
     re-make it when the estimate moves far from ``values``.
     """
-    pose_key, vel_key = factor.keys()
+    pose_key, *vector_keys = factor.keys()
     point = gtsam.Values()
     point.insert(pose_key, values.atPose3(pose_key))
-    point.insert(vel_key, values.atVector(vel_key))
+    for key in vector_keys:
+        point.insert(key, values.atVector(key))
     return gtsam.LinearContainerFactor(factor.linearize(point), point)

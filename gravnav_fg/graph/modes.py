@@ -45,7 +45,7 @@ import numpy as np
 from ..scenario import parse_scenario
 from ..solution import Innovations, Solution
 from . import factors
-from .builder import (B, GraphBuilder, TrackRecorder, V, X, graph_config_from_scenario, keyframe_values,
+from .builder import (B, GraphBuilder, M, TrackRecorder, V, X, graph_config_from_scenario, keyframe_values,
                       states_from_track)
 from . import preintegration as pre
 
@@ -113,10 +113,10 @@ class InnovationRecorder:
     prediction and its predicted covariance S = H P H^T + R, from the marginals of the
     prediction before the measurement update (paper Eq. (2)-(8) in the EKF's notation).
 
-    The X-V cross-covariance is left out of H P H^T (ISAM2 gives single-key marginals):
-    the log's position Jacobian is ~1e-6 per m and the gravity factor's velocity term
-    (Eotvos) dominates its position term, so the omitted term is small next to R (the test
-    compares S with the EKF's). Recorded at every gravity keyframe and every
+    The cross-covariances between keys (X, V and the map error M) are left out of H P H^T
+    (ISAM2 gives single-key marginals): the log's position Jacobian is ~1e-6 per m and the
+    gravity factor's velocity term (Eotvos) dominates its position term, so the omitted term
+    is small next to R (the test compares S with the EKF's). Recorded at every gravity keyframe and every
     ``covariance_stride``-th log keyframe; not with a robust kernel (its residuals are not
     chi-square distributed).
     """
@@ -133,13 +133,18 @@ class InnovationRecorder:
         stride = self.builder.config.covariance_stride
         return [kind for kind in meas if kind == "gravity" or (kind == "log" and k % stride == 0)]
 
-    def add(self, k, kind, frozen, values, p_pose, p_vel):
+    def add(self, k, kind, frozen, values, marginal):
         """Record keyframe k's ``kind`` innovation; ``frozen`` is its factor linearized at the
-        prediction ``values`` (:func:`.factors.freeze`), ``p_pose``/``p_vel`` the prediction's
-        marginal covariances."""
+        prediction ``values`` (:func:`.factors.freeze`), ``marginal(key)`` the prediction's
+        marginal covariance of a key."""
         a, b = frozen.linearize(values).jacobian()           # whitened: A = H / sigma, b = -z / sigma
         sigma = self.builder.measurement_sigma(kind, k)
-        h_p_h = a[:, :6] @ p_pose @ a[:, :6].T + a[:, 6:9] @ p_vel @ a[:, 6:9].T
+        h_p_h, col = np.zeros((len(b), len(b))), 0
+        for key in frozen.keys():                             # columns of A in key order
+            p = marginal(key)
+            block = a[:, col:col + p.shape[0]]
+            h_p_h += block @ p @ block.T
+            col += p.shape[0]
         t, z, s = self.rows[kind]
         t.append(self.builder.kf.t[k])
         z.append(-b * sigma)
@@ -164,6 +169,10 @@ def _online(builder, solver, record, progress=None, keep=False):
     (:class:`InnovationRecorder`), the keyframe is added in two updates: the IMU factor first,
     then, after the prediction's marginals are read, its measurement factors.
 
+    With a map-error model, a keyframe with a map-error state gets M(k+1) predicted from the
+    latest one over the distance travelled since, added with its Gauss-Markov link next to the
+    IMU factor.
+
     Recovery: if GTSAM finds the system indeterminate, ``solver.restart(k)`` replaces the
     solver by a fresh one, which starts at keyframe k's prediction with the initial
     uncertainty of ``[uncertainty]`` (the keyframe's measurements are dropped); counted in
@@ -175,7 +184,9 @@ def _online(builder, solver, record, progress=None, keep=False):
     not grow with the run.
     """
     state, bias = builder.initial_state()
-    values = keyframe_values(0, state.pose(), state.velocity(), bias)
+    with_map_error = builder.map_error.enabled
+    map_error, travelled_m = (np.zeros(1) if with_map_error else None), 0.0
+    values = keyframe_values(0, state.pose(), state.velocity(), bias, map_error)
     graph = builder.priors(state, bias)
     meas = list(builder.measurement_factors(0, state.pose(), state.velocity()).values())
     native, custom, imu_params = gtsam.NonlinearFactorGraph(graph), list(meas), []
@@ -183,36 +194,47 @@ def _online(builder, solver, record, progress=None, keep=False):
         graph.add(factors.freeze(f, values))
     solver.update(graph, values, 0)
     pose, vel, bias = record(0)
+    map_error = solver.vector(M(0)) if builder.map_error.enabled else None
     # latencies are preallocated (and written through) so that memory does not grow with the run
     innovations, latency = InnovationRecorder(builder), np.full(builder.n_kf - 1, np.nan)
     for k in range(builder.n_kf - 1):
         tick = time.perf_counter()
         imu_factor, params, end = builder.imu_factor(k, gtsam.NavState(pose, vel), bias)
+        process, new_map_error = [imu_factor], None
+        if with_map_error:
+            travelled_m += float(np.linalg.norm(end.pose().translation() - pose.translation()))
+            if builder.map_error_kf[k + 1]:
+                process.append(builder.map_error_link(builder.map_error_head[k], k + 1, travelled_m))
+                new_map_error, travelled_m = builder.predict_map_error(map_error, travelled_m), 0.0
         meas = builder.measurement_factors(k + 1, end.pose(), end.velocity())
-        values = keyframe_values(k + 1, end.pose(), end.velocity(), bias)
+        values = keyframe_values(k + 1, end.pose(), end.velocity(), bias, new_map_error)
         frozen = {kind: factors.freeze(f, values) for kind, f in meas.items()}
         due = innovations.due(k + 1, meas)
         try:
             if due:
-                solver.update(_graph([imu_factor]), values, k + 1)
-                p_pose, p_vel = solver.marginals(k + 1)
+                solver.update(_graph(process), values, k + 1)
                 for kind in due:
-                    innovations.add(k + 1, kind, frozen[kind], values, p_pose, p_vel)
+                    innovations.add(k + 1, kind, frozen[kind], values, solver.marginal)
                 solver.update(_graph(frozen.values()), gtsam.Values(), None)
             else:
-                solver.update(_graph([imu_factor, *frozen.values()]), values, k + 1)
+                solver.update(_graph([*process, *frozen.values()]), values, k + 1)
         except RuntimeError as exc:
             if not _is_indeterminate(exc):
                 raise
             builder.counters["solver_restarts"] += 1
             solver.restart(k + 1)
             graph, meas = builder.priors(end, bias, k + 1), {}
+            if with_map_error and new_map_error is None:     # the fresh solver needs the latest M
+                values.insert(M(builder.map_error_head[k + 1]), map_error)
             native.push_back(graph)
             solver.update(graph, values, k + 1)
         pose, vel, bias = record(k + 1)
+        if new_map_error is not None:
+            map_error = solver.vector(M(k + 1))
         latency[k] = time.perf_counter() - tick
         if keep:
-            native.add(imu_factor)
+            for f in process:
+                native.add(f)
             custom.extend(meas.values())
             imu_params.append(params)
         if progress:
@@ -231,8 +253,11 @@ class _Isam2:
     def update(self, graph, values, k):
         self.isam.update(graph, values)
 
-    def marginals(self, k):
-        return self.isam.marginalCovariance(X(k)), self.isam.marginalCovariance(V(k))
+    def marginal(self, key):
+        return self.isam.marginalCovariance(key)
+
+    def vector(self, key):
+        return self.isam.calculateEstimateVector(key)
 
     def restart(self, k):
         self.isam = gtsam.ISAM2(isam2_params(wildfire_threshold=np.inf))
@@ -252,6 +277,8 @@ def run_isam2(builder, progress=None):
         for k, (pose, vel, bias) in enumerate(zip(*states_from_track(causal))):
             if not estimate.exists(X(k)):
                 estimate.insert(keyframe_values(k, pose, vel, bias))
+            if builder.map_error_kf[k] and not estimate.exists(M(k)):
+                estimate.insert(M(k), np.zeros(1))
     smoothed, _ = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
     info["innovations"] = innovations
     return {"causal": causal, "smoothed": smoothed}, latency, info
@@ -314,14 +341,14 @@ class _FixedLag:
     """GTSAM's IncrementalFixedLagSmoother as an online solver of :func:`_online`."""
 
     def __init__(self, builder):
-        self.lag_s, self.t = builder.config.lag_s, builder.kf.t
+        self.lag_s, self.t, self.keys = builder.config.lag_s, builder.kf.t, builder.state_keys
         self.rebase_kf = max(1, int(round(builder.config.fixed_lag_rebase_s / builder.config.dt_kf_s)))
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, isam2_params())
         self.first = 0            # first keyframe held by the present smoother
 
     def update(self, graph, values, k):
         """``k``: the keyframe ``values`` adds, or None when they add none."""
-        stamps = {} if k is None else {X(k): self.t[k], V(k): self.t[k], B(k): self.t[k]}
+        stamps = {} if k is None else dict.fromkeys(self.keys(k), self.t[k])
         self.smoother.update(graph, values, stamps)
         if k is not None and k % self.rebase_kf == 0:
             self.rebase()
@@ -341,8 +368,11 @@ class _FixedLag:
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, isam2_params())
         self.smoother.update(graph, old.getLinearizationPoint(), old.timestamps())
 
-    def marginals(self, k):
-        return self.smoother.marginalCovariance(X(k)), self.smoother.marginalCovariance(V(k))
+    def marginal(self, key):
+        return self.smoother.marginalCovariance(key)
+
+    def vector(self, key):
+        return self.smoother.calculateEstimateVector(key)
 
     def restart(self, k):
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, isam2_params())
@@ -394,15 +424,20 @@ def run_batch(builder, init_track=None, progress=None):
     state0, bias0 = builder.initial_state()
     values = gtsam.Values()
     for k in range(builder.n_kf):
-        values.insert(X(k), poses[k])
-        values.insert(V(k), vels[k])
-        values.insert(B(k), biases[k])
+        values.insert(keyframe_values(k, poses[k], vels[k], biases[k],
+                                      np.zeros(1) if builder.map_error_kf[k] else None))
     native = builder.priors(state0, bias0)
     imu_params, custom = [], []
     for k in range(builder.n_kf - 1):
         factor, params, _ = builder.imu_factor(k, gtsam.NavState(poses[k], vels[k]), biases[k])
         native.add(factor)
         imu_params.append(params)
+    if builder.map_error.enabled:           # links over the distance along the initial track
+        along = np.concatenate([[0.0], np.cumsum([np.linalg.norm(poses[k + 1].translation() - poses[k].translation())
+                                                  for k in range(builder.n_kf - 1)])])
+        kfs = np.flatnonzero(builder.map_error_kf)
+        for j, k in zip(kfs[:-1], kfs[1:]):
+            native.add(builder.map_error_link(j, k, along[k] - along[j]))
     for k in range(builder.n_kf):
         custom.extend(builder.measurement_factors(k, poses[k], vels[k]).values())
     smoothed, times = _gauss_newton(builder, native, custom, imu_params, values, builder.config.batch_iterations,

@@ -1,0 +1,97 @@
+"""The map's error along the track: what ``[estimator.map_error]`` should say.
+
+    python experiments/map_error_budget.py [--scenario FILE] [--field-seeds 0 1 2 3] [--quick]
+
+For each true-field realization (``0`` = the scenario's own field and map seeds; any other
+number sets both), samples map minus truth (:meth:`MapDatabase.anomaly` against the true
+field, the map's production error included) along the scenario's true track once per second,
+and fits the first-order Gauss-Markov model of :class:`gravnav_fg.measurements.MapErrorModel`:
+the stationary sigma (the RMS about zero, since a map error of one realization has no known
+mean) and the e-folding length of the sample autocorrelation along the distance travelled.
+
+Prints per realization and ``figure: map_error_sigma_mgal``, ``figure: map_error_length_km``
+(means over the realizations) and ``figure: map_error_mean_mgal`` (mean over the track, as a
+check that it is small next to sigma). ``--quick`` uses one realization and 60 min of track.
+Exits 1 if the error could not be measured (track off the map, non-finite values).
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy import signal
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gravnav_fg import earth  # noqa: E402
+from gravnav_fg.scenario import parse_scenario, with_duration, with_value  # noqa: E402
+from gravnav_fg.simulate import build_field_and_map  # noqa: E402
+from gravnav_fg.trajectory import generate_truth  # noqa: E402
+
+PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
+
+
+def along_track_error(scenario):
+    """(distance along the track (m), map minus true anomaly (mGal)), once per second."""
+    truth = generate_truth(scenario)
+    field, map_db = build_field_and_map(scenario, truth)
+    every = max(1, int(round(scenario.imu.rate_hz)))
+    lat, lon, h = truth.lat[::every], truth.lon[::every], truth.h[::every]
+    r = np.stack(earth.geodetic_to_ecef(lat, lon, h), -1)
+    distance = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(r, axis=0), axis=1))])
+    mapped, inside = map_db.anomaly(lat, lon)
+    error = (np.where(inside, mapped, np.nan) - field(lat, lon)) / earth.MGAL
+    return distance, error
+
+
+def gauss_markov_fit(distance_m, error_mgal):
+    """(sigma (mGal), e-folding length (m)) of an along-track error sampled at about even
+    spacing: sigma = RMS, length = distance where the autocorrelation first drops below 1/e."""
+    e = np.asarray(error_mgal, float)
+    sigma = float(np.sqrt(np.mean(e**2)))
+    centred = e - e.mean()
+    acf = signal.correlate(centred, centred, mode="full", method="fft")[len(e) - 1:]
+    acf = acf / acf[0]
+    below = np.flatnonzero(acf < np.exp(-1.0))
+    spacing = float(np.mean(np.diff(distance_m)))
+    return sigma, (float(below[0]) * spacing if below.size else np.nan)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", type=Path, default=PAPER)
+    parser.add_argument("--field-seeds", type=int, nargs="+", default=[0, 1, 2, 3],
+                        help="0 = the scenario's own field and map; others set both seeds")
+    parser.add_argument("--quick", action="store_true", help="one realization, 60 min of track")
+    args = parser.parse_args(argv)
+    text = args.scenario.read_text()
+    seeds = args.field_seeds[:1] if args.quick else args.field_seeds
+    if args.quick:
+        text = with_duration(text, 3600.0, str(args.scenario))
+    sigmas, lengths, means = [], [], []
+    for seed in seeds:
+        t = text if seed == 0 else with_value(with_value(text, "field", "seed", seed), "map", "seed", seed)
+        distance, error = along_track_error(parse_scenario(t, str(args.scenario)))
+        if not np.all(np.isfinite(error)):
+            print(f"could not measure: the track leaves the map (field seed {seed})", file=sys.stderr)
+            return 1
+        sigma, length = gauss_markov_fit(distance, error)
+        sigmas.append(sigma)
+        lengths.append(length)
+        means.append(float(np.mean(error)))
+        print(f"field seed {seed}: {distance[-1] / 1e3:.0f} km, mean {means[-1]:.2f} mGal, "
+              f"sigma {sigma:.2f} mGal, e-folding length {length / 1e3:.2f} km", flush=True)
+    if not np.all(np.isfinite(lengths)):
+        print("could not measure: the autocorrelation never drops below 1/e", file=sys.stderr)
+        return 1
+    print(f"{len(seeds)} realization(s), {args.scenario.name}" + (" (--quick: 60 min)" if args.quick else ""))
+    print(f"figure: map_error_sigma_mgal = {np.mean(sigmas):.2f} mGal")
+    print(f"figure: map_error_length_km = {np.mean(lengths) / 1e3:.2f} km")
+    print(f"figure: map_error_mean_mgal = {np.mean(means):.2f} mGal")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
