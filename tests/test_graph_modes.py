@@ -184,13 +184,19 @@ def _flaky(base, fail_at):
     return Flaky
 
 
-@pytest.mark.parametrize("mode, cls, fail_at, counter", [
-    ("isam2", "ISAM2", 100, "solver_restarts"),
-    ("fixed-lag", "IncrementalFixedLagSmoother", 100, "solver_restarts"),
-    ("batch", "ISAM2", 1, "solver_regularized"),            # batch_init dead-reckoning: no online run
+@pytest.mark.parametrize("mode, cls, fail_at, counter, map_error", [
+    ("isam2", "ISAM2", 100, "solver_restarts", False),
+    ("fixed-lag", "IncrementalFixedLagSmoother", 100, "solver_restarts", False),
+    ("batch", "ISAM2", 1, "solver_regularized", False),     # batch_init dead-reckoning: no online run
+    ("isam2", "ISAM2", 100, "solver_restarts", True),       # restart between two map-error states
+    ("fixed-lag", "IncrementalFixedLagSmoother", 68, "solver_restarts", True),   # ... and at one (k = 60)
 ])
-def test_solver_recovers_from_indeterminate_system(closure_stream, monkeypatch, mode, cls, fail_at, counter):
+def test_solver_recovers_from_indeterminate_system(closure_stream, monkeypatch, mode, cls, fail_at, counter,
+                                                   map_error):
     stream, map_db, scenario = closure_stream
+    if map_error:
+        scenario = parse_scenario(CLOSURE + MAP_ERROR)
+        stream = replace(stream, scenario_text=scenario.text)
     import gtsam
     monkeypatch.setattr(gtsam, cls, _flaky(getattr(gtsam, cls), fail_at))
     config = graph_config_from_scenario(scenario, batch_init="dead-reckoning")
@@ -244,7 +250,7 @@ def test_smoothers_beat_the_paper_ekf_on_the_paper_scenario():
     table in the smoothers), the batch smoother's and the fixed-lag lagged estimate's
     horizontal RMS are <= the paper's 10-state EKF's. (Without the map-error state both were
     above the EKF on this stream: 196.2 and 188.3 m against 187.1 m; the EKF with the same
-    state, ``ekf-map``, reaches 173.1 m; see experiments/smoother_vs_ekf_60min.py.)"""
+    state, ``ekf-map``, reaches 173.3 m; see experiments/smoother_vs_ekf_60min.py.)"""
     from gravnav_fg import metrics
     from gravnav_fg.ekf.filter import run_ekf
     from _paper import paper_scenario
@@ -257,7 +263,7 @@ def test_smoothers_beat_the_paper_ekf_on_the_paper_scenario():
     ekf = rms(run_ekf(stream, map_db))
     batch, lagged = rms(modes.run(stream, map_db, mode="batch")), rms(modes.run(stream, map_db, mode="fixed-lag"))
     assert batch <= ekf, (batch, ekf)          # measured 174.9 m vs 187.1 m
-    assert lagged <= ekf, (lagged, ekf)        # measured 174.2 m vs 187.1 m
+    assert lagged <= ekf, (lagged, ekf)        # measured 174.4 m vs 187.1 m
 
 
 @pytest.mark.parametrize("map_error", [False, True])

@@ -194,7 +194,7 @@ def _online(builder, solver, record, progress=None, keep=False):
         graph.add(factors.freeze(f, values))
     solver.update(graph, values, 0)
     pose, vel, bias = record(0)
-    map_error = solver.vector(M(0)) if builder.map_error.enabled else None
+    map_error = solver.vector(M(0)) if with_map_error else None
     # latencies are preallocated (and written through) so that memory does not grow with the run
     innovations, latency = InnovationRecorder(builder), np.full(builder.n_kf - 1, np.nan)
     for k in range(builder.n_kf - 1):
