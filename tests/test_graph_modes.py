@@ -221,49 +221,49 @@ def test_solver_errors_other_than_indeterminate_propagate(closure_stream, monkey
         modes.run(stream, map_db, mode="isam2")
 
 
-def test_smoothers_beat_the_ekf_with_informative_gravity():
-    """60-min paper-nav-grade stream with informative gravity data (a map as fine as the true
-    field, no map error, a 0.5-mGal gravimeter): the batch smoother's and the fixed-lag lagged
-    estimate's horizontal RMS are <= the EKF's (no map-error model: the map is exact)."""
-    from gravnav_fg import metrics
-    from gravnav_fg.ekf.filter import run_ekf
+def _informative_gravity_text():
+    """The 60-min paper text with informative gravity data: a map as fine as the true field
+    without production error (and no map-error model: the map is exact), a 0.5-mGal
+    gravimeter."""
     from gravnav_fg.scenario import with_value
     from _paper import paper_text
 
     text = with_value(with_value(paper_text(3600.0, map_error=False), "map", "resolution_deg", 0.005),
                       "map", "white_error_mgal", 0.0)
-    text = with_value(text, "gravimeter", "white_mgal", 0.5)
-    stream, map_db = simulate(parse_scenario(text, "paper-60min-informative.toml"), seed=2024)
-
-    def rms(sol):
-        return float(metrics.rms(metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m))
-
-    ekf = rms(run_ekf(stream, map_db))
-    batch, lagged = rms(modes.run(stream, map_db, mode="batch")), rms(modes.run(stream, map_db, mode="fixed-lag"))
-    assert batch <= ekf, (batch, ekf)          # measured 99.0 m vs 116.7 m
-    assert lagged <= ekf, (lagged, ekf)        # measured 114.7 m vs 116.7 m
+    return with_value(text, "gravimeter", "white_mgal", 0.5)
 
 
-def test_smoothers_beat_the_paper_ekf_on_the_paper_scenario():
-    """Issue 5's acceptance: on a 60-min seeded paper-nav-grade stream (the shipped scenario:
-    5-mGal gravimeter, 0.05-deg map, the map-error model of its ``[estimator.map_error]``
-    table in the smoothers), the batch smoother's and the fixed-lag lagged estimate's
-    horizontal RMS are <= the paper's 10-state EKF's. (Without the map-error state both were
-    above the EKF on this stream: 196.2 and 188.3 m against 187.1 m; the EKF with the same
-    state, ``ekf-map``, reaches 173.3 m; see experiments/smoother_vs_ekf_60min.py.)"""
+def _paper_text_60min():
+    from _paper import paper_text
+    return paper_text(3600.0)
+
+
+@pytest.mark.parametrize("make_text", [_informative_gravity_text, _paper_text_60min],
+                         ids=["informative-gravity", "paper-scenario"])
+def test_smoothers_beat_the_paper_ekf(make_text):
+    """On 60-min seeded paper-nav-grade streams the batch smoother's and the fixed-lag lagged
+    estimate's horizontal RMS are <= the paper's 10-state EKF's (seed 2024):
+
+    - ``paper-scenario``, issue 5's acceptance: the shipped scenario (5-mGal gravimeter,
+      0.05-deg map, the map-error model of its ``[estimator.map_error]`` table in the
+      smoothers); measured batch 174.9 m, lagged 174.4 m against 187.1 m. Without the
+      map-error state both were above the EKF on this stream (196.2 and 188.3 m); the EKF with
+      the same state, ``ekf-map``, reaches 173.3 m (experiments/smoother_vs_ekf_60min.py).
+    - ``informative-gravity``: a map as fine as the field and a 0.5-mGal gravimeter, where
+      smoothing itself pays; measured batch 99.0 m, lagged 114.7 m against 116.7 m.
+    """
     from gravnav_fg import metrics
     from gravnav_fg.ekf.filter import run_ekf
-    from _paper import paper_scenario
 
-    stream, map_db = simulate(paper_scenario(3600.0), seed=2024)
+    stream, map_db = simulate(parse_scenario(make_text(), "paper-60min.toml"), seed=2024)
 
     def rms(sol):
         return float(metrics.rms(metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m))
 
     ekf = rms(run_ekf(stream, map_db))
     batch, lagged = rms(modes.run(stream, map_db, mode="batch")), rms(modes.run(stream, map_db, mode="fixed-lag"))
-    assert batch <= ekf, (batch, ekf)          # measured 174.9 m vs 187.1 m
-    assert lagged <= ekf, (lagged, ekf)        # measured 174.4 m vs 187.1 m
+    assert batch <= ekf, (batch, ekf)
+    assert lagged <= ekf, (lagged, ekf)
 
 
 @pytest.mark.parametrize("map_error", [False, True])

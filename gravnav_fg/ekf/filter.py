@@ -40,6 +40,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.linalg import block_diag
 from scipy.stats import chi2
 
 from .. import earth, noise
@@ -228,7 +229,6 @@ def run_ekf(stream, map_db, config=None, progress=False):
     m_hat = 0.0                       # fed-back map error estimate (m/s^2), with a map-error model
     if map_error.enabled:
         p[N_STATES, N_STATES] = map_error.sigma_m_s2**2
-    phi_full, q_full = np.eye(n_states), np.zeros((n_states, n_states))
     decay_per_s = 1.0 / tuning.markov_tau_s
 
     idx_log, idx_grav = _event_indices(stream)
@@ -275,12 +275,11 @@ def run_ekf(stream, map_db, config=None, progress=False):
             q_psd[0:3] += gap_rate_psd * gap_weight / interval
             q_psd[3:6] += gap_accel_psd * gap_weight / interval
         phi, q_d = discretize(a, g, q_psd, interval, order=TAYLOR_ORDER)
-        phi_full[:N_STATES, :N_STATES], q_full[:N_STATES, :N_STATES] = phi, q_d
         if map_error.enabled:
             phi_m, sigma_w = map_error.transition(np.hypot(state.v_enu[0], state.v_enu[1]) * interval)
-            phi_full[N_STATES, N_STATES], q_full[N_STATES, N_STATES] = phi_m, sigma_w**2
+            phi, q_d = block_diag(phi, phi_m), block_diag(q_d, sigma_w**2)
             m_hat *= float(phi_m)
-        p = phi_full @ p @ phi_full.T + q_full
+        p = phi @ p @ phi.T + q_d
         k_prev = k
 
         if k in log_at:

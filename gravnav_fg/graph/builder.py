@@ -86,7 +86,7 @@ class GraphConfig:
     which keeps its memory flat over long runs (:meth:`.modes._FixedLag.rebase`).
 
     ``map_error_state``: carry the map error of the scenario's ``[estimator.map_error]`` table
-    (if it gives one) as a state of every keyframe (see the module docstring).
+    (if it gives one) as a state of the gravity keyframes (see the module docstring).
     """
 
     dt_kf_s: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})

@@ -9,8 +9,9 @@ tangent: Pose3 [rotation, translation] in the body frame (retract t -> t + R dt)
 additive velocity.
 
 Each model is a pure function ``(pose, v_e, reading, ...) -> (error, [J_pose, J_vel])``
-(``*_error``; the gravity factor optionally also takes the map-error state, a 1-vector) wrapped into a ``gtsam.CustomFactor`` (``*_factor``). Python custom factors are
-slow inside GTSAM's solvers on large graphs (DESIGN.md 5); :func:`freeze` turns any factor into
+(``*_error``; the gravity factor optionally also takes the map-error state, a 1-vector)
+wrapped into a ``gtsam.CustomFactor`` (``*_factor``). Python custom factors are slow inside
+GTSAM's solvers on large graphs (DESIGN.md 5); :func:`freeze` turns any factor into
 a native ``gtsam.LinearContainerFactor`` linearized at given values, to be re-made by the
 caller when the estimate moves.
 """
