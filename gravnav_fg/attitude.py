@@ -1,6 +1,6 @@
 """Attitude representations: Euler angles, direction cosine matrices, quaternions.
 
-Conventions (DESIGN.md section 2): body x right, y forward, z up; heading psi clockwise from
+Conventions: body x right, y forward, z up; heading psi clockwise from
 north, pitch theta nose-up positive, roll gamma right-wing-down positive, and
 
     C_b^n = R3(-psi) R1(theta) R2(gamma)

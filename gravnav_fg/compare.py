@@ -54,9 +54,10 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import __version__, metrics
+from . import metrics
 from .errors import InputError
 from .estimators import ESTIMATORS, REFERENCE, run_estimator
+from .provenance import code_version, portable_path, provenance
 from .report.html import write_text_atomic
 from .scenario import parse_scenario, with_duration
 from .solution import write_solution
@@ -86,6 +87,7 @@ class StudySpec:
     map_path: str = ""
     lag_s: float = 60.0
     code_version: str = ""
+    provenance: tuple = ()
 
     @property
     def recorded(self):
@@ -100,17 +102,6 @@ class StudySpec:
 def run_seed(seed, run):
     """The seed of run ``run`` of a study seeded ``seed`` (both non-negative integers)."""
     return int(np.random.SeedSequence([int(seed), int(run)]).generate_state(1)[0])
-
-
-@functools.lru_cache(maxsize=1)
-def code_version():
-    """Package version plus a digest of the package's ``.py`` sources."""
-    root = Path(__file__).resolve().parent
-    digest = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        digest.update(str(path.relative_to(root)).encode())
-        digest.update(path.read_bytes())
-    return f"{__version__}+{digest.hexdigest()[:12]}"
 
 
 def _key(obj):
@@ -268,7 +259,7 @@ def estimate_task(spec, run, estimator, stream_file, sha256):
     solution.stream_hash = sha256
     write_solution(solution, solution_path(spec, run, estimator))
     ds, summary = evaluate(solution, stream, map_db, cost)
-    summary.update(run=run, estimator=estimator, stream_sha256=sha256, stream=str(stream_file),
+    summary.update(run=run, estimator=estimator, stream_sha256=sha256, stream=portable_path(stream_file, spec.out),
                    run_seed=stream.seeds.get("run_seed"), code_version=spec.code_version)
     ds.attrs["summary_json"] = json.dumps(summary, sort_keys=True)
     write_dataset_atomic(ds, result_path(spec, run, estimator, sha256))
@@ -364,7 +355,7 @@ def make_spec(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
     if streams:
         return StudySpec(out=str(out), estimators=names, stream_paths=tuple(str(Path(s).resolve()) for s in streams),
                          map_path=str(Path(map_path).resolve()) if map_path else "", lag_s=float(lag_s),
-                         code_version=code_version())
+                         code_version=code_version(), provenance=tuple(provenance().items()))
     if scenario is None:
         raise ValueError("give a scenario or stream files")
     if not (isinstance(runs, int) and runs >= 1):
@@ -372,12 +363,13 @@ def make_spec(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
     if not (isinstance(seed, int) and seed >= 0):
         raise InputError("--seed", "seed", f"must be a non-negative integer, got {seed!r}")
     path = Path(scenario)
-    text, source = path.read_text(), str(path)
+    text, source = path.read_text(), portable_path(path)
     if duration_s is not None:
         text = with_duration(text, duration_s, source)
     parse_scenario(text, source)
     return StudySpec(out=str(out), estimators=names, scenario_text=text, scenario_source=source, runs=runs,
-                     seed=seed, lag_s=float(lag_s), code_version=code_version())
+                     seed=seed, lag_s=float(lag_s), code_version=code_version(),
+                     provenance=tuple(provenance().items()))
 
 
 def _prepare(spec):
@@ -679,9 +671,10 @@ def _flat(summary):
     return row
 
 
-def write_metrics_files(out, agg):
+def write_metrics_files(out, agg, made_by=None):
     """``metrics.csv`` (one row per run and estimator, then one ``run = all`` row per
-    estimator) and ``metrics.json``, written atomically."""
+    estimator) and ``metrics.json`` (with ``made_by``, the :func:`provenance` dict), written
+    atomically."""
     import csv
     import io
 
@@ -694,7 +687,7 @@ def write_metrics_files(out, agg):
     writer.writeheader()
     writer.writerows(rows)
     write_text_atomic(buf.getvalue(), Path(out) / "metrics.csv")
-    doc = {k: agg[k] for k in ("aggregate", "paired", "summaries")}
+    doc = {"made_by": made_by or {}, **{k: agg[k] for k in ("aggregate", "paired", "summaries")}}
     write_text_atomic(json.dumps(doc, indent=1, default=float), Path(out) / "metrics.json")
 
 
@@ -769,6 +762,15 @@ def study_figures(spec, agg, directory):
     return out
 
 
+def _made_by(spec):
+    """One sentence: the command line, commit and code version that wrote the report."""
+    p = dict(spec.provenance)
+    if not p:
+        return f"Code {spec.code_version}."
+    commit = f"commit {p['git_commit']}, " if p.get("git_commit") else "not a git checkout, "
+    return f"Made by `{p['command']}` ({commit}code {p['code_version']}, Python {p['python']})."
+
+
 def _description(spec):
     if spec.recorded:
         return (f"Reprocessing of {spec.n_runs} stream file(s) (no simulation); estimators: "
@@ -798,13 +800,13 @@ def write_study_report(spec, agg, failures=()):
     from .report.html import markdown_table, write_html
 
     out = Path(spec.out)
-    write_metrics_files(out, agg)
+    write_metrics_files(out, agg, dict(spec.provenance))
     if not agg["aggregate"]:
-        blocks = [("p", _description(spec)), ("p", "No results: every task failed.")]
+        blocks = [("p", _description(spec)), ("p", _made_by(spec)), ("p", "No results: every task failed.")]
         figs = []
     else:
         figs = study_figures(spec, agg, out / "figures")
-        blocks = [("p", _description(spec))]
+        blocks = [("p", _description(spec)), ("p", _made_by(spec))]
         for title, header, rows in summary_tables(agg["aggregate"]):
             blocks += [("h2", title), ("table", (header, rows))]
         if agg["paired"]:
@@ -825,7 +827,7 @@ def write_study_report(spec, agg, failures=()):
     blocks += [("h2", "Methods"), ("p", METHOD_NOTES)]
     title = "gravnav_fg comparison study"
     report = write_html(out / "report.html", title, blocks)
-    md = [f"# {title}", "", _description(spec), ""]
+    md = [f"# {title}", "", _description(spec), "", _made_by(spec), ""]
     if agg["aggregate"]:
         for title, header, rows in summary_tables(agg["aggregate"]):
             md += [f"## {title}", "", markdown_table(header, rows), ""]

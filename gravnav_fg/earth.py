@@ -215,7 +215,8 @@ def gravitation_ecef(lat, lon, h):
     Normal gravity points along the downward ellipsoid normal with magnitude
     :func:`normal_gravity`; gravitation is gravity minus the centrifugal acceleration
     omega^2 (x, y, 0). This is what GTSAM's preintegration needs as ``n_gravity`` when the
-    navigation frame is ECEF and Earth rate is given as ``omegaCoriolis`` (DESIGN.md 5).
+    navigation frame is ECEF and Earth rate is given as ``omegaCoriolis``
+    (:mod:`gravnav_fg.graph.preintegration`).
     """
     up = enu_to_ecef_matrix(lat, lon)[..., :, 2]
     gravity = -np.asarray(normal_gravity(lat, h))[..., None] * up

@@ -158,7 +158,7 @@ class LogSpec:
 
 @dataclass(frozen=True)
 class GravimeterSpec:
-    """Marine gravimeter: gamma + dg_true - E_c + bias + drift t + white noise (DESIGN 3.1)."""
+    """Marine gravimeter: gamma + dg_true - E_c + bias + drift t + white noise."""
 
     rate_hz: float = field(default=1.0, metadata=POSITIVE)
     white_mgal: float = field(default=5.0, metadata=NONNEG)

@@ -1,4 +1,4 @@
-"""One simulated run: scenario -> truth -> sensors -> stream (DESIGN.md section 1).
+"""One simulated run: scenario -> truth -> sensors -> stream.
 
 The true gravity field and the map database depend only on the scenario (their own seeds),
 so every Monte Carlo run of a scenario flies over the same field and carries the same map;

@@ -3,7 +3,7 @@
 A stream carries the measured sensor data (IMU increments, log, gravimeter, depth), the
 estimators' initial navigation state, optionally the truth (decimated; absent for recorded
 data), the scenario text, the seeds and the map's identity, so that every estimator reads
-identical data and never re-simulates (DESIGN.md section 1). Files are written through
+identical data and never re-simulates. Files are written through
 xarray with the ``h5netcdf`` engine, float64 without packing or fill values, so a round trip
 is exact. Lossless compression (shuffle + gzip) is optional: for the paper's 300-min, 100 Hz
 run it shrinks the file from 118 MB to 77 MB but makes writing ~15x slower (3.5 s vs 0.2 s).

@@ -1,4 +1,4 @@
-"""Attitude conventions (DESIGN.md section 2) and representation round trips."""
+"""Attitude conventions and representation round trips."""
 
 import numpy as np
 import pytest

@@ -97,6 +97,21 @@ def test_study_report_files_hold_every_estimator(study):
     assert np.isnan(doc["aggregate"][REFERENCE]["latency_p50_ms"])
 
 
+def test_study_results_carry_no_absolute_path_and_say_what_made_them(study):
+    out = Path(study.spec.out)
+    texts = {name: (out / name).read_text() for name in ("summary.md", "metrics.json", "metrics.csv", "report.html")}
+    for name, text in texts.items():
+        for absolute in (str(out), str(ROOT), str(Path.home()), "/tmp/"):
+            assert absolute not in text, f"{name} records the machine's path {absolute}"
+    doc = json.loads(texts["metrics.json"])
+    assert {s["stream"] for s in doc["summaries"]} == {stream_path(study.spec, r).relative_to(out).as_posix()
+                                                       for r in range(2)}
+    made_by = doc["made_by"]
+    assert made_by["code_version"] == study.spec.code_version and made_by["command"]
+    assert f"`{made_by['command']}`" in texts["summary.md"]
+    assert "paper-nav-grade.toml" in texts["summary.md"]
+
+
 def test_study_position_rms_matches_an_independent_computation(study):
     spec = study.spec
     stream = read_stream(stream_path(spec, 0))

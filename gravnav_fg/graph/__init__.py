@@ -1,3 +1,3 @@
-"""GTSAM factor-graph smoother (DESIGN.md 3.4): rotating-Earth preintegration in ECEF
+"""GTSAM factor-graph smoother: rotating-Earth preintegration in ECEF
 (:mod:`.preintegration`), measurement factors (:mod:`.factors`), the graph builder
 (:mod:`.builder`) and the isam2 / fixed-lag / batch modes (:mod:`.modes`)."""

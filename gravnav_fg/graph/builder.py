@@ -1,4 +1,4 @@
-"""The graph builder shared by every smoother mode (DESIGN.md 3.4).
+"""The graph builder shared by every smoother mode.
 
 Keyframes every ``dt_kf_s`` seconds (a whole number of IMU samples) carry a pose X(k)
 (``gtsam.Pose3``: C_b^e, r^e), an ECEF velocity V(k) and an IMU bias B(k). Consecutive
@@ -17,7 +17,7 @@ fixed-lag update 3x slower, measured.)
 
 Measurement factors are made as Python custom factors (:mod:`.factors`); every mode uses them
 frozen into native linear factors, because Python factors are slow inside GTSAM's solvers on
-large graphs (DESIGN.md 5): the online modes once, at the keyframe's prediction, the
+large graphs: the online modes once, at the keyframe's prediction, the
 Gauss-Newton steps anew at each iterate (see :mod:`.modes` for why the two are not mixed).
 """
 

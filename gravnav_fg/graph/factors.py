@@ -11,7 +11,7 @@ additive velocity.
 Each model is a pure function ``(pose, v_e, reading, ...) -> (error, [J_pose, J_vel])``
 (``*_error``; the gravity factor optionally also takes the map-error state, a 1-vector)
 wrapped into a ``gtsam.CustomFactor`` (``*_factor``). Python custom factors are slow inside
-GTSAM's solvers on large graphs (DESIGN.md 5); :func:`freeze` turns any factor into
+GTSAM's solvers on large graphs (one Python call per factor and iteration); :func:`freeze` turns any factor into
 a native ``gtsam.LinearContainerFactor`` linearized at given values, to be re-made by the
 caller when the estimate moves.
 """

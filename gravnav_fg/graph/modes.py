@@ -29,7 +29,8 @@ The IMU factors are nearly linear over the corrections of an online run (their r
 linear in position, velocity and bias for a fixed attitude; attitude corrections are < 1e-3
 rad).
 
-All solvers use QR factorization: Cholesky fails on navigation-grade noise (DESIGN.md 5).
+All solvers use QR factorization: Cholesky fails on navigation-grade noise
+(its information matrices span too many orders of magnitude).
 1-sigma values come from marginal covariances of a QR Bayes tree, rotated to ENU
 (:func:`.builder.enu_covariances`), every ``covariance_stride`` keyframes of every track and
 at its last keyframe (NaN in between; default 10, i.e. every 10 s): a marginal away from the

@@ -1,7 +1,7 @@
 """Rotating-Earth IMU preintegration for GTSAM in an Earth-fixed (ECEF) navigation frame.
 
-Formulation (DESIGN.md 3.4 and 5)
----------------------------------
+Formulation
+-----------
 The graph's navigation frame is ECEF. GTSAM's preintegration assumes one Cartesian frame that
 rotates at a constant rate with respect to inertial space; ECEF is exactly that, with the
 Earth rate omega_ie^e = [0, 0, OMEGA_IE] given as ``omegaCoriolis``. GTSAM 4.3 then models the

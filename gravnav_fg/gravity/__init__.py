@@ -1,4 +1,4 @@
-"""Gravity fields and map databases (DESIGN.md 3.2).
+"""Gravity fields and map databases.
 
 - :mod:`.field`: true fields, callables ``field(lat_rad, lon_rad) -> anomaly (m/s^2)``
   (:class:`ZeroField`, :class:`AnalyticField`, :class:`GridField`) and seeded FFT synthesis

@@ -1,4 +1,4 @@
-"""True gravity-anomaly fields: what the gravimeter senses (DESIGN.md 3.2).
+"""True gravity-anomaly fields: what the gravimeter senses.
 
 A true field is any callable ``field(lat_rad, lon_rad) -> anomaly (m/s^2)``, elementwise over
 numpy arrays or floats. This module provides a zero field, an analytic sum of sinusoids with an

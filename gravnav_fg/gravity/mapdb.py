@@ -1,6 +1,6 @@
 """The on-board gravity map database: a regular lat/lon grid, value lookup and map gradients.
 
-The map database is what the vehicle carries (DESIGN.md 3.2): a grid of free-air anomaly values
+The map database is what the vehicle carries: a grid of free-air anomaly values
 at cell centres, made from the true field by cell averaging plus production error
 (:func:`make_map_database`) or read from a published grid (:mod:`gravnav_fg.gravity.io`).
 Estimators only ever see this object.

@@ -1,4 +1,4 @@
-"""Sensor error models (truth side, DESIGN.md 3.1): IMU, speed log, gravimeter, depth.
+"""Sensor error models (truth side): IMU, speed log, gravimeter, depth.
 
 Each model is a pure function of truth arrays, its specification (scenario.py) and its own
 ``numpy.random.Generator``. The aiding sensors sample the truth at their own rate, which must

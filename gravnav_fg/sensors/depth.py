@@ -1,7 +1,6 @@
 """Depth/height sensor (pressure gauge, or the sea surface for a ship): h + white noise.
 
-The paper's filter has no vertical states; both estimators take height from this sensor
-(DESIGN.md 3.1).
+The paper's filter has no vertical states; both estimators take height from this sensor.
 """
 
 import numpy as np

@@ -1,6 +1,6 @@
 """Marine gravimeter: g = gamma(phi, h) + dg_true(phi, lambda) - E_c + bias + drift t + noise.
 
-DESIGN.md 3.1 and the paper's Eq. (3): the instrument on the moving vessel reads normal
+The paper's Eq. (3): the instrument on the moving vessel reads normal
 gravity (:func:`gravnav_fg.earth.normal_gravity`, the paper's g_b) plus the true anomaly,
 minus the Eotvos effect of the vessel's motion (:func:`gravnav_fg.earth.eotvos`), plus an
 optional constant bias and linear drift, plus white noise (5 mGal in the paper).

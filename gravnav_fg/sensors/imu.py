@@ -1,6 +1,6 @@
 """Strapdown IMU error model: ideal increments -> measured increments.
 
-Per triad (gyro or accelerometer; paper section 2.1 and its Fig. 1, DESIGN.md 3.1), the
+Per triad (gyro or accelerometer; paper section 2.1 and its Fig. 1), the
 measured rate over increment k is
 
     measured = (I + S + M) true + b + b_rc + x_gm[k] + white[k]
