@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .errors import InputError
+from .errors import InputError, check_output_directory, check_output_file
 from .estimators import ESTIMATORS
 
 
@@ -21,6 +21,9 @@ def _cmd_simulate(args):
     from .simulate import simulate
     from .stream import write_stream
 
+    check_output_file(args.out)
+    if args.map_out:
+        check_output_file(args.map_out, "--map-out")
     scenario = load_scenario(args.scenario)
     stages = ["trajectory", "gravity field", "imu", "aiding sensors"]
     with tqdm(total=len(stages) + 1, desc=f"simulate {scenario.name}", unit="stage", disable=args.quiet) as bar:
@@ -44,13 +47,14 @@ def load_map_for_stream(stream, map_path=None):
     """The map database a stream was made with: read from ``map_path`` or rebuilt from the
     stream's scenario text (deterministic); its identity must match the stream's."""
     from .scenario import parse_scenario
-    from .simulate import build_field_and_map, check_map_identity
+    from .simulate import build_field_and_map, check_map_can_be_rebuilt, check_map_identity
 
     if map_path:
         from .gravity.io import read_grid
         map_db = read_grid(map_path)
     else:
-        scenario = parse_scenario(stream.scenario_text, source=stream.meta.get("path", "<stream scenario>"))
+        check_map_can_be_rebuilt(stream)
+        scenario = parse_scenario(stream.scenario_text, source=stream.source)
         _, map_db = build_field_and_map(scenario)
     return check_map_identity(stream, map_db)
 
@@ -60,6 +64,8 @@ def _cmd_run(args):
     from .solution import write_solution
     from .stream import read_stream, stream_hash
 
+    check_output_file(args.out)
+    _check_lag(args.lag)
     stream = read_stream(args.stream)
     map_db = load_map_for_stream(stream, args.map)
     solution = run_estimator(args.estimator, stream, map_db, lag_s=args.lag, progress=not args.quiet)
@@ -73,12 +79,14 @@ def _cmd_compare(args):
     from .compare import QUICK_DURATION_S, run_study, summary_tables
     from .report.html import markdown_table
 
+    check_output_directory(args.out)
+    _check_lag(args.lag)
     inputs = [Path(p) for p in args.inputs]
     streams = [p for p in inputs if p.suffix == ".nc"]
     if streams and len(streams) != len(inputs):
-        raise SystemExit("gravnav compare: give one scenario TOML or stream files (.nc), not both")
+        raise InputError("gravnav compare", "inputs", "give one scenario TOML or stream files (.nc), not both")
     if not streams and len(inputs) != 1:
-        raise SystemExit("gravnav compare: give exactly one scenario TOML file")
+        raise InputError("gravnav compare", "inputs", "give exactly one scenario TOML file")
     duration = args.duration or (QUICK_DURATION_S if args.quick else None)
     study = run_study(args.out, args.estimators, scenario=None if streams else inputs[0], runs=args.runs,
                       seed=args.seed, streams=streams, map_path=args.map, lag_s=args.lag, duration_s=duration,
@@ -98,6 +106,7 @@ def _cmd_import(args):
     from .importer import import_csv
     from .stream import write_stream
 
+    check_output_file(args.out)
     files = {name: getattr(args, name) for name in ("imu", "log", "gravimeter", "depth", "initial")}
     map_identity = ""
     if args.map:
@@ -108,6 +117,11 @@ def _cmd_import(args):
     print(f"wrote {args.out}: {len(stream.imu_t)} IMU samples, {len(stream.grav_t)} gravimeter, "
           f"{len(stream.log_t)} log, {len(stream.depth_t)} depth samples (no truth)")
     return 0
+
+
+def _check_lag(lag_s):
+    if not lag_s > 0:
+        raise InputError("--lag", lag_s, "the fixed-lag window must be a positive number of seconds")
 
 
 def build_parser():
@@ -173,8 +187,12 @@ def main(argv=None):
         print(f"gravnav: error: {exc}", file=sys.stderr)
         return 2
     except FileNotFoundError as exc:
-        print(f"gravnav: error: {exc.filename}: no such file", file=sys.stderr)
+        print(f"gravnav: error: {exc.filename or exc}: no such file", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"gravnav {args.command}: interrupted; files already written are complete "
+              "(a rerun of compare resumes)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -33,20 +33,26 @@ Executors: tasks (one simulation per run, then one task per run and estimator) r
 ``executor="dask"``, on an existing ``dask.distributed`` cluster (``scheduler`` address);
 Dask workers must see ``DIR`` (a shared file system) and have ``gravnav_fg`` installed.
 
-Peak memory: the worker resets the kernel's resident-set high-water mark
-(``/proc/self/clear_refs``, Linux) before each estimator and reads ``VmHWM`` after it, which
-counts C++ (GTSAM) allocations too; ``peak_increase_mb`` subtracts the resident set at the
-start. Where that is unavailable, ``resource.getrusage`` ``ru_maxrss`` (the process's
-lifetime peak) is reported; ``memory_method`` says which. Tasks sharing one process (Dask
-threads) share its peak.
+Cost: each local task runs in a new worker process (so every estimator starts from the same
+state: stream read, map loaded), first on the stream's first :data:`WARMUP_S` seconds,
+unmeasured (numba compiles or loads its kernels then; the time is recorded as ``warmup_s``),
+then on the whole stream, measured. Peak memory: the worker resets the kernel's resident-set
+high-water mark (``/proc/self/clear_refs``, Linux) before the measured run and reads ``VmHWM``
+after it, which counts C++ (GTSAM) allocations too; ``peak_increase_mb`` subtracts the
+resident set at the start. Where that is unavailable, ``resource.getrusage`` ``ru_maxrss``
+(the process's lifetime peak) is reported; ``memory_method`` says which. Tasks sharing one
+process (Dask threads) share its peak.
 """
 
 import concurrent.futures as cf
+import contextlib
 import functools
 import hashlib
 import json
 import os
 import re
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -61,12 +67,15 @@ from .provenance import code_version, portable_path, provenance
 from .report.html import write_text_atomic
 from .scenario import parse_scenario, with_duration
 from .solution import write_solution
-from .stream import read_stream, stream_hash, write_dataset_atomic, write_stream
+from .stream import read_stream, stream_hash, stream_head, write_dataset_atomic, write_stream
 
 #: The unaided reference row (cheap): free-inertial SINS with depth-aided height.
 EXECUTORS = ("local", "dask")
 #: Duration of the scenario in ``--quick`` studies, s.
 QUICK_DURATION_S = 600.0
+#: Seconds of the stream every estimator first runs on, unmeasured, so that compiling its
+#: kernels (numba's JIT, or loading them from numba's cache) is not counted as its cost.
+WARMUP_S = 120.0
 
 
 @dataclass(frozen=True)
@@ -155,8 +164,10 @@ def _estimation_map(spec_out, map_path, scenario_text):
 
 
 def _map_for(spec, stream):
-    from .simulate import check_map_identity
+    from .simulate import check_map_can_be_rebuilt, check_map_identity
 
+    if spec.recorded and not spec.map_path:
+        check_map_can_be_rebuilt(stream)
     return check_map_identity(stream, _estimation_map(spec.out, spec.map_path,
                                                       stream.scenario_text if spec.recorded else ""))
 
@@ -255,7 +266,11 @@ def estimate_task(spec, run, estimator, stream_file, sha256):
     if stream_hash(stream_file) != sha256:
         raise RuntimeError(f"{stream_file}: content changed during the study (SHA-256 mismatch)")
     map_db = _map_for(spec, stream)
+    started = time.perf_counter()
+    run_estimator(estimator, stream_head(stream, WARMUP_S), map_db, lag_s=spec.lag_s)
+    warmup_s = time.perf_counter() - started
     solution, cost = measured(lambda: run_estimator(estimator, stream, map_db, lag_s=spec.lag_s))
+    cost["warmup_s"] = warmup_s
     solution.stream_hash = sha256
     write_solution(solution, solution_path(spec, run, estimator))
     ds, summary = evaluate(solution, stream, map_db, cost)
@@ -275,6 +290,39 @@ def read_result(path):
 
 # --------------------------------------------------------------------------- driver
 
+def _worker_ignores_sigint():
+    """Local worker initializer: Ctrl-C (SIGINT, which a terminal sends to the whole process
+    group) is the driver's to handle; it stops the workers itself. The worker was started with
+    SIGINT blocked (:meth:`_LocalExecutor.submit`), so one that arrived while it started up is
+    discarded here rather than raised as a KeyboardInterrupt traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+class _LocalExecutor(cf.ProcessPoolExecutor):
+    """The process pool: a new (spawned) process per task, so that every estimator's memory is
+    measured from the same start; :meth:`stop` for an interrupted study."""
+
+    def __init__(self, workers):
+        super().__init__(max_workers=workers, initializer=_worker_ignores_sigint, max_tasks_per_child=1)
+
+    def submit(self, fn, *args, **kwargs):
+        # Workers, and the pool's manager thread (which starts the later ones), inherit the
+        # signal mask of the thread that starts them: block SIGINT while they are made.
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            return super().submit(fn, *args, **kwargs)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+    def stop(self, futures):
+        """Kill the workers at once. The pool then counts as broken: ``futures`` fail and no new
+        worker starts. A file a worker was writing stays a hidden ``.NAME.*.tmp``, never a
+        partial result; the next run of the study removes it."""
+        for process in list((getattr(self, "_processes", None) or {}).values()):  # the pool's workers
+            process.kill()
+
+
 class _DaskExecutor:
     """A ``concurrent.futures``-compatible executor on a dask.distributed cluster."""
 
@@ -287,6 +335,11 @@ class _DaskExecutor:
     def submit(self, fn, *args):
         return self.executor.submit(fn, *args)
 
+    def stop(self, futures):
+        """Cancel ``futures`` (tasks already running on the cluster finish there)."""
+        for future in futures:
+            future.cancel()
+
     def __enter__(self):
         return self
 
@@ -294,16 +347,32 @@ class _DaskExecutor:
         self.client.close()
 
 
+@contextlib.contextmanager
+def _sigint_ignored():
+    """Ignore SIGINT inside the block (main thread only: elsewhere signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def make_executor(kind="local", workers=None, scheduler=None):
     """A context-managed executor: ``local`` process pool (``workers`` processes, default all
-    cores) or ``dask`` (client of the cluster at ``scheduler``)."""
+    cores) or ``dask`` (client of the cluster at ``scheduler``). Both have ``stop(futures)``."""
     if kind == "local":
-        return cf.ProcessPoolExecutor(max_workers=workers or os.cpu_count())
+        if workers is not None and not (isinstance(workers, int) and workers >= 1):
+            raise InputError("--workers", "workers", f"must be a positive integer, got {workers!r}")
+        return _LocalExecutor(workers or os.cpu_count())
     if kind == "dask":
         if not scheduler:
-            raise ValueError("the dask executor needs a scheduler address (--scheduler tcp://HOST:PORT)")
+            raise InputError("--executor dask", "--scheduler", "the dask executor needs a scheduler address "
+                                                                "(--scheduler tcp://HOST:PORT)")
         return _DaskExecutor(scheduler)
-    raise ValueError(f"unknown executor {kind!r} (expected one of {', '.join(EXECUTORS)})")
+    raise InputError("--executor", kind, f"unknown executor (expected one of {', '.join(EXECUTORS)})")
 
 
 @dataclass
@@ -377,6 +446,8 @@ def _prepare(spec):
     out = Path(spec.out)
     for sub in ("streams", "solutions", "results", "figures"):
         (out / sub).mkdir(parents=True, exist_ok=True)
+        for stale in (out / sub).glob(".*.tmp"):  # left by a worker killed mid-write
+            stale.unlink(missing_ok=True)
     write_text_atomic(json.dumps(asdict(spec), indent=1), out / "study.json")
     if spec.recorded:
         return
@@ -423,6 +494,15 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
     Returns
     -------
     Study
+
+    Raises
+    ------
+    InputError
+        Bad arguments, or a task found the user's input at fault (a corrupt stream, a map of
+        another identity): the study stops at once, with that task's message.
+    KeyboardInterrupt
+        Ctrl-C: the workers are stopped within a few seconds; finished results are kept and a
+        rerun computes only the rest.
     """
     from tqdm import tqdm
 
@@ -448,22 +528,30 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
                 schedule(run, str(path), stream_hash(path))
             else:
                 pending[pool.submit(simulate_task, spec, run)] = ("simulate", run, None)
-        while pending:
-            finished, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
-            for future in finished:
-                kind, run, name = pending.pop(future)
-                try:
-                    value = future.result()
-                except Exception as exc:  # noqa: BLE001 -- one failed task must not end the study
-                    failures.append({"run": run, "estimator": name or "simulate", "error": f"{type(exc).__name__}: {exc}"})
-                    bar.update(len(spec.estimators) if kind == "simulate" else 1)
-                    continue
-                if kind == "simulate":
-                    schedule(run, value["stream"], value["sha256"])
-                else:
-                    executed.append((run, name))
-                    done[(run, name)] = result_path(spec, run, name, value["stream_sha256"])
-                    bar.update(1)
+        try:
+            while pending:
+                finished, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
+                for future in finished:
+                    kind, run, name = pending.pop(future)
+                    try:
+                        value = future.result()
+                    except InputError:
+                        raise  # the user's input is at fault: every other task would fail alike
+                    except Exception as exc:  # noqa: BLE001 -- one failed task must not end the study
+                        failures.append({"run": run, "estimator": name or "simulate",
+                                         "error": f"{type(exc).__name__}: {exc}"})
+                        bar.update(len(spec.estimators) if kind == "simulate" else 1)
+                        continue
+                    if kind == "simulate":
+                        schedule(run, value["stream"], value["sha256"])
+                    else:
+                        executed.append((run, name))
+                        done[(run, name)] = result_path(spec, run, name, value["stream_sha256"])
+                        bar.update(1)
+        except BaseException:  # Ctrl-C or a user error: stop now; finished results stay for a rerun
+            with _sigint_ignored():  # a second Ctrl-C must not abort the stop
+                pool.stop(list(pending))
+            raise
     order = {name: i for i, name in enumerate(spec.estimators)}
     results = [done[k] for k in sorted(done, key=lambda k: (k[0], order[k[1]]))]
     agg = aggregate_study(spec, results)
@@ -516,6 +604,7 @@ def _aggregate_estimator(summaries, acc, horizontal, latencies):
     walls = np.array(col("wall_s"), float)
     p50, p99 = metrics.latency_stats_ms(np.concatenate(latencies) if latencies else [])
     agg = {"runs": m, "truth": "pos_rms_m" in summaries[0], "wall_s": float(walls.mean()),
+           "warmup_s": float(np.mean([s.get("warmup_s", np.nan) for s in summaries])),
            "realtime_ratio": float(durations.mean() / walls.mean()),
            "peak_rss_mb": float(np.max(col("peak_rss_mb"))), "peak_increase_mb": float(np.max(col("peak_increase_mb"))),
            "memory_method": summaries[0]["memory_method"], "latency_p50_ms": p50, "latency_p99_ms": p99,
@@ -639,7 +728,7 @@ TRUTH_COLUMNS = (
     ("NEES inside", "nees_inside", 1.0),
 )
 COST_COLUMNS = (
-    ("wall [s]", "wall_s", 1.0), ("x real time", "realtime_ratio", 1.0), ("peak RSS [MB]", "peak_rss_mb", 1.0),
+    ("wall [s]", "wall_s", 1.0), ("x real time", "realtime_ratio", 1.0), ("warm-up [s]", "warmup_s", 1.0), ("peak RSS [MB]", "peak_rss_mb", 1.0),
     ("peak increase [MB]", "peak_increase_mb", 1.0), ("latency p50 [ms]", "latency_p50_ms", 1.0),
     ("latency p99 [ms]", "latency_p99_ms", 1.0),
 )

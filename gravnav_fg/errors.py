@@ -1,4 +1,7 @@
-"""Error types for user input: each message names the file, the key or variable and the value."""
+"""Error types for user input (each message names the file, the key or variable and the value),
+and the checks of output paths that the commands run before doing any work."""
+
+from pathlib import Path
 
 
 class InputError(ValueError):
@@ -19,7 +22,13 @@ class InputError(ValueError):
     def __init__(self, source, key, message):
         self.source = str(source)
         self.key = str(key)
+        self.detail = str(message)
         super().__init__(f"{self.source}: {self.key}: {message}")
+
+    def __reduce__(self):
+        # picklable with its three arguments, so that an error raised in a worker process
+        # reaches the command line unchanged
+        return type(self), (self.source, self.key, self.detail)
 
 
 class ScenarioError(InputError):
@@ -32,3 +41,26 @@ class MapError(InputError):
 
 class StreamError(InputError):
     """A stream or solution file is invalid, truncated or unreadable."""
+
+
+def check_output_file(path, option="--out"):
+    """``path`` as a :class:`~pathlib.Path` if a file can be written there, checked before any
+    work is done: refuse an existing directory and a missing parent directory (InputError
+    naming the path and the option)."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(path, option, "is a directory; give the name of a file to write")
+    if not path.parent.is_dir():
+        raise InputError(path, option, f"cannot be written: directory {path.parent} does not exist")
+    return path
+
+
+def check_output_directory(path, option="--out"):
+    """``path`` as a :class:`~pathlib.Path` if it is, or can be made, a directory: refuse an
+    existing file and a missing parent directory."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(path, option, "exists and is not a directory")
+    if not path.exists() and not path.parent.is_dir():
+        raise InputError(path, option, f"cannot be made: directory {path.parent} does not exist")
+    return path

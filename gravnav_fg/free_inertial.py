@@ -16,7 +16,7 @@ from .solution import Solution, Track
 def stream_timeline(stream):
     """The stream's IMU timeline and the depth-sensor heights at its grid times (n+1,)."""
     timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz,
-                           source=stream.meta.get("path", "<stream>"))
+                           source=stream.source)
     return timeline, np.interp(timeline.times, stream.depth_t, stream.depth_h)
 
 

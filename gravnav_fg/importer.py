@@ -95,8 +95,8 @@ def _times(columns, path, origin):
     step = np.diff(t)
     if np.any(step <= 0):
         i = int(np.argmax(step <= 0)) + 1
-        raise InputError(path, "t_s", f"line {i + 2}: time {columns['t_s'][i]!r} s does not increase "
-                                      f"(previous {columns['t_s'][i - 1]!r} s)")
+        raise InputError(path, "t_s", f"line {i + 2}: time {float(columns['t_s'][i])!r} s does not increase "
+                                      f"(previous {float(columns['t_s'][i - 1])!r} s)")
     return t
 
 

@@ -154,30 +154,38 @@ def paired_test(first, second, alpha=0.05):
     Two-sided Wilcoxon signed-rank test (``scipy.stats.wilcoxon``) on the differences
     first - second when at least :data:`WILCOXON_MIN_PAIRS` are non-zero, else the sign test
     (``scipy.stats.binomtest`` on the number of runs the first one wins). A winner is named
-    only when p < ``alpha``.
+    only when p < ``alpha``; when even the most one-sided outcome of that many pairs could not
+    reach ``alpha`` (fewer than 6 non-zero pairs: the sign test's smallest p is 2 / 2^n), the
+    verdict says so instead of "no significant difference".
 
     Returns
     -------
     dict
-        ``test`` ("wilcoxon", "sign" or "none"), ``n`` (pairs), ``p_value``, ``median_diff``,
-        ``mean_diff``, ``first_wins`` (runs with first < second) and ``verdict``
-        ("first better", "second better" or "no significant difference").
+        ``test`` ("wilcoxon", "sign" or "none"), ``n`` (pairs), ``p_value``, ``p_min`` (the
+        smallest p-value the test can give with these pairs), ``median_diff``, ``mean_diff``,
+        ``first_wins`` (runs with first < second) and ``verdict`` ("first better", "second
+        better", "no significant difference" or "too few runs (...)").
     """
     from scipy.stats import binomtest, wilcoxon
 
     first, second = np.asarray(first, float), np.asarray(second, float)
     diff = first - second
     nonzero = diff[diff != 0]
-    if nonzero.size >= WILCOXON_MIN_PAIRS:
+    n = nonzero.size
+    if n >= WILCOXON_MIN_PAIRS:
         test, p = "wilcoxon", float(wilcoxon(first, second).pvalue)
-    elif nonzero.size:
-        test, p = "sign", float(binomtest(int(np.sum(nonzero < 0)), nonzero.size, 0.5).pvalue)
+        p_min = float(wilcoxon(np.arange(1.0, n + 1)).pvalue)  # every difference of one sign
+    elif n:
+        test, p = "sign", float(binomtest(int(np.sum(nonzero < 0)), n, 0.5).pvalue)
+        p_min = float(binomtest(n, n, 0.5).pvalue)
     else:
-        test, p = "none", 1.0
+        test, p, p_min = "none", 1.0, 1.0
     median = float(np.median(diff)) if diff.size else float("nan")
     verdict = "no significant difference"
     if p < alpha:
         verdict = "first better" if median < 0 else "second better"
-    return {"test": test, "n": int(diff.size), "p_value": p, "median_diff": median,
+    elif p_min >= alpha:
+        verdict = f"too few runs ({n} differing pairs cannot reach p < {alpha:g})"
+    return {"test": test, "n": int(diff.size), "p_value": p, "p_min": p_min, "median_diff": median,
             "mean_diff": float(np.mean(diff)) if diff.size else float("nan"),
             "first_wins": int(np.sum(diff < 0)), "verdict": verdict}

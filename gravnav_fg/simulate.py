@@ -17,6 +17,7 @@ naming the key that supplied it (``field.path``, ``field.margin_deg``, ``map.pat
 ``faults.map_crop``, ``map``).
 """
 
+import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -24,7 +25,7 @@ import numpy as np
 
 from . import earth, faults as fault_models
 from .attitude import dcm_from_quat, quat_from_dcm, rotvec_to_dcm
-from .errors import ScenarioError, StreamError
+from .errors import InputError, ScenarioError, StreamError
 from .gravity.field import AnalyticField, GridField, SyntheticFieldSpec, ZeroField, field_axes, synthesize_field
 from .gravity.io import read_grid
 from .gravity.mapdb import MapSpec, make_map_database
@@ -158,10 +159,25 @@ def build_field_and_map(scenario, truth=None):
     return field, map_db
 
 
+def check_map_can_be_rebuilt(stream):
+    """Refuse to rebuild the map of a recorded stream (no truth) from a scenario without a
+    ``[field]`` table: the default synthetic field has nothing to do with the recorded data,
+    and every gravity sample would be rejected against it. Such streams need ``--map``."""
+    if stream.truth is not None:
+        return
+    try:
+        has_field = "field" in tomllib.loads(stream.scenario_text)
+    except tomllib.TOMLDecodeError:
+        has_field = False  # parse_scenario names the fault when the map is rebuilt
+    if not has_field:
+        raise InputError(stream.source, "map", "a recorded stream (no truth) whose scenario has no [field] "
+                                               "table: give the map database it is to be processed with (--map)")
+
+
 def check_map_identity(stream, map_db):
     """Return ``map_db`` if it is the map the stream was made with (same identity)."""
     if stream.map_identity and map_db.identity != stream.map_identity:
-        raise StreamError(stream.meta.get("path", "<stream>"), "map_identity",
+        raise StreamError(stream.source, "map_identity",
                           f"stream was made with map {stream.map_identity}, but the map given is {map_db.identity}")
     return map_db
 

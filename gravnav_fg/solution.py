@@ -30,6 +30,9 @@ TRACK_FIELDS = {
     "pos_cov_m2": ("axis2", "axis2b"),
 }
 INNOVATION_FIELDS = {"t": (), "z": ("dim",), "s": ("dim", "dimb"), "accepted": ()}
+#: Track fields where NaN means "not computed at this epoch" (the smoothers compute marginal
+#: covariances every ``covariance_stride`` keyframes; the free-inertial SINS has none).
+UNCERTAINTY_FIELDS = ("sigma_att_rad", "sigma_vel_m_s", "pos_cov_m2")
 
 
 @dataclass
@@ -133,8 +136,12 @@ def write_solution(solution, path):
 
 
 def read_solution(path):
-    """Read and validate a solution file written by :func:`write_solution`."""
-    ds = read_dataset(path, required={}, kind="solution")
+    """Read and validate a solution file written by :func:`write_solution`.
+
+    Every value must be finite, except NaN in the :data:`UNCERTAINTY_FIELDS` of each track.
+    """
+    ds = read_dataset(path, required={}, kind="solution",
+                      nan_allowed=lambda var: var.endswith(tuple(f"_{key}" for key in UNCERTAINTY_FIELDS)))
     try:
         tracks = {}
         for name in json.loads(ds.attrs["tracks"]):

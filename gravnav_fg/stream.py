@@ -52,7 +52,7 @@ import hashlib
 import json
 import os
 import secrets
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import h5py
@@ -120,6 +120,29 @@ class Stream:
     seeds: dict = field(default_factory=dict)
     map_identity: str = ""
     meta: dict = field(default_factory=dict)
+    #: Where the stream came from, for messages (the file :func:`read_stream` read; not stored).
+    source: str = field(default="<stream>", compare=False)
+
+
+def stream_head(stream, duration_s):
+    """The first ``duration_s`` seconds of a stream (every series and the truth cut to
+    ``t <= t0 + duration_s``); e.g. to warm up an estimator's compiled kernels."""
+    t_end = stream.nav_init.t0 + float(duration_s)
+
+    def cut(t, *series):
+        keep = np.asarray(t) <= t_end
+        return [np.asarray(t)[keep]] + [np.asarray(v)[keep] for v in series]
+
+    imu_t, dtheta, dv = cut(stream.imu_t, stream.imu_dtheta, stream.imu_dv)
+    log_t, log_v = cut(stream.log_t, stream.log_v)
+    grav_t, grav_g = cut(stream.grav_t, stream.grav_g)
+    depth_t, depth_h = cut(stream.depth_t, stream.depth_h)
+    truth = stream.truth
+    if truth is not None:
+        keep = np.asarray(truth.t) <= t_end
+        truth = TruthSamples(**{f.name: np.asarray(getattr(truth, f.name))[keep] for f in fields(truth)})
+    return replace(stream, imu_t=imu_t, imu_dtheta=dtheta, imu_dv=dv, log_t=log_t, log_v=log_v, grav_t=grav_t,
+                   grav_g=grav_g, depth_t=depth_t, depth_h=depth_h, truth=truth)
 
 
 def decimate_truth(truth, stride=TRUTH_STRIDE):
@@ -212,15 +235,16 @@ def _time_vectors(ds):
     return times
 
 
-def _check_values(ds, path):
+def _check_values(ds, path, nan_allowed=None):
     """Refuse non-finite numbers (naming the first bad index and its time) and time vectors
-    that are not strictly increasing."""
+    that are not strictly increasing. Variables for which ``nan_allowed(name)`` is true may
+    hold NaN (never +-inf)."""
     times = _time_vectors(ds)
     for name, var in ds.variables.items():
         if var.dtype.kind not in "fc":
             continue
         values = var.values
-        bad = ~np.isfinite(values)
+        bad = np.isinf(values) if nan_allowed and nan_allowed(name) else ~np.isfinite(values)
         if bad.any():
             flat = int(np.argmax(bad.ravel()))
             index = np.unravel_index(flat, values.shape)
@@ -240,7 +264,7 @@ def _check_values(ds, path):
                                           f"{float(t[i])!r} s; times must be strictly increasing")
 
 
-def read_dataset(path, required, kind="stream"):
+def read_dataset(path, required, kind="stream", nan_allowed=None):
     """Open and validate a NetCDF4/HDF5 file written by :func:`write_dataset_atomic`.
 
     Parameters
@@ -251,6 +275,9 @@ def read_dataset(path, required, kind="stream"):
         Variable name -> tuple of dimension names that must be present.
     kind : str
         Expected value of the file's ``gravnav_kind`` attribute ("stream", "solution", ...).
+    nan_allowed : callable, optional
+        ``nan_allowed(variable_name) -> bool``: variables where NaN is a value (e.g. a
+        solution's 1-sigma "not computed at this epoch"); infinities are refused there too.
 
     Returns
     -------
@@ -280,7 +307,7 @@ def read_dataset(path, required, kind="stream"):
     if found != kind:
         raise StreamError(path, "gravnav_kind", f"attribute is {found!r}, expected {kind!r}")
     check_variables(ds, path, required)
-    _check_values(ds, path)
+    _check_values(ds, path, nan_allowed)
     return ds
 
 
@@ -436,4 +463,5 @@ def read_stream(path):
         seeds=_attribute(ds, path, "seeds_json", dict),
         map_identity=_attribute(ds, path, "map_identity", str),
         meta=_attribute(ds, path, "meta_json", dict),
+        source=str(path),
     )

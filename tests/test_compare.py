@@ -134,7 +134,7 @@ def test_two_runs_never_make_a_significant_verdict(study):
     pair = find_pair(study.paired, "batch", "ekf")
     assert pair is not None and pair["n"] == 2
     assert pair["test"] == "sign" and pair["p_value"] >= 0.5
-    assert pair["verdict"] == "no significant difference"
+    assert pair["verdict"].startswith("too few runs")
 
 
 def test_killed_study_resumes_with_only_the_missing_runs(tmp_path):
@@ -209,7 +209,12 @@ def test_paired_test_names_a_winner_only_when_significant():
     # five runs all won: the sign test gives 2 * 0.5**5 = 0.0625, not significant
     few = metrics.paired_test(base[:5] - 1, base[:5])
     assert few["test"] == "sign" and few["p_value"] == pytest.approx(0.0625)
-    assert few["verdict"] == "no significant difference"
+    assert few["p_min"] == pytest.approx(0.0625)
+    assert few["verdict"] == "too few runs (5 differing pairs cannot reach p < 0.05)"
+    # six pairs can (Wilcoxon's exact two-sided minimum is 2 / 2^6), so a split six is no verdict
+    six = metrics.paired_test(base[:6] + np.array([-3.0, 1.0, -4.0, 2.0, -5.0, 6.0]), base[:6])
+    assert six["test"] == "wilcoxon" and six["p_min"] == pytest.approx(2 / 2**6)
+    assert six["verdict"] == "no significant difference"
     same = metrics.paired_test(base, base)
     assert same["test"] == "none" and same["p_value"] == 1.0
 

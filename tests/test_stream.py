@@ -48,6 +48,8 @@ def make_stream(n=2000, seed=0, truth=True, log_model="enu"):
 def assert_streams_equal(a, b):
     for f in dataclasses.fields(st.Stream):
         x, y = getattr(a, f.name), getattr(b, f.name)
+        if not f.compare:  # where the stream came from (messages), not its content
+            continue
         if f.name in ("nav_init", "truth"):
             assert (x is None) == (y is None)
             if x is not None:
@@ -86,6 +88,7 @@ def test_round_trip_is_exact(tmp_path, truth, log_model, compress):
     back = st.read_stream(tmp_path / "s.nc")
     assert_streams_equal(s, back)
     assert (back.truth is None) == (not truth)
+    assert back.source == str(tmp_path / "s.nc")  # messages about the stream name its file
 
 
 def test_empty_sensor_series_round_trip(tmp_path):

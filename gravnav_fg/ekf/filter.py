@@ -204,7 +204,7 @@ def run_ekf(stream, map_db, config=None, progress=False):
     fed back (into the estimate ``m_hat`` the gravity residual is corrected by) and reset; it
     is propagated over the distance travelled, phi = exp(-|v_h| dt / L).
     """
-    scenario = parse_scenario(stream.scenario_text, source=stream.meta.get("path", "<stream>"))
+    scenario = parse_scenario(stream.scenario_text, source=stream.source)
     config = config or ekf_config_from_scenario(scenario)
     tuning = tuning_from_scenario(scenario, config)
     map_error = map_error_model_from_scenario(scenario) if config.map_error_state else MapErrorModel()
@@ -347,7 +347,7 @@ def run_ekf(stream, map_db, config=None, progress=False):
 def run_ekf_named(name, stream, map_db, progress=False):
     """Entry point of :func:`gravnav_fg.estimators.run_estimator`: ``"ekf"`` is the scenario's
     ``[estimator.ekf]`` configuration, ``"ekf-map"`` the same with ``map_error_state`` on."""
-    scenario = parse_scenario(stream.scenario_text, source=stream.meta.get("path", "<stream>"))
+    scenario = parse_scenario(stream.scenario_text, source=stream.source)
     config = ekf_config_from_scenario(scenario)
     if name == "ekf-map":
         if not map_error_model_from_scenario(scenario).enabled:

@@ -158,7 +158,7 @@ def keyframe_data(stream, dt_kf_s, gravity_interval_s=0.0):
     (:func:`gravnav_fg.measurements.gravity_sample_mask`)."""
     rate = stream.imu_rate_hz
     step = max(1, int(round(dt_kf_s * rate)))
-    timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, rate, source=stream.meta.get("path", "<stream>"))
+    timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, rate, source=stream.source)
     n_kf = timeline.n // step + 1
     t0 = stream.nav_init.t0
     t = t0 + np.arange(n_kf) * step / rate
@@ -197,7 +197,7 @@ class GraphBuilder:
         self.stream, self.map_db, self.scenario, self.config = stream, map_db, scenario, config
         self.kf = keyframe_data(stream, config.dt_kf_s, config.gravity_interval_s)
         self.timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz,
-                                    source=stream.meta.get("path", "<stream>"))
+                                    source=stream.source)
         self.n_kf = len(self.kf.t)
         self.imu = pre.imu_noise(scenario.imu)
         self.dt_imu = 1.0 / stream.imu_rate_hz

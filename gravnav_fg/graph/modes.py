@@ -469,7 +469,7 @@ def run(stream, map_db, config=None, mode="isam2", progress=False):
     """
     if mode not in MODES:
         raise ValueError(f"unknown smoother mode {mode!r} (expected one of {', '.join(MODES)})")
-    scenario = parse_scenario(stream.scenario_text, source=stream.meta.get("path", "<stream>"))
+    scenario = parse_scenario(stream.scenario_text, source=stream.source)
     config = config or graph_config_from_scenario(scenario)
     builder = GraphBuilder(stream, map_db, scenario, config)
     started = time.perf_counter()
@@ -506,5 +506,5 @@ def run(stream, map_db, config=None, mode="isam2", progress=False):
 
 def run_graph(name, stream, map_db, lag_s=60.0, progress=False):
     """Entry point of :func:`gravnav_fg.estimators.run_estimator` for the smoother modes."""
-    scenario = parse_scenario(stream.scenario_text, source=stream.meta.get("path", "<stream>"))
+    scenario = parse_scenario(stream.scenario_text, source=stream.source)
     return run(stream, map_db, graph_config_from_scenario(scenario, lag_s=lag_s), mode=name, progress=progress)

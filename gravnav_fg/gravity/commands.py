@@ -15,7 +15,7 @@ import sys
 import numpy as np
 
 from gravnav_fg.earth import MGAL
-from gravnav_fg.errors import InputError, MapError
+from gravnav_fg.errors import InputError, MapError, check_output_file
 
 DEFAULT_WINDOW = 5
 
@@ -102,6 +102,19 @@ def cmd_synthesize(args):
     from gravnav_fg.gravity.io import write_grid
     from gravnav_fg.gravity.mapdb import MapSpec, make_map_database
 
+    check_output_file(args.out)
+    if args.truth_out:
+        check_output_file(args.truth_out, "--truth-out")
+    lat_min, lat_max, lon_min, lon_max = args.region
+    if not (lat_min < lat_max and lon_min < lon_max):
+        raise MapError("--region", " ".join(f"{v:g}" for v in args.region),
+                       "empty region: need LAT_MIN < LAT_MAX and LON_MIN < LON_MAX (degrees)")
+    for option, value in (("--resolution", args.resolution), ("--truth-resolution", args.truth_resolution)):
+        if not value > 0:
+            raise MapError(option, value, "must be a positive grid step in degrees")
+    if args.resolution < args.truth_resolution:
+        raise MapError("--resolution", args.resolution, f"the map cell must not be finer than the true "
+                                                        f"field's grid (--truth-resolution {args.truth_resolution:g})")
     # the truth extends one map cell beyond the region so that the map's cell centres cover it
     la0, la1, lo0, lo1 = np.array(args.region) + args.resolution * np.array([-1, 1, -1, 1])
     field = synthesize_field(SyntheticFieldSpec(
@@ -126,6 +139,7 @@ def cmd_import(args):
     """Handler of ``map import``."""
     from gravnav_fg.gravity.io import write_grid
 
+    check_output_file(args.out)
     map_db = _read(args)
     write_grid(map_db, args.out)
     print(f"wrote {args.out}: {map_db}")
@@ -182,6 +196,10 @@ def cmd_suitability(args):
     """Handler of ``map suitability``."""
     from gravnav_fg.gravity.suitability import METRICS, rank_regions, suitability_maps
 
+    if not (args.window >= 3 and args.window % 2 == 1):
+        raise MapError("--window", args.window, "must be an odd number of nodes >= 3")
+    if args.plot:
+        check_output_file(args.plot, "--plot")
     map_db = _read(args)
     maps = suitability_maps(map_db, args.window)
     print(f"{map_db}\n{args.window}x{args.window}-node windows: mean [5 %, 95 %]")
@@ -228,6 +246,7 @@ def cmd_plot(args):
     """Handler of ``map plot``."""
     from gravnav_fg.gravity.plots import plot_map
 
+    check_output_file(args.out)
     tracks = {}
     for item in args.track:
         label, sep, path = item.partition("=")

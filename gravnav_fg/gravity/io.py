@@ -225,6 +225,28 @@ def _read_ascii(path, units, full_plane_half_width):
     return _normalized(lat_u, lon_u, values, source, "value", metadata, full_plane_half_width)
 
 
+#: Largest free-air anomaly magnitude accepted, mGal. Earth's extremes are a few hundred mGal
+#: (about -400 over trenches to +900 over the highest peaks); a grid beyond this has the wrong
+#: units (mGal values labelled m/s^2 read as 1e5 times too large).
+PLAUSIBLE_MAX_MGAL = 2000.0
+#: Largest magnitude below which a non-constant grid is taken for m/s^2 values labelled mGal.
+IMPLAUSIBLE_TINY_MGAL = 0.01
+
+
+def _check_plausible(values, source, variable, metadata):
+    """Refuse anomaly values no Earth field has: the usual sign of wrong units."""
+    largest = float(np.max(np.abs(values)))
+    read_as = (f"read as {metadata.get('units_in_file') or '?'} and scaled by {metadata.get('scale_to_mgal', 1.0):g} "
+               "to mGal")
+    if largest > PLAUSIBLE_MAX_MGAL:
+        raise MapError(source, variable, f"values reach {largest:.6g} mGal ({read_as}); free-air anomalies lie "
+                                         f"within +-{PLAUSIBLE_MAX_MGAL:g} mGal: are the units right? (override "
+                                         "them with units=... / --units)")
+    if 0.0 < largest < IMPLAUSIBLE_TINY_MGAL and np.ptp(values) > 0:
+        raise MapError(source, variable, f"all values within +-{largest:.3g} mGal ({read_as}): these look like "
+                                         "m/s^2; override the units with units='m/s^2' / --units m/s^2")
+
+
 def _normalized(lat, lon, values, source, variable, metadata, full_plane_half_width):
     """Ascending axes, longitudes in [-180, 180), no holes; then the MapDatabase."""
     lat = np.asarray(lat, dtype=np.float64)
@@ -238,6 +260,7 @@ def _normalized(lat, lon, values, source, variable, metadata, full_plane_half_wi
     if n_holes:
         raise MapError(source, variable, f"{n_holes} of {values.size} values are NaN or fill "
                                          "(holes); fill or crop the grid first")
+    _check_plausible(values, source, variable, metadata)
     if lat.size > 1 and lat[0] > lat[-1]:
         lat, values = lat[::-1], values[::-1, :]
     if np.any(lon > 180.0):

@@ -558,6 +558,8 @@ def make_map_database(field, spec=MapSpec()):
     lat_t = np.asarray(field.lat_deg, dtype=np.float64)
     lon_t = np.asarray(field.lon_deg, dtype=np.float64)
     step_t = max(lat_t[1] - lat_t[0], lon_t[1] - lon_t[0])
+    if not res > 0:
+        raise ValueError(f"map resolution {res} deg must be positive")
     if res < step_t * (1 - 1e-9):
         raise ValueError(f"map resolution {res} deg is finer than the true grid ({step_t} deg)")
     lat_c = np.deg2rad(0.5 * (lat_t[0] + lat_t[-1]))

@@ -1,0 +1,61 @@
+"""Solution files: every estimator's solution reads back exactly; corrupt values are refused."""
+
+import numpy as np
+import pytest
+
+from _paper import paper_scenario
+from gravnav_fg.errors import StreamError
+from gravnav_fg.estimators import ESTIMATORS, run_estimator
+from gravnav_fg.simulate import simulate
+from gravnav_fg.solution import read_solution, solution_to_dataset, write_solution
+
+
+@pytest.fixture(scope="module")
+def stream_and_map():
+    return simulate(paper_scenario(240.0), 5)
+
+
+@pytest.fixture(scope="module", params=ESTIMATORS)
+def written(request, stream_and_map, tmp_path_factory):
+    solution = run_estimator(request.param, *stream_and_map)
+    path = tmp_path_factory.mktemp("solution") / f"{request.param}.nc"
+    write_solution(solution, path)
+    return solution, path
+
+
+def test_every_estimator_solution_reads_back_exactly(written):
+    solution, path = written
+    back = read_solution(path)
+    assert back.estimator == solution.estimator and back.primary == solution.primary
+    assert back.counters == solution.counters and set(back.tracks) == set(solution.tracks)
+    for name, track in solution.tracks.items():
+        for key in ("t", "lat", "lon", "h", "v_enu", "q_bn", "sigma_att_rad", "sigma_vel_m_s", "pos_cov_m2"):
+            np.testing.assert_array_equal(getattr(back.tracks[name], key), getattr(track, key), err_msg=f"{name}_{key}")
+    for kind, inn in solution.innovations.items():
+        np.testing.assert_array_equal(back.innovations[kind].z, inn.z)
+        np.testing.assert_array_equal(back.innovations[kind].accepted, inn.accepted)
+
+
+def test_nan_only_where_an_uncertainty_was_not_computed(written, tmp_path):
+    """NaN is allowed in the 1-sigma fields (not computed at that epoch), never in a state."""
+    solution, _ = written
+    ds = solution_to_dataset(solution).copy(deep=True)  # never touch the fixture's arrays
+    var = f"{solution.primary}_lat"
+    ds[var].values[1] = np.nan
+    bad = tmp_path / "nan_state.nc"
+    ds.to_netcdf(bad, engine="h5netcdf")
+    with pytest.raises(StreamError, match=rf"nan_state.nc: {var}: non-finite value nan at index \(1,\)"):
+        read_solution(bad)
+    ds = solution_to_dataset(solution).copy(deep=True)  # never touch the fixture's arrays
+    var = f"{solution.primary}_sigma_vel_m_s"
+    ds[var].values[0, 0] = np.inf
+    ds.to_netcdf(tmp_path / "inf_sigma.nc", engine="h5netcdf")
+    with pytest.raises(StreamError, match=rf"{var}: non-finite value inf"):
+        read_solution(tmp_path / "inf_sigma.nc")
+
+
+def test_strided_smoother_covariances_are_nan_between_strides(stream_and_map):
+    """What the NaN allowance exists for: the smoothers compute marginals every few keyframes."""
+    solution = run_estimator("fixed-lag", *stream_and_map)
+    sigma = solution.tracks["lagged"].sigma_att_rad
+    assert np.isnan(sigma).any() and np.isfinite(sigma).any()
