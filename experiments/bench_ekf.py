@@ -19,7 +19,7 @@ sys.path.insert(0, str(ROOT))
 
 from gravnav_fg.ekf.filter import run_ekf  # noqa: E402
 from gravnav_fg.scenario import load_scenario, parse_scenario, with_duration  # noqa: E402
-from gravnav_fg.simulate import simulate  # noqa: E402
+from gravnav_fg.simulation import simulate  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 

@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 from gravnav_fg import metrics, sins  # noqa: E402
 from gravnav_fg.free_inertial import initial_sins_state, run_free_inertial, stream_timeline  # noqa: E402
 from gravnav_fg.scenario import load_scenario, parse_scenario, with_duration  # noqa: E402
-from gravnav_fg.simulate import simulate  # noqa: E402
+from gravnav_fg.simulation import simulate  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 

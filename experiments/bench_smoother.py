@@ -37,7 +37,7 @@ def horizontal_rms(track, truth):
 
 def make_stream(duration_s, seed):
     from gravnav_fg.scenario import parse_scenario
-    from gravnav_fg.simulate import simulate
+    from gravnav_fg.simulation import simulate
     text = (ROOT / "data/scenarios/paper-nav-grade.toml").read_text(encoding="utf-8")
     text = text.replace("duration_s = 18000.0\n\n[initial]", f"duration_s = {duration_s}\n\n[initial]", 1)
     return simulate(parse_scenario(text, "paper-nav-grade.toml"), seed=seed)

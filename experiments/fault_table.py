@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 from gravnav_fg import metrics  # noqa: E402
 from gravnav_fg.estimators import AIDED, run_estimator  # noqa: E402
 from gravnav_fg.scenario import parse_scenario, with_duration  # noqa: E402
-from gravnav_fg.simulate import build_field_and_map, simulate  # noqa: E402
+from gravnav_fg.simulation import build_field_and_map, simulate  # noqa: E402
 from gravnav_fg.trajectory import generate_truth  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"

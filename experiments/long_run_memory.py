@@ -35,7 +35,7 @@ from gravnav_fg.estimators import run_estimator  # noqa: E402
 from gravnav_fg.graph import modes  # noqa: E402
 from gravnav_fg.graph.builder import GraphBuilder, graph_config_from_scenario  # noqa: E402
 from gravnav_fg.scenario import parse_scenario, with_duration  # noqa: E402
-from gravnav_fg.simulate import simulate  # noqa: E402
+from gravnav_fg.simulation import simulate  # noqa: E402
 
 PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 

@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from gravnav_fg import earth  # noqa: E402
 from gravnav_fg.scenario import parse_scenario, with_duration, with_value  # noqa: E402
-from gravnav_fg.simulate import build_field_and_map  # noqa: E402
+from gravnav_fg.simulation import build_field_and_map  # noqa: E402
 from gravnav_fg.trajectory import generate_truth  # noqa: E402
 
 PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"

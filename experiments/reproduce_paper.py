@@ -34,7 +34,7 @@ from gravnav_fg.free_inertial import run_free_inertial  # noqa: E402
 from gravnav_fg.gravity.plots import plot_map  # noqa: E402
 from gravnav_fg.report.figures import plot_errors  # noqa: E402
 from gravnav_fg.scenario import load_scenario  # noqa: E402
-from gravnav_fg.simulate import build_field_and_map, simulate  # noqa: E402
+from gravnav_fg.simulation import build_field_and_map, simulate  # noqa: E402
 from gravnav_fg.trajectory import generate_truth  # noqa: E402
 
 SCENARIOS = ROOT / "data" / "scenarios"

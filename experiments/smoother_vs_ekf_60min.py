@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 from gravnav_fg import metrics  # noqa: E402
 from gravnav_fg.estimators import run_estimator  # noqa: E402
 from gravnav_fg.scenario import parse_scenario, with_duration, with_value  # noqa: E402
-from gravnav_fg.simulate import simulate  # noqa: E402
+from gravnav_fg.simulation import simulate  # noqa: E402
 
 PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 ESTIMATORS = ("ekf", "ekf-map", "fixed-lag", "batch")

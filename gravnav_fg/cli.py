@@ -1,30 +1,41 @@
 """The ``gravnav`` command line.
 
 Subcommands: ``simulate`` (scenario -> stream file), ``run`` (stream -> solution file with
-one estimator), ``compare`` (Monte Carlo study of several estimators on identical streams,
-with a report), ``import`` (recorded CSV files -> stream file), ``map`` (gravity map tools). User errors print one line naming the file, key
-and value, and exit with status 2 (no traceback).
+one estimator), ``evaluate`` (a solution's metrics against the truth), ``plot`` (its track
+on the map and its errors), ``export`` (a solution's track as CSV), ``compare`` (Monte Carlo study of several estimators on identical
+streams, with a report), ``import`` (recorded CSV files -> stream file), ``map`` (gravity map
+tools). User errors print one line naming the file, key and value, and exit with status 2
+(no traceback); Ctrl-C exits with status 130.
 """
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
+from . import __version__
 from .errors import InputError, check_output_directory, check_output_file
 from .estimators import ESTIMATORS
+
+ESTIMATOR_HELP = ("free-inertial: SINS alone, height from depth (reference); ekf: the paper's 10-state EKF; "
+                  "ekf-map: the EKF with the map-error state; isam2: factor graph, iSAM2 over the whole run "
+                  "(smoothed); fixed-lag: factor graph, fixed-lag smoother (estimate at the lag); batch: "
+                  "factor graph, Gauss-Newton over the whole run")
 
 
 def _cmd_simulate(args):
     from tqdm import tqdm
 
     from .scenario import load_scenario
-    from .simulate import simulate
+    from .simulation import simulate
     from .stream import write_stream
 
     check_output_file(args.out)
     if args.map_out:
         check_output_file(args.map_out, "--map-out")
-    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        _check_duration(args.duration)
+    scenario = load_scenario(args.scenario, args.duration)
     stages = ["trajectory", "gravity field", "imu", "aiding sensors"]
     with tqdm(total=len(stages) + 1, desc=f"simulate {scenario.name}", unit="stage", disable=args.quiet) as bar:
         def advance(stage):
@@ -47,7 +58,7 @@ def load_map_for_stream(stream, map_path=None):
     """The map database a stream was made with: read from ``map_path`` or rebuilt from the
     stream's scenario text (deterministic); its identity must match the stream's."""
     from .scenario import parse_scenario
-    from .simulate import build_field_and_map, check_map_can_be_rebuilt, check_map_identity
+    from .simulation import build_field_and_map, check_map_can_be_rebuilt, check_map_identity
 
     if map_path:
         from .gravity.io import read_grid
@@ -68,10 +79,93 @@ def _cmd_run(args):
     _check_lag(args.lag)
     stream = read_stream(args.stream)
     map_db = load_map_for_stream(stream, args.map)
+    if args.duration is not None:
+        from .stream import stream_head
+        _check_duration(args.duration)
+        stream = stream_head(stream, args.duration)
     solution = run_estimator(args.estimator, stream, map_db, lag_s=args.lag, progress=not args.quiet)
     solution.stream_hash = stream_hash(args.stream)
     write_solution(solution, args.out)
     print(f"wrote {args.out}: {args.estimator}, {solution.wall_time_s:.1f} s wall, counters {solution.counters}")
+    return 0
+
+
+def _cmd_evaluate(args):
+    from .evaluate import check_solution_of_stream, solution_metrics
+    from .solution import read_solution
+    from .stream import read_stream, stream_hash
+
+    if args.json:
+        check_output_file(args.json, "--json")
+    solution = read_solution(args.solution)
+    if args.truth is None:
+        from .evaluate import innovation_metrics
+        result = {"track": args.track or solution.primary, "counters": dict(solution.counters),
+                  **innovation_metrics(solution)}
+    else:
+        check_solution_of_stream(solution, stream_hash(args.truth), args.truth)
+        stream = read_stream(args.truth)
+        if stream.truth is None:
+            raise InputError(args.truth, "truth", "this stream carries no truth (recorded data): accuracy cannot be "
+                                                  "evaluated; leave --truth out for the NIS alone")
+        result, _ = solution_metrics(solution, stream, load_map_for_stream(stream, args.map), args.track)
+    result = {"solution": str(args.solution), "estimator": solution.estimator, **result}
+    for key, value in result.items():
+        print(f"{key:>22}: {value:.6g}" if isinstance(value, float) else f"{key:>22}: {value}")
+    if args.json:
+        from .report.html import write_text_atomic
+        write_text_atomic(json.dumps(result, indent=1, default=float) + "\n", args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_plot(args):
+    from .evaluate import check_solution_of_stream, plot_solution
+    from .solution import read_solution
+    from .stream import read_stream, stream_hash
+
+    check_output_directory(args.out)
+    solution = read_solution(args.solution)
+    if args.track and args.track not in solution.tracks:
+        raise InputError(args.solution, "--track", f"no track {args.track!r}; the solution has "
+                                                   f"{', '.join(sorted(solution.tracks))}")
+    stream = map_db = None
+    if args.truth is not None:
+        check_solution_of_stream(solution, stream_hash(args.truth), args.truth)
+        stream = read_stream(args.truth)
+        map_db = load_map_for_stream(stream, args.map)
+    elif args.map is not None:
+        from .gravity.io import read_grid
+        map_db = read_grid(args.map)
+    else:
+        raise InputError(args.solution, "--truth/--map", "give the stream it was computed from (--truth) or a map "
+                                                         "(--map) to draw the track on")
+    for path in plot_solution(solution, args.out, stream, map_db, args.track):
+        print(f"wrote {path}")
+    return 0
+
+
+def _cmd_export(args):
+    import csv
+    import io
+
+    from .evaluate import TRACK_COLUMNS, track_table
+    from .report.html import write_text_atomic
+    from .solution import read_solution
+
+    check_output_file(args.out)
+    solution = read_solution(args.solution)
+    name = args.track or solution.primary
+    if name not in solution.tracks:
+        raise InputError(args.solution, "--track", f"no track {name!r}; the solution has "
+                                                   f"{', '.join(sorted(solution.tracks))}")
+    table = track_table(solution.tracks[name])
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(TRACK_COLUMNS)
+    writer.writerows(zip(*(table[c] for c in TRACK_COLUMNS)))
+    write_text_atomic(buf.getvalue(), args.out)
+    print(f"wrote {args.out}: {len(table['t_s'])} epochs of track {name!r} ({solution.estimator})")
     return 0
 
 
@@ -119,38 +213,81 @@ def _cmd_import(args):
     return 0
 
 
+def _check_duration(duration_s):
+    if not duration_s > 0:
+        raise InputError("--duration", duration_s, "must be a positive number of seconds")
+
+
 def _check_lag(lag_s):
     if not lag_s > 0:
         raise InputError("--lag", lag_s, "the fixed-lag window must be a positive number of seconds")
 
 
+def _import_description():
+    """``gravnav import --help``: the CSV layout, from the importer's own documentation."""
+    from . import importer
+
+    return importer.__doc__.replace("``", "")
+
+
 def build_parser():
     """The argparse parser of ``gravnav``."""
     parser = argparse.ArgumentParser(prog="gravnav", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--version", action="version", version=f"gravnav_fg {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("simulate", help="simulate a scenario into a stream file")
     p.add_argument("scenario", type=Path, help="scenario TOML file")
     p.add_argument("--seed", type=int, required=True, help="run seed (sensor noise, initial error)")
     p.add_argument("--out", type=Path, required=True, help="stream file to write (NetCDF)")
     p.add_argument("--map-out", type=Path, help="also write the map database (NetCDF)")
+    p.add_argument("--duration", type=float, help="cut the scenario to this many seconds")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("run", help="run one estimator on a stream file")
     p.add_argument("stream", type=Path, help="stream file")
-    p.add_argument("--estimator", required=True, choices=ESTIMATORS)
+    p.add_argument("--estimator", required=True, choices=ESTIMATORS, metavar="NAME",
+                   help=f"one of {', '.join(ESTIMATORS)}. {ESTIMATOR_HELP}")
     p.add_argument("--lag", type=float, default=60.0, help="fixed-lag window, s (default 60)")
     p.add_argument("--map", type=Path, help="map database file (default: rebuilt from the stream's scenario)")
+    p.add_argument("--duration", type=float, help="use only the stream's first this many seconds")
     p.add_argument("--out", type=Path, required=True, help="solution file to write")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("evaluate", help="a solution's metrics against the truth (printed, optionally JSON)",
+                       description="Errors against the truth of the stream the solution was computed from "
+                                   "(attitude, velocity, position RMS, CEP, NEES), and NIS of its innovations: "
+                                   "the per-run metrics of 'compare'. Without --truth: NIS and counters only.")
+    p.add_argument("solution", type=Path, help="solution file (gravnav run)")
+    p.add_argument("--truth", type=Path, help="the stream file it was computed from (simulated, with truth)")
+    p.add_argument("--map", type=Path, help="map database (for errors in map cells; default: from the stream)")
+    p.add_argument("--track", help="track to evaluate (default the solution's primary one)")
+    p.add_argument("--json", type=Path, help="also write the metrics as JSON to this file")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("plot", help="a solution's track on the map and, with --truth, its errors (PNG)")
+    p.add_argument("solution", type=Path, help="solution file (gravnav run)")
+    p.add_argument("--truth", type=Path, help="the stream file it was computed from (errors need its truth)")
+    p.add_argument("--map", type=Path, help="map database (default: from the stream)")
+    p.add_argument("--track", help="track to draw (default the solution's primary one)")
+    p.add_argument("--out", type=Path, required=True, help="directory for the PNG files (created)")
+    p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("export", help="a solution's track as CSV (seconds, degrees, metres)")
+    p.add_argument("solution", type=Path, help="solution file (gravnav run)")
+    p.add_argument("--format", choices=["csv"], default="csv", help="output format (csv)")
+    p.add_argument("--track", help="track to export (default the solution's primary one)")
+    p.add_argument("--out", type=Path, required=True, help="CSV file to write")
+    p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("compare", help="Monte Carlo comparison of estimators on identical streams, with a report")
     p.add_argument("inputs", nargs="+", help="scenario TOML file, or stream files (.nc) to reprocess")
     p.add_argument("--runs", type=int, default=10, help="Monte Carlo runs (default 10)")
     p.add_argument("--estimators", default="ekf,isam2,fixed-lag,batch",
-                   help="comma-separated estimators (default ekf,isam2,fixed-lag,batch; free-inertial is added)")
+                   help=f"comma-separated estimators (default ekf,isam2,fixed-lag,batch; free-inertial is added). "
+                        f"{ESTIMATOR_HELP}")
     p.add_argument("--seed", type=int, default=0, help="study seed (run seeds derive from it)")
     p.add_argument("--out", type=Path, required=True, help="study directory")
     p.add_argument("--lag", type=float, default=60.0, help="fixed-lag window, s (default 60)")
@@ -158,16 +295,18 @@ def build_parser():
     p.add_argument("--duration", type=float, help="cut the scenario to this many seconds")
     p.add_argument("--quick", action="store_true", help="cut the scenario to 600 s")
     p.add_argument("--no-reference", action="store_true", help="leave out the free-inertial reference row")
-    p.add_argument("--executor", choices=["local", "dask"], default="local")
-    p.add_argument("--scheduler", help="dask scheduler address (with --executor dask)")
+    p.add_argument("--executor", choices=["local", "dask"], default="local",
+                   help="local: a process pool on this machine (default); dask: an existing dask.distributed "
+                        "cluster (--scheduler; workers must see the study directory)")
+    p.add_argument("--scheduler", help="dask scheduler address, tcp://HOST:PORT (with --executor dask)")
     p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("import", help="build a stream file (no truth) from recorded CSV files",
-                       description="Columns, units and time base: see gravnav_fg/importer.py.")
+                       description=_import_description(), formatter_class=argparse.RawDescriptionHelpFormatter)
     for name in ("imu", "log", "gravimeter", "depth", "initial"):
-        p.add_argument(f"--{name}", type=Path, required=True, help=f"{name}.csv")
+        p.add_argument(f"--{name}", type=Path, required=True, help=f"{name}.csv (columns above)")
     p.add_argument("--scenario", type=Path, required=True, help="scenario TOML with the sensor specifications")
     p.add_argument("--map", type=Path, help="map database the data will be processed with (records its identity)")
     p.add_argument("--out", type=Path, required=True, help="stream file to write")

@@ -62,7 +62,9 @@ import xarray as xr
 
 from . import metrics
 from .errors import InputError
+from .cf import with_cf_attributes
 from .estimators import ESTIMATORS, REFERENCE, run_estimator
+from .evaluate import solution_metrics
 from .provenance import code_version, portable_path, provenance
 from .report.html import write_text_atomic
 from .scenario import parse_scenario, with_duration
@@ -141,7 +143,7 @@ def result_path(spec, run, estimator, stream_sha256):
 @functools.lru_cache(maxsize=2)
 def scenario_products(text, source):
     """(scenario, truth, (true field, map database)) of a scenario text (cached per process)."""
-    from .simulate import build_field_and_map
+    from .simulation import build_field_and_map
     from .trajectory import generate_truth
 
     scenario = parse_scenario(text, source)
@@ -159,12 +161,12 @@ def _estimation_map(spec_out, map_path, scenario_text):
         return read_grid(map_path)
     if not scenario_text:
         return read_grid(Path(spec_out) / "map.nc")
-    from .simulate import build_field_and_map
+    from .simulation import build_field_and_map
     return build_field_and_map(parse_scenario(scenario_text, "<stream scenario>"))[1]
 
 
 def _map_for(spec, stream):
-    from .simulate import check_map_can_be_rebuilt, check_map_identity
+    from .simulation import check_map_can_be_rebuilt, check_map_identity
 
     if spec.recorded and not spec.map_path:
         check_map_can_be_rebuilt(stream)
@@ -175,7 +177,7 @@ def _map_for(spec, stream):
 def simulate_task(spec, run):
     """Simulate run ``run`` and save its stream (unless already saved); returns its file and
     SHA-256."""
-    from .simulate import simulate
+    from .simulation import simulate
 
     path = stream_path(spec, run)
     if not path.exists():
@@ -208,32 +210,28 @@ def measured(fn):
         import resource
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return result, {"wall_s": wall, "rss_start_mb": start_mb, "peak_rss_mb": peak,
-                    "peak_increase_mb": peak - start_mb, "memory_method": method}
+                    "peak_increase_mb": peak - start_mb, "memory_method": method, "worker_pid": os.getpid()}
 
 
 def evaluate(solution, stream, map_db, cost):
     """Per-run metrics of one solution: (xarray Dataset of series, summary dict).
 
-    Series: errors of the primary track against the truth at its epochs (``epoch_t``,
-    ``att_rad``, ``vel_m_s``, ``pos_m``, ``nees``, the track's own ``sigma_*``), NIS of each
-    innovation kind (``nis_<kind>``) and update latencies. Without truth only NIS, latencies
-    and cost.
+    The summary is :func:`gravnav_fg.evaluate.solution_metrics` (what ``gravnav evaluate``
+    prints) plus cost. Series: errors of the primary track against the truth at its epochs
+    (``epoch_t``, ``att_rad``, ``vel_m_s``, ``pos_m``, ``nees``, the track's own ``sigma_*``),
+    NIS of each innovation kind (``nis_<kind>``) and update latencies. Without truth only NIS,
+    latencies and cost.
     """
     track = solution.tracks[solution.primary]
     duration = float(stream.imu_t[-1] - stream.nav_init.t0)
     p50, p99 = metrics.latency_stats_ms(solution.update_latency_s)
+    scalars, err = solution_metrics(solution, stream, map_db)
     summary = dict(cost, realtime_ratio=duration / cost["wall_s"], duration_s=duration,
-                   latency_p50_ms=p50, latency_p99_ms=p99, n_updates=int(len(solution.update_latency_s)),
-                   track=solution.primary, counters=dict(solution.counters))
+                   latency_p50_ms=p50, latency_p99_ms=p99, n_updates=int(len(solution.update_latency_s)), **scalars)
     data = {"latency_s": (("update",), np.asarray(solution.update_latency_s, float)),
             "track_t": (("track",), np.asarray(track.t, float)), "track_lat": (("track",), np.asarray(track.lat, float)),
             "track_lon": (("track",), np.asarray(track.lon, float))}
-    if stream.truth is not None:
-        err = metrics.track_errors(track, stream.truth)
-        summary.update(metrics.error_summary(err, metrics.map_cell_m(map_db, stream.nav_init.lat)))
-        if "causal" in solution.tracks and solution.primary != "causal":
-            causal = metrics.track_errors(solution.tracks["causal"], stream.truth)
-            summary["causal_pos_rms_m"] = float(metrics.rms(causal.horizontal_m))
+    if err is not None:
         pos_sigma = np.sqrt(np.diagonal(np.asarray(track.pos_cov_m2, float), axis1=1, axis2=2))
         data.update(epoch_t=(("epoch",), err.t), att_rad=(("epoch", "axis3"), err.att_rad),
                     vel_m_s=(("epoch", "axis2"), err.vel_m_s), pos_m=(("epoch", "axis2"), err.pos_m),
@@ -242,18 +240,14 @@ def evaluate(solution, stream, map_db, cost):
                     sigma_vel_m_s=(("epoch", "axis2"), np.asarray(track.sigma_vel_m_s, float)),
                     sigma_pos_m=(("epoch", "axis2"), pos_sigma))
     for kind, inn in solution.innovations.items():
-        dof = inn.z.shape[1] if inn.z.ndim == 2 else 1
-        values = metrics.nis(inn) if len(inn.t) else np.zeros(0)
-        summary[f"nis_{kind}_dof"] = dof
-        summary[f"nis_{kind}_mean"] = float(values.mean()) if values.size else float("nan")
-        summary[f"nis_{kind}_inside"] = metrics.fraction_inside(values, metrics.chi2_band(dof))
+        dof = summary[f"nis_{kind}_dof"]
         data[f"nis_{kind}_t"] = ((f"nis_{kind}_time",), np.asarray(inn.t, float))
-        data[f"nis_{kind}"] = ((f"nis_{kind}_time",), values)
+        data[f"nis_{kind}"] = ((f"nis_{kind}_time",), metrics.nis(inn) if len(inn.t) else np.zeros(0))
         z = np.asarray(inn.z, float).reshape(len(inn.t), dof)
         sigma = np.sqrt(np.diagonal(np.asarray(inn.s, float).reshape(len(inn.t), dof, dof), axis1=1, axis2=2))
         data[f"innov_{kind}_z"] = ((f"nis_{kind}_time", f"innov_{kind}_dim"), z)
         data[f"innov_{kind}_sigma"] = ((f"nis_{kind}_time", f"innov_{kind}_dim"), sigma)
-    return xr.Dataset(data, attrs={"gravnav_kind": "compare-result"}), summary
+    return with_cf_attributes(xr.Dataset(data, attrs={"gravnav_kind": "compare-result"})), summary
 
 
 def estimate_task(spec, run, estimator, stream_file, sha256):
@@ -794,10 +788,10 @@ def study_figures(spec, agg, directory):
     for kind, label in (("pos_m", "position"), ("vel_m_s", "velocity"), ("att_rad", "attitude")):
         plotted = {n: series[n][kind] for n in truth if kind in series[n]}
         if plotted:
-            path = figures.plot_errors(plotted, kind, directory / f"errors_{label}.png",
-                                       title=f"{label} error: run 0 (solid), ±1σ estimated (band), 1σ over runs (dashed)")
-            out.append((path, f"{label.capitalize()} error versus time: run 0, the estimators' mean ±1σ and the "
-                              f"RMS over {max(aggregate[n]['runs'] for n in truth)} runs (free-inertial left out)."))
+            path = figures.plot_errors(plotted, kind, directory / f"errors_{label}.png", title=f"{label} error")
+            out.append((path, f"{label.capitalize()} error versus time, one row per estimator: run 0, the "
+                              f"estimator's mean ±1σ and the ±RMS over {max(aggregate[n]['runs'] for n in truth)} "
+                              f"runs ({REFERENCE} left out)."))
     try:
         stream = read_stream(stream_path(spec, 0))
         map_db = _map_for(spec, stream)
@@ -820,6 +814,14 @@ def study_figures(spec, agg, directory):
                                         f"run-averaged position NEES ({m} runs, 2 dof)", "NEES")
         out.append((path, f"Position NEES averaged over runs with the {m}-run 95 % chi-square band."))
     kinds = sorted({k[4:] for n in names for k in series[n] if k.startswith("nis_")})
+    why = {REFERENCE: "the free-inertial reference has no measurements",
+           "batch": "a batch smoother has no prediction step, hence no innovations"}
+
+    def left_out(what, kind, shown):
+        """Caption sentences naming the estimators missing from a figure of ``kind`` and why."""
+        return "".join(f" {n}: no {kind} {what} ({why.get(n, f'no {kind} innovations recorded')})."
+                       for n in names if n not in shown)
+
     for kind in kinds:
         nis = {n: series[n][f"nis_{kind}"] for n in names if series[n].get(f"nis_{kind}", (np.zeros(0),))[0].size}
         if not nis:
@@ -828,7 +830,8 @@ def study_figures(spec, agg, directory):
         dof = aggregate[next(iter(nis))][f"nis_{kind}_dof"]
         path = figures.plot_consistency(nis, metrics.chi2_band(dof, m), directory / f"nis_{kind}.png",
                                         f"run-averaged {kind} NIS ({m} runs, {dof} dof)", "NIS")
-        out.append((path, f"{kind.capitalize()} NIS averaged over runs with the {m}-run 95 % chi-square band."))
+        out.append((path, f"{kind.capitalize()} NIS averaged over runs with the {m}-run 95 % chi-square band."
+                          + left_out("NIS", kind, nis)))
     if not truth:
         for kind, unit, scale in (("gravity", "mGal", 1e5), ("log", "m/s", 1.0)):
             inn = {n: series[n]["innovations"][kind] for n in names
@@ -836,7 +839,8 @@ def study_figures(spec, agg, directory):
             if inn:
                 path = figures.plot_innovations(inn, directory / f"innovations_{kind}.png",
                                                 f"run 0 {kind} innovations", unit, scale)
-                out.append((path, f"Run 0's {kind} innovations with their predicted ±2σ."))
+                out.append((path, f"Run 0's {kind} innovations with their predicted ±2σ, one row per estimator."
+                                  + left_out("innovations", kind, inn)))
     boxes = {n: [v for v in aggregate[n]["pos_rms_m_per_run"] if v is not None] for n in truth}
     if boxes:
         path = figures.plot_boxes(boxes, directory / "pos_rms_box.png", "per-run horizontal position RMS",

@@ -72,7 +72,10 @@ def command_line(argv=None):
     """The command line of this process (``sys.argv``) as one shell-quoted string: a script
     as ``python <its portable path>``, an installed command (``gravnav``) by its name."""
     argv = list(sys.argv if argv is None else argv) or ["python"]
-    program = ["python", portable_path(argv[0])] if argv[0].endswith(".py") else [Path(argv[0]).name]
+    if argv[0].endswith(".py"):
+        program = ["python", portable_path(argv[0])]
+    else:  # an installed command, or "-c" / "-m" of the interpreter
+        program = ["python", argv[0]] if argv[0] in ("-c", "-m") else [Path(argv[0]).name]
     return shlex.join(program + argv[1:])
 
 

@@ -11,7 +11,7 @@ quantity is known but whose unit suffix is not (``bias_deg_s`` for ``bias_deg_h`
 with the expected spelling.
 
 Sensor faults (issue 7) are declared in an optional ``[faults]`` section, injected by
-:mod:`gravnav_fg.simulate` through :mod:`gravnav_fg.faults`; times are seconds from the
+:mod:`gravnav_fg.simulation` through :mod:`gravnav_fg.faults`; times are seconds from the
 scenario start and every window must lie inside ``scenario.duration_s``::
 
     [[faults.log_dropout]]          # no log samples in [start_s, start_s + duration_s)
@@ -540,8 +540,9 @@ def parse_scenario(text, source="<string>"):
     )
 
 
-def load_scenario(path):
-    """Read and validate a scenario file (see :func:`parse_scenario`)."""
+def load_scenario(path, duration_s=None):
+    """Read and validate a scenario file (see :func:`parse_scenario`), optionally cut to its
+    first ``duration_s`` seconds (:func:`with_duration`)."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -549,6 +550,8 @@ def load_scenario(path):
         raise ScenarioError(path, "<file>", f"cannot be read: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
         raise ScenarioError(path, "<file>", "is not UTF-8 text") from None
+    if duration_s is not None:
+        text = with_duration(text, duration_s, str(path))
     return parse_scenario(text, source=str(path))
 
 

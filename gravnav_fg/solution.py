@@ -5,7 +5,10 @@ smoother's ``causal`` and ``smoothed`` or ``lagged``), the innovations of each m
 kind (for NIS), counters (gating rejections, positions outside the map), timing and the
 content hash of the stream it was computed from. The NetCDF layout is flat: a variable
 ``<track>_<name>`` along dimension ``<track>_time`` and ``innov_<kind>_<name>`` along
-``innov_<kind>_time``.
+``innov_<kind>_time``. Variables carry CF ``units`` and ``long_name`` (:mod:`gravnav_fg.cf`;
+the arrays of an estimator's ``extra`` whose columns have different units, e.g. the EKF's
+``sigma_state``, have a ``comment`` giving each column's instead); the file has the CF global
+attributes of :func:`gravnav_fg.stream.write_dataset_atomic`.
 """
 
 import json
@@ -14,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import xarray as xr
 
+from .cf import with_cf_attributes
 from .errors import StreamError
 from .stream import read_dataset, write_dataset_atomic
 
@@ -102,7 +106,8 @@ def _dims(prefix, trailing):
 
 
 def solution_to_dataset(solution):
-    """Flatten a :class:`Solution` into an xarray Dataset (see module docstring)."""
+    """Flatten a :class:`Solution` into an xarray Dataset with CF variable attributes (see
+    module docstring)."""
     data = {}
     for name, track in solution.tracks.items():
         for key, trailing in TRACK_FIELDS.items():
@@ -127,7 +132,7 @@ def solution_to_dataset(solution):
         "stream_hash": solution.stream_hash,
         "meta": json.dumps(solution.meta),
     }
-    return xr.Dataset(data, attrs=attrs)
+    return with_cf_attributes(xr.Dataset(data, attrs=attrs))
 
 
 def write_solution(solution, path):

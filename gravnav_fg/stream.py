@@ -45,7 +45,13 @@ IMU steps must be whole multiples of the IMU period: a gap (missing samples, a s
 is accepted, a rate change is refused. The aiding sensors' times need only increase.
 
 Attributes: ``gravnav_kind`` ("stream"), ``gravnav_format_version``, ``imu_rate_hz``,
-``log_model``, ``map_identity``, ``seeds_json`` and ``meta_json`` (JSON objects).
+``log_model``, ``map_identity``, ``seeds_json`` and ``meta_json`` (JSON objects), and the CF
+``Conventions``, ``source`` and ``history``; every variable has a CF ``long_name``, every
+numeric one ``units`` (:mod:`gravnav_fg.cf`). Unlike other files, a stream's ``history`` has
+neither a time stamp nor the command line: its bytes, and hence its SHA-256, stay a function
+of (scenario, seeds, code version; ``source`` names the version), whichever command or
+process writes them (a study worker, or ``gravnav simulate --seed <run seed>`` reproducing
+one run).
 """
 
 import hashlib
@@ -59,6 +65,7 @@ import h5py
 import numpy as np
 import xarray as xr
 
+from .cf import global_attributes, with_cf_attributes
 from .errors import StreamError
 from .trajectory import TruthSamples
 
@@ -186,10 +193,15 @@ def write_dataset_atomic(ds, path, compress=False):
     the exception re-raised; ``path`` keeps its previous content (or stays absent). A process
     killed mid-write leaves at most a stale ``.NAME.*.tmp`` file, never a partial ``path``.
 
+    The file gets the CF global attributes of :func:`gravnav_fg.cf.global_attributes`
+    (``Conventions``, ``source``, ``history`` with a time stamp and this process's command
+    line) unless ``ds`` already has them: a stream sets its own, deterministic ``history``.
+    Variable attributes are the dataset builder's (:func:`gravnav_fg.cf.with_cf_attributes`).
+
     Parameters
     ----------
     ds : xarray.Dataset
-        The data. Float variables are written as float64 without fill values.
+        The data. Float variables are written as float64 without fill values. Not changed.
     path : str or os.PathLike
         Target file.
     compress : bool
@@ -198,6 +210,8 @@ def write_dataset_atomic(ds, path, compress=False):
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     encoding = {name: _encoding(var, compress) for name, var in ds.variables.items()}
+    ds = ds.copy(deep=False)
+    ds.attrs = {**global_attributes(), **ds.attrs}
     try:
         ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
         with open(tmp, "rb") as f:
@@ -334,7 +348,8 @@ def _f64(x):
 
 
 def _stream_dataset(stream):
-    """The xarray Dataset of a :class:`Stream` (layout in the module docstring)."""
+    """The xarray Dataset of a :class:`Stream` (layout and attributes in the module docstring),
+    with CF variable attributes."""
     f = _f64
     nav = stream.nav_init
     data = {
@@ -367,8 +382,10 @@ def _stream_dataset(stream):
         "map_identity": str(stream.map_identity),
         "seeds_json": json.dumps(stream.seeds, sort_keys=True, default=_json_scalar),
         "meta_json": json.dumps(stream.meta, sort_keys=True, default=_json_scalar),
+        "history": "gravnav_fg.stream.write_stream from scenario_text, seeds_json and meta_json (no time "
+                   "stamp or command line: the same inputs and code version give the same bytes)",
     }
-    return xr.Dataset(data, attrs=attrs)
+    return with_cf_attributes(xr.Dataset(data, attrs=attrs))
 
 
 def write_stream(stream, path, compress=False):

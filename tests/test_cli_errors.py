@@ -16,7 +16,7 @@ from _paper import paper_text
 from gravnav_fg.gravity.io import write_grid
 from gravnav_fg.importer import export_csv
 from gravnav_fg.scenario import parse_scenario
-from gravnav_fg.simulate import simulate
+from gravnav_fg.simulation import simulate
 from gravnav_fg.stream import write_stream
 
 #: The console script ``pip install`` made beside this interpreter.

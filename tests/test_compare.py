@@ -17,7 +17,7 @@ from gravnav_fg import metrics
 from gravnav_fg.compare import REFERENCE, find_pair, result_path, run_seed, run_study, stream_path
 from gravnav_fg.scenario import with_duration
 from gravnav_fg.scenario import parse_scenario
-from gravnav_fg.simulate import simulate
+from gravnav_fg.simulation import simulate
 from gravnav_fg.stream import read_stream, stream_hash, write_stream
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,6 +110,43 @@ def test_study_results_carry_no_absolute_path_and_say_what_made_them(study):
     assert made_by["code_version"] == study.spec.code_version and made_by["command"]
     assert f"`{made_by['command']}`" in texts["summary.md"]
     assert "paper-nav-grade.toml" in texts["summary.md"]
+
+
+def test_result_files_carry_cf_units(study):
+    path = next((Path(study.spec.out) / "results").glob("run0000_fixed-lag_*.nc"))
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        assert ds.attrs["Conventions"].startswith("CF-")
+        for name, var in ds.variables.items():
+            assert var.attrs.get("units") and var.attrs.get("long_name"), name
+        assert ds["pos_m"].attrs["units"] == "m" and ds["nis_gravity"].attrs["units"] == "1"
+
+
+def test_every_task_runs_in_a_new_process_after_a_warm_up(study):
+    """Cost figures mean the same for every estimator: each ran in a fresh worker (memory
+    from the same start) after an unmeasured warm-up (numba's compile time not counted)."""
+    pids = [s["worker_pid"] for s in study.summaries]
+    assert len(set(pids)) == len(pids)
+    assert all(s["warmup_s"] > 0 for s in study.summaries)
+
+
+def test_the_warm_up_runs_first_on_the_head_of_the_stream(study, monkeypatch, tmp_path):
+    import gravnav_fg.compare as compare
+
+    spec = study.spec
+    seen = []
+
+    def fake_run_estimator(name, stream, map_db, lag_s):
+        seen.append(float(stream.imu_t[-1]))
+        return real(name, stream, map_db, lag_s=lag_s)
+
+    real = compare.run_estimator
+    monkeypatch.setattr(compare, "run_estimator", fake_run_estimator)
+    monkeypatch.setattr(compare, "solution_path", lambda spec, run, name: tmp_path / f"{name}.nc")
+    monkeypatch.setattr(compare, "result_path", lambda spec, run, name, sha: tmp_path / f"{name}_result.nc")
+    path = stream_path(spec, 0)
+    summary = compare.estimate_task(spec, 0, "ekf", str(path), stream_hash(path))
+    assert seen == [pytest.approx(compare.WARMUP_S, abs=0.02), pytest.approx(STUDY_DURATION_S, abs=0.02)]
+    assert summary["wall_s"] > 0 and summary["warmup_s"] > 0
 
 
 def test_study_position_rms_matches_an_independent_computation(study):

@@ -5,7 +5,7 @@ import numpy as np
 from gravnav_fg import metrics
 from gravnav_fg.ekf.filter import EkfConfig, run_ekf
 from gravnav_fg.free_inertial import run_free_inertial
-from gravnav_fg.simulate import build_field_and_map, simulate
+from gravnav_fg.simulation import build_field_and_map, simulate
 from gravnav_fg.trajectory import generate_truth
 
 from _paper import paper_scenario as _scenario

@@ -10,7 +10,7 @@ from gravnav_fg.errors import ScenarioError, StreamError
 from gravnav_fg.faults import add_outliers, imu_gap_mask
 from gravnav_fg.imu_timeline import ImuTimeline
 from gravnav_fg.scenario import OutlierFault, parse_scenario
-from gravnav_fg.simulate import build_field_and_map, simulate
+from gravnav_fg.simulation import build_field_and_map, simulate
 from gravnav_fg.stream import read_stream, write_stream
 from gravnav_fg.trajectory import generate_truth
 

@@ -14,7 +14,7 @@ from gravnav_fg import earth, noise
 from gravnav_fg.graph import modes
 from gravnav_fg.graph.builder import graph_config_from_scenario, keyframe_data
 from gravnav_fg.scenario import parse_scenario
-from gravnav_fg.simulate import simulate
+from gravnav_fg.simulation import simulate
 
 CLOSURE = """
 [scenario]

@@ -190,13 +190,19 @@ def test_ascii_errors(tmp_path):
         read_grid(path, units="mGal")
 
 
-def test_shipped_map_matches_its_readme():
+def test_shipped_map_is_the_map_the_paper_scenarios_build():
     from pathlib import Path
-    root = Path(__file__).resolve().parents[1] / "data" / "maps"
-    path = root / "paper_region_synthetic_0.05deg.nc"
+
+    from gravnav_fg.scenario import load_scenario
+    from gravnav_fg.simulation import build_field_and_map
+
+    root = Path(__file__).resolve().parents[1]
+    path = root / "data" / "maps" / "paper_region_synthetic_0.05deg.nc"
     assert path.stat().st_size < 1_000_000
     db = read_grid(path)
-    assert db.identity in (root / "README.md").read_text()
-    assert db.values_mgal.shape == (91, 101) and db.resolution_deg == pytest.approx((0.05, 0.05))
+    assert db.identity in (root / "data" / "maps" / "README.md").read_text()
+    for name in ("paper-nav-grade", "paper-as-printed"):
+        built = build_field_and_map(load_scenario(root / "data" / "scenarios" / f"{name}.toml"))[1]
+        assert built.identity == db.identity, name
+    assert db.values_mgal.shape == (65, 73) and db.resolution_deg == pytest.approx((0.05, 0.05))
     assert db.contains(np.deg2rad(30.7), np.deg2rad(124.2))
-    assert db.metadata["truth_metadata"]["synthetic_field_spec"]["seed"] == 20101008

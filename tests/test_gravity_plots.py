@@ -1,6 +1,7 @@
 """Map/track and suitability figures, and the ``map`` command line (plots.py, commands.py)."""
 
 import argparse
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -91,3 +92,15 @@ def test_map_commands_end_to_end(tmp_path, capsys):
         run(["map", "plot", str(out), "--out", str(tmp_path / "q.png"), "--track", f"x={bad}"])
     with pytest.raises(MapError, match="--candidate"):
         run(["map", "suitability", str(out), "--candidate", "nobox"])
+
+
+def test_map_scenario_writes_the_map_a_scenario_builds(tmp_path):
+    from gravnav_fg.scenario import load_scenario
+    from gravnav_fg.simulation import build_field_and_map, simulate
+
+    scenario_file = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "paper-nav-grade.toml"
+    out = tmp_path / "short_map.nc"
+    assert run(["map", "scenario", str(scenario_file), "--duration", "120", "--out", str(out)]) == 0
+    stream, _ = simulate(load_scenario(scenario_file, 120.0), 1)
+    assert read_grid(out).identity == stream.map_identity
+    assert build_field_and_map(load_scenario(scenario_file, 120.0))[1].identity == stream.map_identity

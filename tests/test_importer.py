@@ -16,7 +16,7 @@ from gravnav_fg.errors import InputError
 from gravnav_fg.gravity.io import write_grid
 from gravnav_fg.importer import export_csv, import_csv
 from gravnav_fg.scenario import parse_scenario
-from gravnav_fg.simulate import simulate
+from gravnav_fg.simulation import simulate
 from gravnav_fg.stream import read_stream, write_stream
 
 ROOT = Path(__file__).resolve().parents[1]

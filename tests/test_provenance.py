@@ -27,6 +27,7 @@ def test_command_line_names_scripts_portably(monkeypatch):
     script = str(ROOT / "experiments" / "ekf_vs_smoother.py")
     assert command_line([script, "--runs", "20"]) == "python experiments/ekf_vs_smoother.py --runs 20"
     assert command_line(["/opt/venv/bin/gravnav", "compare", "a b.toml"]) == "gravnav compare 'a b.toml'"
+    assert command_line(["-c"]) == "python -c"
 
 
 def test_code_version_and_provenance():

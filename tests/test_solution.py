@@ -6,7 +6,7 @@ import pytest
 from _paper import paper_scenario
 from gravnav_fg.errors import StreamError
 from gravnav_fg.estimators import ESTIMATORS, run_estimator
-from gravnav_fg.simulate import simulate
+from gravnav_fg.simulation import simulate
 from gravnav_fg.solution import read_solution, solution_to_dataset, write_solution
 
 

@@ -17,7 +17,7 @@ from gravnav_fg.errors import MapError, ScenarioError
 from gravnav_fg.gravity.io import read_grid, write_grid
 from gravnav_fg.gravity.mapdb import MapDatabase
 from gravnav_fg.scenario import parse_scenario
-from gravnav_fg.simulate import build_field_and_map, simulate
+from gravnav_fg.simulation import build_field_and_map, simulate
 from gravnav_fg.stream import write_stream
 
 from _paper import paper_text

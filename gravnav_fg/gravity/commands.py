@@ -1,4 +1,4 @@
-"""The ``gravnav map`` command: synthesize, import, inspect, suitability, plot.
+"""The ``gravnav map`` command: synthesize, scenario, import, inspect, suitability, plot.
 
 :func:`add_map_commands` registers the ``map`` subcommand on an ``argparse`` subparsers object;
 each leaf parser sets ``func`` to its handler, which takes the parsed ``argparse.Namespace`` and
@@ -49,6 +49,14 @@ def add_map_commands(subparsers):
     p.add_argument("--shift-east", type=float, default=0.0, help="misregistration, m")
     p.add_argument("--map-seed", type=int, default=0, help="production-error seed")
     p.set_defaults(func=cmd_synthesize)
+
+    p = sub.add_parser("scenario", help="the map database a scenario builds (for --map)",
+                       description="The true field ([field]) and the map database ([map]) a scenario "
+                                   "builds over its whole track: the map its streams are made with.")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--out", required=True, help="map NetCDF to write")
+    p.add_argument("--duration", type=float, help="cut the scenario to this many seconds first")
+    p.set_defaults(func=cmd_scenario)
 
     p = sub.add_parser("import", help="read a NetCDF/GMT or ASCII grid, write NetCDF",
                        description="Read a grid (NetCDF/GMT, or lon lat value ASCII), check and "
@@ -132,6 +140,21 @@ def cmd_synthesize(args):
         truth = field.as_map_database()
         write_grid(truth, args.truth_out)
         print(f"wrote {args.truth_out}: {truth}")
+    return 0
+
+
+def cmd_scenario(args):
+    """Handler of ``map scenario``."""
+    from gravnav_fg.gravity.io import write_grid
+    from gravnav_fg.scenario import load_scenario
+    from gravnav_fg.simulation import build_field_and_map
+
+    check_output_file(args.out)
+    if args.duration is not None and not args.duration > 0:
+        raise MapError("--duration", args.duration, "must be a positive number of seconds")
+    map_db = build_field_and_map(load_scenario(args.scenario, args.duration))[1]
+    write_grid(map_db, args.out)
+    print(f"wrote {args.out}: {map_db}")
     return 0
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gravnav_fg.cf import global_attributes, with_cf_attributes
 from gravnav_fg.errors import MapError
 from gravnav_fg.gravity.mapdb import MapDatabase
 
@@ -281,18 +282,22 @@ def _normalized(lat, lon, values, source, variable, metadata, full_plane_half_wi
 
 
 def write_grid(map_db, path):
-    """Write ``map_db`` as netCDF-4 (COARDS: lat, lon, z in mGal), atomically.
+    """Write ``map_db`` as netCDF-4 (CF-1.8: lat, lon, z in mGal), atomically.
 
     The file is written to a temporary file in the same directory and moved over ``path`` with
     ``os.replace``, so readers never see a partial file. Values, axes (float64), metadata and
-    hence :attr:`MapDatabase.identity` survive :func:`read_grid` exactly.
+    hence :attr:`MapDatabase.identity` survive :func:`read_grid` exactly. The axes get CF
+    ``standard_name`` latitude / longitude (degrees_north / degrees_east), the file the global
+    attributes of :func:`gravnav_fg.cf.global_attributes` (``history``: UTC time stamp and
+    command line); no variable has a ``_FillValue`` (CF forbids one on coordinates).
 
     Returns
     -------
     pathlib.Path
     """
     path = Path(path)
-    ds = map_db.to_dataarray().to_dataset()
+    ds = with_cf_attributes(map_db.to_dataarray().to_dataset())
+    ds.attrs.update(global_attributes())
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     umask = os.umask(0)
@@ -300,7 +305,8 @@ def write_grid(map_db, path):
     os.chmod(tmp, 0o666 & ~umask)                  # mkstemp creates 0600
     try:
         ds.to_netcdf(tmp, engine="h5netcdf",
-                     encoding={"z": {"zlib": True, "complevel": 4, "dtype": "float64"}})
+                     encoding={"z": {"zlib": True, "complevel": 4, "dtype": "float64", "_FillValue": None},
+                               "lat": {"_FillValue": None}, "lon": {"_FillValue": None}})
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
