@@ -176,9 +176,9 @@ def test_two_runs_never_make_a_significant_verdict(study):
 
 def test_killed_study_resumes_with_only_the_missing_runs(tmp_path):
     out = tmp_path / "killed"
-    args = dict(estimators="ekf", scenario=PAPER, runs=4, seed=5, duration_s=900.0)
+    args = dict(estimators="ekf", scenario=PAPER, runs=4, seed=5, duration_s=300.0)
     cmd = [sys.executable, "-m", "gravnav_fg.cli", "compare", str(PAPER), "--runs", "4", "--estimators", "ekf",
-           "--seed", "5", "--duration", "900", "--workers", "1", "--quiet", "--out", str(out)]
+           "--seed", "5", "--duration", "300", "--workers", "1", "--quiet", "--out", str(out)]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     results = out / "results"
     deadline = time.monotonic() + 120
