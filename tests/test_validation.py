@@ -335,7 +335,10 @@ def test_the_package_never_unpickles_or_evaluates_user_text():
             elif isinstance(node, ast.Call):
                 f = node.func
                 name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
-                if name in FORBIDDEN_CALLS or (name == "load" and any(
+                # the builtins (eval(...), builtins.eval(...)), not methods of that name (re.compile)
+                builtin = isinstance(f, ast.Name) or (isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name)
+                                                      and f.value.id == "builtins")
+                if (builtin and name in FORBIDDEN_CALLS) or (name == "load" and any(
                         k.arg == "allow_pickle" for k in node.keywords)):
                     offenders.append(f"{path.name}:{node.lineno} calls {name}")
                 names = []
