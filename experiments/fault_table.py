@@ -24,7 +24,7 @@ map_crop            out-and-back track (north 0.45 D, turn round, back); the map
                     no-fault run sails the same track on the full map
 ==================  =============================================================================
 
-Writes ``experiments/results/fault_table.md`` and prints ``figure: ekf_pos_rms_<fault>_m``
+Writes ``experiments/results/fault_table.md`` (``--quick``: ``experiments/results/quick/``) and prints ``figure: ekf_pos_rms_<fault>_m``
 lines (and ``ekf_pos_rms_baseline_m``). Exits 1 if an EKF run could not be measured.
 """
 
@@ -181,8 +181,11 @@ def main(argv=None):
     parser.add_argument("--timeout-s", type=float, default=None,
                         help="limit per estimator run (default 600 s, 240 s with --quick)")
     parser.add_argument("--only", help="comma-separated subset of the faults")
-    parser.add_argument("--out", type=Path, default=RESULTS / "fault_table.md")
+    parser.add_argument("--out", type=Path, help="table to write (default experiments/results/fault_table.md, with "
+                                                 "--quick experiments/results/quick/fault_table.md)")
     args = parser.parse_args(argv)
+    args.out = args.out or RESULTS / ("quick" if args.quick else "") / "fault_table.md"
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     duration = 1200.0 if args.quick else 3600.0
     timeout = args.timeout_s or (240.0 if args.quick else 600.0)
     names = [n.strip() for n in args.estimators.split(",") if n.strip()]

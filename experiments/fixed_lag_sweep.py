@@ -2,7 +2,8 @@
 reference, on identical streams of ``paper-nav-grade``.
 
 All lags share one study directory, so every lag sees the same streams (simulated once).
-Writes ``experiments/results/fixed_lag_sweep.md`` and ``fixed_lag_sweep.png``.
+Writes ``experiments/results/fixed_lag_sweep.md`` and ``fixed_lag_sweep.png`` (``--quick``: in
+``experiments/results/quick/``, leaving the committed results alone).
 
 Usage::
 
@@ -69,8 +70,9 @@ def main(argv=None):
     table = markdown_table(header, rows)
     text = (f"# Fixed-lag sweep\n\n{runs} runs of {duration:g} s of paper-nav-grade, seed {args.seed}; EKF on the "
             f"same streams: position RMS {ekf['pos_rms_m']:.1f} m.\n\n{table}\n")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(text, RESULTS / "fixed_lag_sweep.md")
+    out = RESULTS / "quick" if args.quick else RESULTS  # --quick leaves the committed results alone
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(text, out / "fixed_lag_sweep.md")
     print(text)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
     lag_s = [r[0] for r in rows]
@@ -90,7 +92,7 @@ def main(argv=None):
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
-    fig.savefig(RESULTS / "fixed_lag_sweep.png", dpi=110)
+    fig.savefig(out / "fixed_lag_sweep.png", dpi=110)
     return 0 if ok else 1
 
 

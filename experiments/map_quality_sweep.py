@@ -2,7 +2,8 @@
 gravimeter noise, one factor at a time from ``paper-nav-grade``, for the EKF and the batch
 smoother on identical streams.
 
-Writes ``experiments/results/map_quality_sweep.md`` and ``map_quality_sweep.png``.
+Writes ``experiments/results/map_quality_sweep.md`` and ``map_quality_sweep.png`` (``--quick``: in
+``experiments/results/quick/``, leaving the committed results alone).
 
 Usage::
 
@@ -74,8 +75,9 @@ def main(argv=None):
             f"{args.seed}); one factor changed at a time from the scenario's values.\n\n"
             + markdown_table(["factor", "value", "estimator", "pos RMS [m]", "pos RMS [cells]", "NEES inside"], rows)
             + "\n")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(text, RESULTS / "map_quality_sweep.md")
+    out = RESULTS / "quick" if args.quick else RESULTS  # --quick leaves the committed results alone
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(text, out / "map_quality_sweep.md")
     print(text)
     fig, axes = plt.subplots(1, len(FACTORS), figsize=(4.2 * len(FACTORS), 3.6))
     for ax, (factor, (_, key, unit, _, _)) in zip(axes, FACTORS.items()):
@@ -87,7 +89,7 @@ def main(argv=None):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(RESULTS / "map_quality_sweep.png", dpi=110)
+    fig.savefig(out / "map_quality_sweep.png", dpi=110)
     return 0 if ok else 1
 
 

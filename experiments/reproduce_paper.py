@@ -2,7 +2,8 @@
 
 Runs both readings of the paper's gyro specification (``paper-as-printed``: 10 deg/h;
 ``paper-nav-grade``: 0.01 deg/h), several seeded Monte Carlo runs each, with the free-inertial
-SINS alongside, and writes into ``experiments/results/``:
+SINS alongside, and writes into ``experiments/results/`` (``--quick``: ``experiments/results/quick/``,
+leaving the committed figures alone):
 
 - ``paper_<scenario>_fig3_map.png``: map with the true, free-inertial and EKF tracks (Fig. 3),
 - ``paper_<scenario>_fig4_attitude.png``, ``..._fig5_velocity.png``, ``..._fig6_position.png``:
@@ -158,8 +159,10 @@ def main(argv=None):
     parser.add_argument("--runs", type=int, default=10, help="Monte Carlo runs per scenario (default 10)")
     parser.add_argument("--seed", type=int, default=1000, help="first run seed")
     parser.add_argument("--quick", action="store_true", help="one run of paper-nav-grade only")
-    parser.add_argument("--out", type=Path, default=ROOT / "experiments" / "results")
+    parser.add_argument("--out", type=Path, help="output directory (default experiments/results, with --quick "
+                                                 "experiments/results/quick: the committed figures stay)")
     args = parser.parse_args(argv)
+    args.out = args.out or ROOT / "experiments" / "results" / ("quick" if args.quick else "")
     args.out.mkdir(parents=True, exist_ok=True)
     names = ["paper-nav-grade"] if args.quick else ["paper-nav-grade", "paper-as-printed"]
     runs = 1 if args.quick else args.runs
