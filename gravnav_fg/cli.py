@@ -10,7 +10,9 @@ tools). User errors print one line naming the file, key and value, and exit with
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from . import __version__
@@ -317,9 +319,31 @@ def build_parser():
     return parser
 
 
+def _interrupted(command):
+    """The SIGINT handler of the command line: kill this process's worker processes, say so and
+    exit with status 130 at once. Exiting from the handler itself (not by raising
+    KeyboardInterrupt) is safe wherever the signal lands, also inside numba's compiler, where a
+    KeyboardInterrupt cannot unwind and the process would crash; every file is written
+    atomically, so none is left half-written."""
+    import multiprocessing
+    import os
+
+    def handler(signum, frame):
+        for child in multiprocessing.active_children():
+            child.kill()
+        sys.stdout.flush()
+        print(f"gravnav {command}: interrupted; files already written are complete "
+              "(a rerun of compare resumes)", file=sys.stderr, flush=True)
+        os._exit(130)
+
+    return handler
+
+
 def main(argv=None):
-    """Entry point: returns the exit status (2 for user errors)."""
+    """Entry point: returns the exit status (2 for user errors; Ctrl-C exits with 130)."""
     args = build_parser().parse_args(argv)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, _interrupted(args.command)) if main_thread else None
     try:
         return args.func(args)
     except InputError as exc:
@@ -328,10 +352,9 @@ def main(argv=None):
     except FileNotFoundError as exc:
         print(f"gravnav: error: {exc.filename or exc}: no such file", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"gravnav {args.command}: interrupted; files already written are complete "
-              "(a rerun of compare resumes)", file=sys.stderr)
-        return 130
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, previous)  # main() may be called from Python (tests, notebooks)
 
 
 if __name__ == "__main__":

@@ -169,11 +169,15 @@ def test_ctrl_c_stops_a_study_quickly_and_the_rerun_resumes(files):
     assert not list(out.rglob(".*.tmp"))  # what a killed worker was writing is gone, never a result
 
 
-def test_ctrl_c_in_run_ends_without_traceback(files):
+def test_ctrl_c_in_run_ends_without_traceback(files, tmp_path):
+    """Also while numba compiles (an empty cache directory forces it): a KeyboardInterrupt
+    raised inside the compiler's callbacks cannot unwind and crashed the process (SIGSEGV)."""
     long_stream, _ = simulate(parse_scenario(paper_text(900.0), "long.toml"), 2)
     write_stream(long_stream, files / "long.nc")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
     proc = subprocess.Popen([str(GRAVNAV), "run", "long.nc", "--estimator", "batch", "--out", "z.nc"], cwd=files,
-                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env=env)
     seen = ""
     while "batch" not in seen:  # the progress bar: imports are done and the estimator runs
         char = proc.stderr.read(1)
