@@ -16,7 +16,7 @@ import threading
 from pathlib import Path
 
 from . import __version__
-from .errors import InputError, check_output_directory, check_output_file
+from .errors import InputError, check_output_directory, check_output_file, check_positive_seconds
 from .estimators import ESTIMATORS
 
 ESTIMATOR_HELP = ("free-inertial: SINS alone, height from depth (reference); ekf: the paper's 10-state EKF; "
@@ -36,7 +36,7 @@ def _cmd_simulate(args):
     if args.map_out:
         check_output_file(args.map_out, "--map-out")
     if args.duration is not None:
-        _check_duration(args.duration)
+        check_positive_seconds(args.duration, "--duration")
     scenario = load_scenario(args.scenario, args.duration)
     stages = ["trajectory", "gravity field", "imu", "aiding sensors"]
     with tqdm(total=len(stages) + 1, desc=f"simulate {scenario.name}", unit="stage", disable=args.quiet) as bar:
@@ -78,12 +78,12 @@ def _cmd_run(args):
     from .stream import read_stream, stream_hash
 
     check_output_file(args.out)
-    _check_lag(args.lag)
+    check_positive_seconds(args.lag, "--lag")
     stream = read_stream(args.stream)
     map_db = load_map_for_stream(stream, args.map)
     if args.duration is not None:
         from .stream import stream_head
-        _check_duration(args.duration)
+        check_positive_seconds(args.duration, "--duration")
         stream = stream_head(stream, args.duration)
     solution = run_estimator(args.estimator, stream, map_db, lag_s=args.lag, progress=not args.quiet)
     solution.stream_hash = stream_hash(args.stream)
@@ -176,7 +176,7 @@ def _cmd_compare(args):
     from .report.html import markdown_table
 
     check_output_directory(args.out)
-    _check_lag(args.lag)
+    check_positive_seconds(args.lag, "--lag")
     inputs = [Path(p) for p in args.inputs]
     streams = [p for p in inputs if p.suffix == ".nc"]
     if streams and len(streams) != len(inputs):
@@ -213,16 +213,6 @@ def _cmd_import(args):
     print(f"wrote {args.out}: {len(stream.imu_t)} IMU samples, {len(stream.grav_t)} gravimeter, "
           f"{len(stream.log_t)} log, {len(stream.depth_t)} depth samples (no truth)")
     return 0
-
-
-def _check_duration(duration_s):
-    if not duration_s > 0:
-        raise InputError("--duration", duration_s, "must be a positive number of seconds")
-
-
-def _check_lag(lag_s):
-    if not lag_s > 0:
-        raise InputError("--lag", lag_s, "the fixed-lag window must be a positive number of seconds")
 
 
 def _import_description():

@@ -321,7 +321,11 @@ class _DaskExecutor:
     """A ``concurrent.futures``-compatible executor on a dask.distributed cluster."""
 
     def __init__(self, scheduler):
-        from distributed import Client  # lazy: dask is only needed for this executor
+        try:
+            from distributed import Client  # lazy and optional: only this executor needs dask
+        except ImportError:
+            raise InputError("--executor dask", "distributed", "the dask executor needs the optional "
+                                                               "dependency: pip install 'gravnav_fg[dask]'") from None
 
         self.client = Client(scheduler)
         self.executor = self.client.get_executor(pure=False)

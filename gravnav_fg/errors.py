@@ -64,3 +64,10 @@ def check_output_directory(path, option="--out"):
     if not path.exists() and not path.parent.is_dir():
         raise InputError(path, option, f"cannot be made: directory {path.parent} does not exist")
     return path
+
+
+def check_positive_seconds(value, option):
+    """``value`` if it is a positive number of seconds, else InputError naming ``option``."""
+    if not value > 0:
+        raise InputError(option, value, "must be a positive number of seconds")
+    return value

@@ -268,3 +268,13 @@ def test_error_summary_against_hand_values():
     assert s["att_rms_deg_U"] == pytest.approx(0.3)
     assert s["nees_mean"] == pytest.approx(103.0 / 3)
     assert s["nees_inside"] == pytest.approx(2.0 / 3)  # 1 and 2 inside [0.05, 7.38]; 100 outside
+
+
+def test_dask_executor_without_dask_names_the_extra(monkeypatch):
+    """``distributed`` is an optional dependency (the ``dask`` extra), imported only here."""
+    import gravnav_fg.compare as compare
+    from gravnav_fg.errors import InputError
+
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import fails as if not installed
+    with pytest.raises(InputError, match=r"pip install 'gravnav_fg\[dask\]'"):
+        compare.make_executor("dask", scheduler="tcp://127.0.0.1:1")

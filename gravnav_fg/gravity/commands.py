@@ -15,7 +15,7 @@ import sys
 import numpy as np
 
 from gravnav_fg.earth import MGAL
-from gravnav_fg.errors import InputError, MapError, check_output_file
+from gravnav_fg.errors import InputError, MapError, check_output_file, check_positive_seconds
 
 DEFAULT_WINDOW = 5
 
@@ -150,8 +150,8 @@ def cmd_scenario(args):
     from gravnav_fg.simulation import build_field_and_map
 
     check_output_file(args.out)
-    if args.duration is not None and not args.duration > 0:
-        raise MapError("--duration", args.duration, "must be a positive number of seconds")
+    if args.duration is not None:
+        check_positive_seconds(args.duration, "--duration")
     map_db = build_field_and_map(load_scenario(args.scenario, args.duration))[1]
     write_grid(map_db, args.out)
     print(f"wrote {args.out}: {map_db}")
