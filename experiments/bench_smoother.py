@@ -71,12 +71,13 @@ def _run_mode(args):
 
 def proof():
     """Preintegration proof on error-free manoeuvre increments (see module docstring)."""
+    from gravnav_fg import noise
     from gravnav_fg.graph import preintegration as pre
     from gravnav_fg.scenario import load_scenario
     from gravnav_fg.trajectory import generate_truth
     sc = load_scenario(ROOT / "data/scenarios/manoeuvre.toml")
     tr = generate_truth(sc)
-    imu = pre.imu_noise(sc.imu)
+    imu = noise.imu_noise(sc.imu)
     dt, step = 1.0 / tr.imu_rate_hz, int(round(tr.imu_rate_hz))
 
     def true_state(k):

@@ -2,9 +2,10 @@
 streams of the 300-min ``paper-nav-grade`` scenario (issue 6).
 
 Estimators: ``ekf`` (the paper's 10 states, white V_g), ``ekf-map`` (the EKF with the
-scenario's map-error state, 11 states), and the smoother modes (which carry the same map-error
-state, ``[estimator.map_error]``), so that the smoothers are compared both with the paper's
-filter and with a filter of the same model.
+scenario's map-error state, 11 states), ``ekf-full`` (the EKF with the factor graph's model:
+gyro and accelerometer bias random walks and the map error, 14 states), and the smoother modes
+(which carry the same biases and map-error state, ``[estimator.map_error]``), so that the
+smoothers are compared both with the paper's filter and with a filter of the same model.
 
 Runs :func:`gravnav_fg.compare.run_study` (Monte Carlo, paired tests, report) and copies the
 report, summary, metrics and figures into ``experiments/results/ekf_vs_smoother/``
@@ -17,13 +18,14 @@ Usage::
     python experiments/ekf_vs_smoother.py                 # 20 runs, 300 min, all estimators
     python experiments/ekf_vs_smoother.py --quick         # 3 runs of 10 min
 
-Prints ``figure: <estimator>_pos_rms_m``, ``batch_vs_ekf_p_value``, ``fixedlag_vs_ekf_p_value``
-(and ``..._vs_ekfmap_p_value``) and each estimator's cost; exits 1 when an estimator could not be measured.
+Prints per estimator ``figure: <estimator>_pos_rms_m``, velocity and attitude RMS, the NEES
+fractions of each state group and the cost, and the paired tests' p-values
+``<smoother>_vs_<filter>[_vel|_att]_p_value`` (position, velocity, heading RMS); exits 1 when an
+estimator could not be measured.
 """
 
 import argparse
 import math
-import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -31,7 +33,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gravnav_fg.compare import QUICK_DURATION_S, find_pair, run_study, summary_tables  # noqa: E402
+from gravnav_fg.compare import (PAIRED_METRICS, QUICK_DURATION_S, find_pair, publish_report, run_study,  # noqa: E402
+                                summary_tables)
 from gravnav_fg.report.html import markdown_table  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
@@ -48,7 +51,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--seed", type=int, default=2026)
-    parser.add_argument("--estimators", default="ekf,ekf-map,isam2,fixed-lag,batch")
+    parser.add_argument("--estimators", default="ekf,ekf-map,ekf-full,isam2,fixed-lag,batch")
     parser.add_argument("--lag", type=float, default=60.0)
     parser.add_argument("--quick", action="store_true", help="3 runs of 10 min")
     parser.add_argument("--workers", type=int)
@@ -62,10 +65,7 @@ def main(argv=None):
     study_dir = args.study_dir / ("quick" if args.quick else "full")
     study = run_study(study_dir, estimators, scenario=SCENARIO, runs=runs, seed=args.seed, lag_s=args.lag,
                       duration_s=QUICK_DURATION_S if args.quick else None, workers=args.workers)
-    args.out.mkdir(parents=True, exist_ok=True)
-    for name in ("report.html", "summary.md", "metrics.json", "metrics.csv"):
-        shutil.copy2(study_dir / name, args.out / name)
-    shutil.copytree(study_dir / "figures", args.out / "figures", dirs_exist_ok=True)
+    publish_report(study_dir, args.out)
     for title, header, rows in summary_tables(study.aggregate):
         print(f"\n{title}\n{markdown_table(header, rows)}")
     ok = not study.failures
@@ -77,18 +77,23 @@ def main(argv=None):
             ok = False
             continue
         for metric, unit, fmt in (("pos_rms_m", "m", ".1f"), ("pos_cep95_m", "m", ".1f"),
-                                  ("nees_inside", "fraction", ".3f"), ("realtime_ratio", "x", ".1f"),
+                                  ("vel_rms_m_s", "m/s", ".4f"), ("att_rms_deg_U", "deg", ".4f"),
+                                  ("att_rms_deg_E", "deg", ".4f"), ("nees_pos_inside", "fraction", ".3f"),
+                                  ("nees_vel_inside", "fraction", ".3f"), ("nees_att_inside", "fraction", ".3f"),
+                                  ("realtime_ratio", "x", ".1f"),
                                   ("wall_s", "s", ".2f"), ("peak_increase_mb", "MB", ".0f"),
                                   ("latency_p99_ms", "ms", ".2f")):
             if math.isfinite(agg[metric]):  # e.g. the free-inertial reference has no NEES or latency
                 print(f"figure: {figure_key(name)}_{metric} = {agg[metric]:{fmt}} {unit}")
-    for ekf in ("ekf", "ekf-map"):
-        for other in ("batch", "fixed-lag", "isam2"):
-            pair = find_pair(study.paired, other, ekf)
-            if pair is not None:
-                print(f"figure: {figure_key(other)}_vs_{figure_key(ekf)}_p_value = {pair['p_value']:.4g} 1")
-                print(f"  {other} vs {ekf}: {pair['test']} test over {pair['n']} runs, median difference "
-                      f"{pair['median_diff']:.1f} m -> {pair['verdict']}")
+    for metric, unit in PAIRED_METRICS.items():
+        suffix = "" if metric == "pos_rms_m" else f"_{metric.split('_')[0]}"   # pos (as before), vel, att
+        for ekf in ("ekf", "ekf-map", "ekf-full"):
+            for other in ("batch", "fixed-lag", "isam2"):
+                pair = find_pair(study.paired, other, ekf, metric)
+                if pair is not None:
+                    print(f"figure: {figure_key(other)}_vs_{figure_key(ekf)}{suffix}_p_value = {pair['p_value']:.4g} 1")
+                    print(f"  {metric}: {pair['first']} minus {pair['second']}: {pair['test']} test over {pair['n']} "
+                          f"runs, median {pair['median_diff']:.4g} {unit} -> {pair['verdict']}")
     print(f"report: {args.out / 'report.html'} (study directory {study_dir})")
     return 0 if ok else 1
 

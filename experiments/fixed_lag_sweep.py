@@ -54,7 +54,7 @@ def main(argv=None):
             continue
         ekf = ekf or study.aggregate.get("ekf")
         a = study.aggregate["fixed-lag"]
-        rows.append([lag, a["pos_rms_m"], a.get("causal_pos_rms_m", float("nan")), a["nees_inside"],
+        rows.append([lag, a["pos_rms_m"], a.get("causal_pos_rms_m", float("nan")), a["nees_pos_inside"],
                      a["latency_p50_ms"], a["latency_p99_ms"], a["realtime_ratio"], a["peak_increase_mb"]])
         key = f"fixedlag_lag{lag:g}s"
         print(f"figure: {key}_pos_rms_m = {a['pos_rms_m']:.1f} m")

@@ -65,7 +65,7 @@ def main(argv=None):
                 if a is None:
                     ok = False
                     continue
-                rows.append([factor, f"{value:g} {unit}", name, a["pos_rms_m"], a["pos_rms_cells"], a["nees_inside"]])
+                rows.append([factor, f"{value:g} {unit}", name, a["pos_rms_m"], a["pos_rms_cells"], a["nees_pos_inside"]])
                 curves.setdefault((factor, name), []).append((value, a["pos_rms_m"]))
                 print(f"figure: {name}_{factor}_{value:g}_pos_rms_m = {a['pos_rms_m']:.1f} m")
     if not rows:

@@ -22,7 +22,8 @@ CONVENTIONS = "CF-1.8"
 
 _HEIGHT = "height_above_reference_ellipsoid"
 _EKF_STATES = ("columns phi_E, phi_N, phi_U (rad), dv_E, dv_N (m s-1), dlat, dlon (rad), eps_rx, eps_ry, "
-               "eps_rz (rad s-1), and with a map-error state the map error m (m s-2)")
+               "eps_rz (rad s-1), for ekf-full then the accelerometer biases nabla_x, nabla_y, nabla_z (m s-2), "
+               "and with a map-error state the map error m (m s-2)")
 
 #: (name pattern, attributes), matched in order; the first match applies. ``*`` matches any
 #: non-empty part of a name, and ``{0}`` in an attribute is what the first ``*`` matched (the
@@ -45,8 +46,8 @@ VARIABLES = (
     ("innov_log_s", {"units": "m2 s-2", "long_name": "log velocity innovation covariance"}),
     ("innov_*_accepted", {"units": "1", "long_name": "{0} innovation passed the gate (1) or was rejected (0)"}),
     ("update_latency_s", {"units": "s", "long_name": "wall-clock duration of each estimator update"}),
-    ("*_sigma_att_rad", {"units": "rad", "long_name": "1-sigma attitude error about east, north, up ({0})"}),
-    ("*_sigma_vel_m_s", {"units": "m s-1", "long_name": "1-sigma east and north velocity error ({0})"}),
+    ("*_att_cov_rad2", {"units": "rad2", "long_name": "attitude error covariance about east, north, up ({0})"}),
+    ("*_vel_cov_m2_s2", {"units": "m2 s-2", "long_name": "east-north velocity error covariance ({0})"}),
     ("*_pos_cov_m2", {"units": "m2", "long_name": "east-north position error covariance ({0})"}),
     ("*_extra_sigma_state", {"long_name": "1-sigma of each EKF error state ({0})", "comment": _EKF_STATES}),
     ("*_extra_bias", {"long_name": "IMU bias estimate ({0})",
@@ -63,7 +64,9 @@ VARIABLES = (
     ("att_rad", {"units": "rad", "long_name": "attitude error about east, north, up (estimate minus truth)"}),
     ("vel_m_s", {"units": "m s-1", "long_name": "east and north velocity error (estimate minus truth)"}),
     ("pos_m", {"units": "m", "long_name": "east and north position error (estimate minus truth)"}),
-    ("nees", {"units": "1", "long_name": "horizontal position normalized estimation error squared"}),
+    ("nees_pos", {"units": "1", "long_name": "horizontal position normalized estimation error squared"}),
+    ("nees_vel", {"units": "1", "long_name": "horizontal velocity normalized estimation error squared"}),
+    ("nees_att", {"units": "1", "long_name": "attitude normalized estimation error squared"}),
     ("sigma_att_rad", {"units": "rad", "long_name": "estimated 1-sigma attitude error about east, north, up"}),
     ("sigma_vel_m_s", {"units": "m s-1", "long_name": "estimated 1-sigma east and north velocity error"}),
     ("sigma_pos_m", {"units": "m", "long_name": "estimated 1-sigma east and north position error"}),

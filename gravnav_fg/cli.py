@@ -20,7 +20,8 @@ from .errors import InputError, check_output_directory, check_output_file, check
 from .estimators import ESTIMATORS
 
 ESTIMATOR_HELP = ("free-inertial: SINS alone, height from depth (reference); ekf: the paper's 10-state EKF; "
-                  "ekf-map: the EKF with the map-error state; isam2: factor graph, iSAM2 over the whole run "
+                  "ekf-map: the EKF with the map-error state; ekf-full: the EKF with the factor graph's model "
+                  "(gyro and accelerometer bias random walks, map error); isam2: factor graph, iSAM2 over the whole run "
                   "(smoothed); fixed-lag: factor graph, fixed-lag smoother (estimate at the lag); batch: "
                   "factor graph, Gauss-Newton over the whole run")
 

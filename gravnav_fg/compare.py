@@ -218,7 +218,8 @@ def evaluate(solution, stream, map_db, cost):
 
     The summary is :func:`gravnav_fg.evaluate.solution_metrics` (what ``gravnav evaluate``
     prints) plus cost. Series: errors of the primary track against the truth at its epochs
-    (``epoch_t``, ``att_rad``, ``vel_m_s``, ``pos_m``, ``nees``, the track's own ``sigma_*``),
+    (``epoch_t``, ``att_rad``, ``vel_m_s``, ``pos_m``, ``nees_att``, ``nees_vel``, ``nees_pos``, the
+    track's own ``sigma_*``),
     NIS of each innovation kind (``nis_<kind>``) and update latencies. Without truth only NIS,
     latencies and cost.
     """
@@ -235,7 +236,7 @@ def evaluate(solution, stream, map_db, cost):
         pos_sigma = np.sqrt(np.diagonal(np.asarray(track.pos_cov_m2, float), axis1=1, axis2=2))
         data.update(epoch_t=(("epoch",), err.t), att_rad=(("epoch", "axis3"), err.att_rad),
                     vel_m_s=(("epoch", "axis2"), err.vel_m_s), pos_m=(("epoch", "axis2"), err.pos_m),
-                    nees=(("epoch",), err.nees_pos),
+                    **{f"nees_{g}": (("epoch",), getattr(err, f"nees_{g}")) for g, *_ in metrics.NEES_GROUPS},
                     sigma_att_rad=(("epoch", "axis3"), np.asarray(track.sigma_att_rad, float)),
                     sigma_vel_m_s=(("epoch", "axis2"), np.asarray(track.sigma_vel_m_s, float)),
                     sigma_pos_m=(("epoch", "axis2"), pos_sigma))
@@ -616,9 +617,11 @@ def _aggregate_estimator(summaries, acc, horizontal, latencies):
             agg[key] = float(np.max(col(key)))
         pooled = np.concatenate(horizontal)
         agg["pos_cep50_m"], agg["pos_cep95_m"] = metrics.cep(pooled, 0.5), metrics.cep(pooled, 0.95)
-        t, nees = acc["nees"].mean(m)
-        agg["nees_avg_mean"] = float(nees.mean()) if nees.size else float("nan")
-        agg["nees_inside"] = metrics.fraction_inside(nees, metrics.chi2_band(2, m)) if nees.size else float("nan")
+        for group, _, _, dof in metrics.NEES_GROUPS:
+            t, nees = acc[f"nees_{group}"].mean(m)
+            agg[f"nees_{group}_avg_mean"] = float(nees.mean()) if nees.size else float("nan")
+            agg[f"nees_{group}_inside"] = (metrics.fraction_inside(nees, metrics.chi2_band(dof, m)) if nees.size
+                                           else float("nan"))
     for key in summaries[0]:
         if key.startswith("nis_") and key.endswith("_dof"):
             kind = key[4:-4]
@@ -631,7 +634,7 @@ def _aggregate_estimator(summaries, acc, horizontal, latencies):
 
 def _series(acc, first, m):
     """Curves for the figures: first run's errors, RMS over runs, mean estimated sigma, NEES/NIS."""
-    out = {name: acc[name].mean(m) for name in acc if name.startswith("nis_") or name == "nees"}
+    out = {name: acc[name].mean(m) for name in acc if name.startswith(("nis_", "nees_"))}
     if first is not None:
         for kind, sigma in (("att_rad", "sigma_att_rad"), ("vel_m_s", "sigma_vel_m_s"), ("pos_m", "sigma_pos_m")):
             t, sq = acc[f"{kind}_sq"].mean(m)
@@ -645,6 +648,11 @@ def _series(acc, first, m):
     return out
 
 
+#: Per-run metrics compared between every two estimators by a paired test, with their units:
+#: horizontal position and velocity RMS and heading (Up-axis attitude) RMS.
+PAIRED_METRICS = {"pos_rms_m": "m", "vel_rms_m_s": "m/s", "att_rms_deg_U": "deg"}
+
+
 def aggregate_study(spec, paths):
     """Read the result files of a study (in run order) and aggregate them.
 
@@ -652,8 +660,8 @@ def aggregate_study(spec, paths):
     -------
     dict
         ``summaries`` (per-run dicts), ``aggregate`` (estimator -> metrics), ``series``
-        (estimator -> curves for the figures) and ``paired`` (paired tests of per-run
-        position RMS between every two estimators with truth; see
+        (estimator -> curves for the figures) and ``paired`` (paired tests of the per-run
+        :data:`PAIRED_METRICS` between every two estimators with truth; see
         :func:`gravnav_fg.metrics.paired_test`).
 
     Aggregation: RMS metrics are the RMS over runs of the per-run values (equal-length runs:
@@ -681,7 +689,7 @@ def aggregate_study(spec, paths):
                 e["first"] = {k: ds[k].values for k in ("epoch_t", "att_rad", "vel_m_s", "pos_m")}
             for k in ("att_rad", "vel_m_s", "pos_m"):
                 acc.setdefault(f"{k}_sq", RunAverage()).add(t, ds[k].values ** 2)
-            for k in ("sigma_att_rad", "sigma_vel_m_s", "sigma_pos_m", "nees"):
+            for k in ("sigma_att_rad", "sigma_vel_m_s", "sigma_pos_m", "nees_att", "nees_vel", "nees_pos"):
                 acc.setdefault(k, RunAverage()).add(t, ds[k].values)
             e["horizontal"].append(np.hypot(ds["pos_m"].values[:, 0], ds["pos_m"].values[:, 1]))
         for var in ds.data_vars:
@@ -699,20 +707,22 @@ def aggregate_study(spec, paths):
     summaries.sort(key=lambda s: (s["run"], spec.estimators.index(s["estimator"])))
     paired = []
     with_truth = [n for n in aggregate if aggregate[n]["truth"]]
-    for i, a in enumerate(with_truth):
-        for b in with_truth[i + 1:]:
-            ra = {s["run"]: s["pos_rms_m"] for s in state[a]["summaries"]}
-            rb = {s["run"]: s["pos_rms_m"] for s in state[b]["summaries"]}
-            common = sorted(set(ra) & set(rb))
-            test = metrics.paired_test([ra[r] for r in common], [rb[r] for r in common])
-            verdict = {"first better": f"{a} better", "second better": f"{b} better"}.get(test["verdict"], test["verdict"])
-            paired.append(dict(test, first=a, second=b, verdict=verdict, metric="pos_rms_m"))
+    for metric in PAIRED_METRICS:
+        for i, a in enumerate(with_truth):
+            for b in with_truth[i + 1:]:
+                ra = {s["run"]: s[metric] for s in state[a]["summaries"]}
+                rb = {s["run"]: s[metric] for s in state[b]["summaries"]}
+                common = sorted(set(ra) & set(rb))
+                test = metrics.paired_test([ra[r] for r in common], [rb[r] for r in common])
+                verdict = {"first better": f"{a} better",
+                           "second better": f"{b} better"}.get(test["verdict"], test["verdict"])
+                paired.append(dict(test, first=a, second=b, verdict=verdict, metric=metric))
     return {"summaries": summaries, "aggregate": aggregate, "series": series, "paired": paired}
 
 
-def find_pair(paired, a, b):
-    """The paired test of estimators ``a`` and ``b`` (either order), or None."""
-    return next((p for p in paired if {p["first"], p["second"]} == {a, b}), None)
+def find_pair(paired, a, b, metric="pos_rms_m"):
+    """The paired test of estimators ``a`` and ``b`` (either order) on ``metric``, or None."""
+    return next((p for p in paired if {p["first"], p["second"]} == {a, b} and p["metric"] == metric), None)
 
 
 # --------------------------------------------------------------------------- report
@@ -723,8 +733,11 @@ TRUTH_COLUMNS = (
     ("CEP95 [m]", "pos_cep95_m", 1.0), ("final pos [m]", "pos_final_m", 1.0), ("max pos [m]", "pos_max_m", 1.0),
     ("vel RMS [m/s]", "vel_rms_m_s", 1.0), ("att RMS E [deg]", "att_rms_deg_E", 1.0),
     ("att RMS N [deg]", "att_rms_deg_N", 1.0), ("att RMS U [deg]", "att_rms_deg_U", 1.0),
-    ("NEES inside", "nees_inside", 1.0),
+    ("NEES att inside", "nees_att_inside", 1.0), ("NEES vel inside", "nees_vel_inside", 1.0),
+    ("NEES pos inside", "nees_pos_inside", 1.0),
 )
+#: The consistency columns at the end of :data:`TRUTH_COLUMNS`.
+N_NEES_COLUMNS = len(metrics.NEES_GROUPS)
 COST_COLUMNS = (
     ("wall [s]", "wall_s", 1.0), ("x real time", "realtime_ratio", 1.0), ("warm-up [s]", "warmup_s", 1.0), ("peak RSS [MB]", "peak_rss_mb", 1.0),
     ("peak increase [MB]", "peak_increase_mb", 1.0), ("latency p50 [ms]", "latency_p50_ms", 1.0),
@@ -737,19 +750,27 @@ def summary_tables(aggregate):
     truth), then consistency and cost."""
     truth = any(a["truth"] for a in aggregate.values())
     kinds = sorted({k[4:-7] for a in aggregate.values() for k in a if k.startswith("nis_") and k.endswith("_inside")})
-    second = (TRUTH_COLUMNS[-1:] if truth else ()) + tuple((f"NIS {k} inside", f"nis_{k}_inside", 1.0)
-                                                           for k in kinds) + COST_COLUMNS
-    tables = [("Accuracy", TRUTH_COLUMNS[:-1])] if truth else []
+    second = (TRUTH_COLUMNS[-N_NEES_COLUMNS:] if truth else ()) + tuple((f"NIS {k} inside", f"nis_{k}_inside", 1.0)
+                                                                        for k in kinds) + COST_COLUMNS
+    tables = [("Accuracy", TRUTH_COLUMNS[:-N_NEES_COLUMNS])] if truth else []
     tables.append(("Consistency and cost", second))
     return [(title, ["estimator", "runs"] + [c[0] for c in columns],
              [[name, a["runs"]] + [float(a.get(key, float("nan"))) * scale for _, key, scale in columns]
               for name, a in aggregate.items()]) for title, columns in tables]
 
 
-def paired_table(paired):
-    header = ["first", "second", "test", "pairs", "median diff [m]", "first wins", "p-value", "verdict (p < 0.05)"]
+def paired_table(paired, metric):
+    """(header, rows) of the paired tests on one of :data:`PAIRED_METRICS`."""
+    header = ["first", "second", "test", "pairs", f"median diff [{PAIRED_METRICS[metric]}]", "first wins", "p-value",
+              "verdict (p < 0.05)"]
     return header, [[p["first"], p["second"], p["test"], p["n"], p["median_diff"], p["first_wins"], p["p_value"],
-                     p["verdict"]] for p in paired]
+                     p["verdict"]] for p in paired if p["metric"] == metric]
+
+
+#: Titles of the paired-test tables, per metric.
+PAIRED_TITLES = {"pos_rms_m": "Paired comparison of per-run position RMS",
+                 "vel_rms_m_s": "Paired comparison of per-run velocity RMS",
+                 "att_rms_deg_U": "Paired comparison of per-run heading RMS"}
 
 
 def _flat(summary):
@@ -811,12 +832,15 @@ def study_figures(spec, agg, directory):
         path = plot_map(map_db, tracks=tracks, path=directory / "map_tracks.png", extent=extent, show_cells=True,
                         title="map database with run 0's tracks")
         out.append((path, "Map database (cells outlined) with run 0's true and estimated tracks."))
-    nees = {n: series[n]["nees"] for n in names if "nees" in series[n] and series[n]["nees"][0].size}
-    if nees:
-        m = min(aggregate[n]["runs"] for n in nees)
-        path = figures.plot_consistency(nees, metrics.chi2_band(2, m), directory / "nees_position.png",
-                                        f"run-averaged position NEES ({m} runs, 2 dof)", "NEES")
-        out.append((path, f"Position NEES averaged over runs with the {m}-run 95 % chi-square band."))
+    for group, label, dof in (("pos", "position", 2), ("vel", "velocity", 2), ("att", "attitude", 3)):
+        key = f"nees_{group}"
+        nees = {n: series[n][key] for n in names if key in series[n] and series[n][key][0].size}
+        if nees:
+            m = min(aggregate[n]["runs"] for n in nees)
+            path = figures.plot_consistency(nees, metrics.chi2_band(dof, m), directory / f"nees_{label}.png",
+                                            f"run-averaged {label} NEES ({m} runs, {dof} dof)", "NEES")
+            out.append((path, f"{label.capitalize()} NEES averaged over runs with the {m}-run 95 % chi-square "
+                              "band (epochs with the estimator's covariance)."))
     kinds = sorted({k[4:] for n in names for k in series[n] if k.startswith("nis_")})
     why = {REFERENCE: "the free-inertial reference has no measurements",
            "batch": "a batch smoother has no prediction step, hence no innovations"}
@@ -859,6 +883,22 @@ def study_figures(spec, agg, directory):
     return out
 
 
+#: The files of a study's report (besides its ``figures/`` folder).
+REPORT_FILES = ("report.html", "summary.md", "metrics.json", "metrics.csv")
+
+
+def publish_report(study_dir, out):
+    """Copy a study's report (:data:`REPORT_FILES` and ``figures/``) from ``study_dir`` to
+    ``out``, e.g. the committed results of an experiment script."""
+    import shutil
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in REPORT_FILES:
+        shutil.copy2(Path(study_dir) / name, out / name)
+    shutil.copytree(Path(study_dir) / "figures", out / "figures", dirs_exist_ok=True)
+
+
 def _made_by(spec):
     """One sentence: the command line, commit and code version that wrote the report."""
     p = dict(spec.provenance)
@@ -885,7 +925,7 @@ METHOD_NOTES = (
     "maximum over runs; final the RMS over runs of the last epoch; CEPs pool every epoch of every run. NEES and "
     "NIS are averaged over runs and compared with the 95 % chi-square band of the run average "
     "(Bar-Shalom, Li & Kirubarajan 2001, sec. 5.4.2); 'inside' is the fraction of epochs inside. NIS uses every "
-    "innovation, gated ones included. Paired tests: per-run position RMS differences, Wilcoxon signed-rank "
+    "innovation, gated ones included. Paired tests: per-run differences of position, velocity and heading RMS, Wilcoxon signed-rank "
     "(scipy) with >= 6 non-zero pairs, else the sign test; a winner is named only when p < 0.05. Latency is per "
     "update (batch: per outer iteration)."
 )
@@ -907,7 +947,8 @@ def write_study_report(spec, agg, failures=()):
         for title, header, rows in summary_tables(agg["aggregate"]):
             blocks += [("h2", title), ("table", (header, rows))]
         if agg["paired"]:
-            blocks += [("h2", "Paired comparison of per-run position RMS"), ("table", paired_table(agg["paired"]))]
+            for metric in PAIRED_METRICS:
+                blocks += [("h2", PAIRED_TITLES[metric]), ("table", paired_table(agg["paired"], metric))]
         if not any(a["truth"] for a in agg["aggregate"].values()):
             blocks.append(("p", "The streams carry no truth: accuracy and NEES are left out; innovations, NIS and "
                                 "tracks are shown instead."))
@@ -929,7 +970,8 @@ def write_study_report(spec, agg, failures=()):
         for title, header, rows in summary_tables(agg["aggregate"]):
             md += [f"## {title}", "", markdown_table(header, rows), ""]
     if agg["paired"]:
-        md += ["## Paired comparison of per-run position RMS", "", markdown_table(*paired_table(agg["paired"])), ""]
+        for metric in PAIRED_METRICS:
+            md += [f"## {PAIRED_TITLES[metric]}", "", markdown_table(*paired_table(agg["paired"], metric)), ""]
     md += [f"![{caption}](figures/{Path(path).name})" for path, caption in figs if path is not None]
     if failures:
         md += ["", "## Failed tasks", ""] + [f"- run {f['run']} {f['estimator']}: {f['error']}" for f in failures]

@@ -3,8 +3,9 @@
 #: The unaided reference (free-inertial SINS, height from depth).
 REFERENCE = "free-inertial"
 #: The aided estimators: the paper's EKF, the EKF with the map-error state of
-#: ``[estimator.map_error]`` (11 states) and the factor-graph modes.
-AIDED = ("ekf", "ekf-map", "isam2", "fixed-lag", "batch")
+#: ``[estimator.map_error]`` (11 states), the EKF with the factor graph's model (accelerometer
+#: biases and map error, 14 states) and the factor-graph modes.
+AIDED = ("ekf", "ekf-map", "ekf-full", "isam2", "fixed-lag", "batch")
 ESTIMATORS = (REFERENCE, *AIDED)
 
 
@@ -13,7 +14,7 @@ def run_estimator(name, stream, map_db, lag_s=60.0, progress=False):
     if name == REFERENCE:
         from .free_inertial import run_free_inertial
         return run_free_inertial(stream)
-    if name in ("ekf", "ekf-map"):
+    if name in ("ekf", "ekf-map", "ekf-full"):
         from .ekf.filter import run_ekf_named
         return run_ekf_named(name, stream, map_db, progress=progress)
     if name in AIDED:

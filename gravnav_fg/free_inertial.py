@@ -28,7 +28,7 @@ def initial_sins_state(stream, height):
 
 
 def run_free_inertial(stream, record_interval_s=1.0):
-    """Mechanize the whole stream without aiding; the track has NaN sigmas (no covariance)."""
+    """Mechanize the whole stream without aiding; the track has NaN covariances."""
     started = time.perf_counter()
     timeline, heights = stream_timeline(stream)
     dtheta, dv, _, _ = timeline.block(stream.imu_dtheta, stream.imu_dv, 0, timeline.n)
@@ -36,9 +36,8 @@ def run_free_inertial(stream, record_interval_s=1.0):
     _, hist = mechanize(initial_sins_state(stream, heights[0]), dtheta, dv, heights, timeline.dt, record_every=every)
     keep = hist.index % every == 0
     k = int(keep.sum())
-    nan = np.full((k, 3), np.nan)
     track = Track(t=hist.t[keep], lat=hist.lat[keep], lon=hist.lon[keep], h=hist.h[keep], v_enu=hist.v_enu[keep],
-                  q_bn=hist.q_bn[keep], sigma_att_rad=nan, sigma_vel_m_s=nan[:, :2],
-                  pos_cov_m2=np.full((k, 2, 2), np.nan))
+                  q_bn=hist.q_bn[keep], att_cov_rad2=np.full((k, 3, 3), np.nan),
+                  vel_cov_m2_s2=np.full((k, 2, 2), np.nan), pos_cov_m2=np.full((k, 2, 2), np.nan))
     return Solution(estimator="free-inertial", tracks={"free": track}, primary="free",
                     wall_time_s=time.perf_counter() - started)

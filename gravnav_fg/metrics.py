@@ -29,14 +29,17 @@ class TrackErrors:
         East, North velocity error, m/s.
     pos_m : ndarray (K, 2)
         East, North position error, m.
-    nees_pos : ndarray (K,)
-        Position NEES (2 dof) with the track's covariance (NaN where it has none).
+    nees_att, nees_vel, nees_pos : ndarray (K,)
+        NEES of each state group with the track's covariance of that group (NaN where it has
+        none): attitude (3 dof), horizontal velocity (2 dof), horizontal position (2 dof).
     """
 
     t: np.ndarray
     att_rad: np.ndarray
     vel_m_s: np.ndarray
     pos_m: np.ndarray
+    nees_att: np.ndarray
+    nees_vel: np.ndarray
     nees_pos: np.ndarray
 
     @property
@@ -60,17 +63,30 @@ def position_error_m(lat, lon, lat_ref, lon_ref, h_ref):
     return np.stack([(lon - lon_ref) * (r_n + h_ref) * np.cos(lat_ref), (lat - lat_ref) * (r_m + h_ref)], -1)
 
 
-def track_errors(track, truth):
-    """Errors of a :class:`gravnav_fg.solution.Track` against stream truth samples."""
-    i = match_times(truth.t, track.t)
-    pos = position_error_m(track.lat, track.lon, truth.lat[i], truth.lon[i], truth.h[i])
-    cov = np.asarray(track.pos_cov_m2, float)
+#: The state groups whose NEES is reported: (name, TrackErrors attribute, Track covariance, dof).
+NEES_GROUPS = (("att", "att_rad", "att_cov_rad2", 3), ("vel", "vel_m_s", "vel_cov_m2_s2", 2),
+               ("pos", "pos_m", "pos_cov_m2", 2))
+
+
+def nees(errors, cov):
+    """NEES e^T P^-1 e of errors (K, d) with covariances (K, d, d); NaN where P is not finite."""
+    errors, cov = np.asarray(errors, float), np.asarray(cov, float)
     finite = np.all(np.isfinite(cov), axis=(1, 2))
-    nees = np.full(len(pos), np.nan)
+    out = np.full(len(errors), np.nan)
     if finite.any():
-        nees[finite] = np.einsum("ki,kij,kj->k", pos[finite], np.linalg.inv(cov[finite]), pos[finite])
-    return TrackErrors(t=track.t, att_rad=platform_error(track.q_bn, truth.q_bn[i]),
-                       vel_m_s=track.v_enu[:, :2] - truth.v_enu[i, :2], pos_m=pos, nees_pos=nees)
+        e = errors[finite]
+        out[finite] = np.einsum("ki,ki->k", e, np.linalg.solve(cov[finite], e[..., None])[..., 0])
+    return out
+
+
+def track_errors(track, truth):
+    """Errors of a :class:`gravnav_fg.solution.Track` against stream truth samples, with the
+    NEES of each of :data:`NEES_GROUPS`."""
+    i = match_times(truth.t, track.t)
+    err = {"att_rad": platform_error(track.q_bn, truth.q_bn[i]), "vel_m_s": track.v_enu[:, :2] - truth.v_enu[i, :2],
+           "pos_m": position_error_m(track.lat, track.lon, truth.lat[i], truth.lon[i], truth.h[i])}
+    values = {f"nees_{group}": nees(err[attr], getattr(track, cov)) for group, attr, cov, _ in NEES_GROUPS}
+    return TrackErrors(t=track.t, **err, **values)
 
 
 def nis(innovations):
@@ -118,13 +134,13 @@ def error_summary(errors, cell_m):
     Attitude per axis (E, N, U) RMS in deg and the largest component; horizontal velocity and
     position error magnitude: RMS, max, final; position CEP50/CEP95 over the run's epochs, RMS
     in map cells (``cell_m``: East, North cell size in m) and the largest per-axis error in
-    cells; position NEES: mean and fraction of epochs inside the single-run 95 % band.
+    cells; NEES of each state group (``nees_<group>_mean`` and ``nees_<group>_inside``, the
+    fraction of epochs inside the single-run 95 % band; NaN without covariances).
     """
     att = np.rad2deg(errors.att_rad)
     vel = np.hypot(errors.vel_m_s[:, 0], errors.vel_m_s[:, 1])
     pos = errors.horizontal_m
     cells = errors.pos_m / np.asarray(cell_m)
-    nees = errors.nees_pos[np.isfinite(errors.nees_pos)]
     out = {f"att_rms_deg_{axis}": float(v) for axis, v in zip("ENU", rms(att))}
     out.update(
         att_max_deg=float(np.max(np.abs(att))), att_final_deg=float(np.linalg.norm(att[-1])),
@@ -133,9 +149,12 @@ def error_summary(errors, cell_m):
         pos_cep50_m=cep(pos, 0.5), pos_cep95_m=cep(pos, 0.95),
         pos_rms_cells=float(rms(np.hypot(cells[:, 0], cells[:, 1]))),
         pos_max_cells=float(np.max(np.abs(cells))),
-        nees_mean=float(nees.mean()) if nees.size else float("nan"),
-        nees_inside=fraction_inside(nees, chi2_band(2)) if nees.size else float("nan"),
     )
+    for group, _, _, dof in NEES_GROUPS:
+        values = getattr(errors, f"nees_{group}")
+        values = values[np.isfinite(values)]
+        out[f"nees_{group}_mean"] = float(values.mean()) if values.size else float("nan")
+        out[f"nees_{group}_inside"] = fraction_inside(values, chi2_band(dof)) if values.size else float("nan")
     return out
 
 

@@ -14,6 +14,7 @@ G(t) W(t) in Eq. (1).
 """
 
 import math
+from dataclasses import dataclass
 
 from .earth import MGAL
 
@@ -33,7 +34,7 @@ PPM = 1e-6
 __all__ = ["UG", "DEG", "DEG_H", "DEG_SQRT_H", "ARCSEC", "PPM", "MGAL",
            "gyro_white_psd", "accel_white_psd", "gyro_markov", "accel_markov",
            "gyro_bias_total_sigma", "accel_bias_total_sigma", "log_sigma", "gravity_sigma",
-           "depth_sigma"]
+           "depth_sigma", "ImuNoise", "NOISE_FLOOR", "imu_noise"]
 
 
 def gyro_white_psd(spec):
@@ -92,3 +93,65 @@ def gravity_sigma(grav_spec, map_config):
 def depth_sigma(spec):
     """Depth/height sensor white noise, 1-sigma per sample (m), of a ``DepthSpec``."""
     return spec.white_m
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Continuous-time IMU noise of the estimators that carry IMU bias states, all SI
+    (GTSAM's parameter conventions).
+
+    Attributes
+    ----------
+    gyro_psd : float
+        Gyro white-noise PSD, rad^2/s (angle random walk squared).
+    accel_psd : float
+        Accelerometer white-noise PSD, (m/s^2)^2/Hz (velocity random walk squared).
+    gyro_bias_rw_psd, accel_bias_rw_psd : float
+        Bias random-walk PSDs, rad^2/s^3 and (m/s^2)^2/s: the driving noise 2 sigma^2/tau of
+        the first-order Gauss-Markov errors (the graph models them as random walks).
+    gyro_bias_sigma, accel_bias_sigma : float
+        1-sigma of the initial bias prior, rad/s and m/s^2.
+    integration_psd : float
+        GTSAM's integration (position) noise PSD, m^2/s^3.
+    """
+
+    gyro_psd: float
+    accel_psd: float
+    gyro_bias_rw_psd: float
+    accel_bias_rw_psd: float
+    gyro_bias_sigma: float
+    accel_bias_sigma: float
+    integration_psd: float = 1e-12
+
+
+#: Lower limits applied to :class:`ImuNoise` so that error-free specifications still give
+#: finite information (GTSAM needs positive-definite covariances): ARW 1e-6 deg/sqrt(h),
+#: VRW 0.01 micro-g/sqrt(Hz), bias random walks of 1e-5 deg/h and 0.01 micro-g per sqrt(h),
+#: bias priors of 1e-4 deg/h and 0.1 micro-g.
+NOISE_FLOOR = ImuNoise(
+    gyro_psd=(1e-6 * DEG_SQRT_H) ** 2,
+    accel_psd=(0.01 * UG) ** 2,
+    gyro_bias_rw_psd=(1e-5 * DEG_H) ** 2 / 3600.0,
+    accel_bias_rw_psd=(0.01 * UG) ** 2 / 3600.0,
+    gyro_bias_sigma=1e-4 * DEG_H,
+    accel_bias_sigma=0.1 * UG,
+)
+
+
+def imu_noise(imu_spec, floor=NOISE_FLOOR):
+    """The :class:`ImuNoise` of a scenario ``ImuSpec``: what the factor graph's
+    CombinedImuFactor and the equal-model EKF (``ekf-full``) both use.
+
+    Each value is at least the corresponding value of ``floor``.
+    """
+    g_sigma, g_tau = gyro_markov(imu_spec.gyro)
+    a_sigma, a_tau = accel_markov(imu_spec.accel)
+    return ImuNoise(
+        gyro_psd=max(gyro_white_psd(imu_spec.gyro), floor.gyro_psd),
+        accel_psd=max(accel_white_psd(imu_spec.accel), floor.accel_psd),
+        gyro_bias_rw_psd=max(2.0 * g_sigma**2 / g_tau, floor.gyro_bias_rw_psd),
+        accel_bias_rw_psd=max(2.0 * a_sigma**2 / a_tau, floor.accel_bias_rw_psd),
+        gyro_bias_sigma=max(gyro_bias_total_sigma(imu_spec.gyro), floor.gyro_bias_sigma),
+        accel_bias_sigma=max(accel_bias_total_sigma(imu_spec.accel), floor.accel_bias_sigma),
+        integration_psd=floor.integration_psd,
+    )

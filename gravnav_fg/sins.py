@@ -325,7 +325,7 @@ def mechanize(state, dtheta, dv, heights, dt, record_every=0):
     return _unpack(x), history
 
 
-def apply_correction(state, phi_enu, dv_enu, dlat, dlon, dgyro_bias=None):
+def apply_correction(state, phi_enu, dv_enu, dlat, dlon, dgyro_bias=None, daccel_bias=None):
     """Closed-loop feedback of estimated navigation errors into the SINS (paper section 1).
 
     Error definitions (module docstring): the computed attitude is C_b^{n'} = exp(-[phi x])
@@ -347,6 +347,10 @@ def apply_correction(state, phi_enu, dv_enu, dlat, dlon, dgyro_bias=None):
         Estimated remaining body-frame gyro error (rad/s, measured minus true after the present
         compensation), e.g. the EKF's Markov states; added to ``gyro_bias_rad_s``. The previous
         interval's increment kept for coning is not re-compensated (a second-order effect).
+    daccel_bias : array_like (3,), optional
+        Estimated remaining body-frame accelerometer error (m/s^2, measured minus true after
+        the present compensation), e.g. the ``ekf-full`` filter's bias states; added to
+        ``accel_bias_m_s2``.
 
     Returns
     -------
@@ -364,9 +368,12 @@ def apply_correction(state, phi_enu, dv_enu, dlat, dlon, dgyro_bias=None):
     bias = state.gyro_bias_rad_s.astype(float)
     if dgyro_bias is not None:
         bias = bias + np.asarray(dgyro_bias, float).reshape(3)
+    accel_bias = state.accel_bias_m_s2.astype(float)
+    if daccel_bias is not None:
+        accel_bias = accel_bias + np.asarray(daccel_bias, float).reshape(3)
     return SinsState(q_bn=q / np.linalg.norm(q), v_enu=v, lat=state.lat - float(dlat),
                      lon=state.lon - float(dlon), h=state.h, gyro_bias_rad_s=bias,
-                     accel_bias_m_s2=state.accel_bias_m_s2.copy(),
+                     accel_bias_m_s2=accel_bias,
                      prev_dtheta=state.prev_dtheta.copy(), prev_dv=state.prev_dv.copy(),
                      t=state.t)
 

@@ -29,14 +29,14 @@ TRACK_FIELDS = {
     "h": (),
     "v_enu": ("axis3",),
     "q_bn": ("quat",),
-    "sigma_att_rad": ("axis3",),
-    "sigma_vel_m_s": ("axis2",),
+    "att_cov_rad2": ("axis3", "axis3b"),
+    "vel_cov_m2_s2": ("axis2", "axis2b"),
     "pos_cov_m2": ("axis2", "axis2b"),
 }
 INNOVATION_FIELDS = {"t": (), "z": ("dim",), "s": ("dim", "dimb"), "accepted": ()}
 #: Track fields where NaN means "not computed at this epoch" (the smoothers compute marginal
 #: covariances every ``covariance_stride`` keyframes; the free-inertial SINS has none).
-UNCERTAINTY_FIELDS = ("sigma_att_rad", "sigma_vel_m_s", "pos_cov_m2")
+UNCERTAINTY_FIELDS = ("att_cov_rad2", "vel_cov_m2_s2", "pos_cov_m2")
 
 
 @dataclass
@@ -53,12 +53,15 @@ class Track:
         Velocity, m/s.
     q_bn : ndarray (K, 4)
         Attitude quaternion of C_b^n.
-    sigma_att_rad : ndarray (K, 3)
-        1-sigma attitude error about the East, North, Up axes, rad.
-    sigma_vel_m_s : ndarray (K, 2)
-        1-sigma East and North velocity error, m/s.
+    att_cov_rad2 : ndarray (K, 3, 3)
+        Attitude (platform error angle about East, North, Up) error covariance, rad^2.
+    vel_cov_m2_s2 : ndarray (K, 2, 2)
+        East and North velocity error covariance, (m/s)^2.
     pos_cov_m2 : ndarray (K, 2, 2)
-        Horizontal position error covariance in (East, North) metres (for NEES).
+        Horizontal position error covariance in (East, North) metres.
+
+    The three covariances give the NEES of each state group (:func:`gravnav_fg.metrics.track_errors`);
+    :attr:`sigma_att_rad` and :attr:`sigma_vel_m_s` are their diagonals' square roots.
     extra : dict
         Estimator-specific per-epoch arrays of leading length K (e.g. the EKF's 1-sigma of
         every state ``sigma_state``, shape (K, 10)).
@@ -70,10 +73,20 @@ class Track:
     h: np.ndarray
     v_enu: np.ndarray
     q_bn: np.ndarray
-    sigma_att_rad: np.ndarray
-    sigma_vel_m_s: np.ndarray
+    att_cov_rad2: np.ndarray
+    vel_cov_m2_s2: np.ndarray
     pos_cov_m2: np.ndarray
     extra: dict = field(default_factory=dict)
+
+    @property
+    def sigma_att_rad(self):
+        """1-sigma attitude error about East, North, Up (K, 3), rad."""
+        return np.sqrt(np.diagonal(np.asarray(self.att_cov_rad2, float), axis1=1, axis2=2))
+
+    @property
+    def sigma_vel_m_s(self):
+        """1-sigma East and North velocity error (K, 2), m/s."""
+        return np.sqrt(np.diagonal(np.asarray(self.vel_cov_m2_s2, float), axis1=1, axis2=2))
 
 
 @dataclass

@@ -65,8 +65,8 @@ def test_units_are_what_the_arrays_hold(written):
              for _, path in written.values() for name, var in opened(path).variables.items()}
     expected = {"imu_t": "s", "imu_dtheta": "rad", "imu_dv": "m s-1", "log_v": "m s-1", "grav_g": "m s-2",
                 "depth_h": "m", "nav_init_lat": "rad", "truth_lon": "rad", "truth_h": "m", "truth_v_enu": "m s-1",
-                "truth_q_bn": "1", "filtered_t": "s", "filtered_lat": "rad", "filtered_sigma_att_rad": "rad",
-                "filtered_sigma_vel_m_s": "m s-1", "filtered_pos_cov_m2": "m2", "innov_gravity_z": "m s-2",
+                "truth_q_bn": "1", "filtered_t": "s", "filtered_lat": "rad", "filtered_att_cov_rad2": "rad2",
+                "filtered_vel_cov_m2_s2": "m2 s-2", "filtered_pos_cov_m2": "m2", "innov_gravity_z": "m s-2",
                 "innov_gravity_s": "m2 s-4", "innov_log_z": "m s-1", "innov_log_s": "m2 s-2",
                 "innov_log_accepted": "1", "update_latency_s": "s", "z": "mGal", "lat": "degrees_north",
                 "lon": "degrees_east", "filtered_extra_sigma_state": None}

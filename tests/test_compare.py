@@ -260,14 +260,16 @@ def test_error_summary_against_hand_values():
     t = np.arange(4.0)
     pos = np.array([[3.0, 4.0], [0.0, 0.0], [6.0, 8.0], [0.0, 5.0]])
     err = metrics.TrackErrors(t=t, att_rad=np.zeros((4, 3)) + np.deg2rad([0.1, 0.2, 0.3]),
-                              vel_m_s=np.zeros((4, 2)), pos_m=pos, nees_pos=np.array([1.0, 2.0, np.nan, 100.0]))
+                              vel_m_s=np.zeros((4, 2)), pos_m=pos, nees_att=np.full(4, np.nan),
+                              nees_vel=np.array([1.0, 1.0, 1.0, 1.0]), nees_pos=np.array([1.0, 2.0, np.nan, 100.0]))
     s = metrics.error_summary(err, cell_m=np.array([5.0, 10.0]))
     assert s["pos_rms_m"] == pytest.approx(np.sqrt((25 + 0 + 100 + 25) / 4))
     assert s["pos_max_m"] == 10.0 and s["pos_final_m"] == 5.0
     assert s["pos_max_cells"] == pytest.approx(6.0 / 5.0)
     assert s["att_rms_deg_U"] == pytest.approx(0.3)
-    assert s["nees_mean"] == pytest.approx(103.0 / 3)
-    assert s["nees_inside"] == pytest.approx(2.0 / 3)  # 1 and 2 inside [0.05, 7.38]; 100 outside
+    assert s["nees_pos_mean"] == pytest.approx(103.0 / 3)
+    assert s["nees_pos_inside"] == pytest.approx(2.0 / 3)  # 1 and 2 inside [0.05, 7.38]; 100 outside
+    assert s["nees_vel_inside"] == 1.0 and np.isnan(s["nees_att_mean"]) and np.isnan(s["nees_att_inside"])
 
 
 def test_dask_executor_without_dask_names_the_extra(monkeypatch):

@@ -1,4 +1,5 @@
-"""The paper's error model A, G (Eq. 1) against the SINS itself and Van Loan against quadrature."""
+"""The paper's error model A, G (Eq. 1) and its accelerometer-bias extension against the SINS
+itself, and Van Loan against quadrature."""
 
 import numpy as np
 import pytest
@@ -49,7 +50,8 @@ def _state_at(truth, k):
 def _perturb(state, i, eps):
     """Apply error component i (paper's state order) of size eps to a SINS state."""
     s = SinsState(q_bn=state.q_bn.copy(), v_enu=state.v_enu.copy(), lat=state.lat, lon=state.lon, h=state.h,
-                  gyro_bias_rad_s=state.gyro_bias_rad_s.copy(), t=state.t)
+                  gyro_bias_rad_s=state.gyro_bias_rad_s.copy(), accel_bias_m_s2=state.accel_bias_m_s2.copy(),
+                  t=state.t)
     if i < 3:
         phi = np.zeros(3)
         phi[i] = eps
@@ -60,8 +62,10 @@ def _perturb(state, i, eps):
         s.lat += eps
     elif i == 6:
         s.lon += eps
-    else:
+    elif i < 10:
         s.gyro_bias_rad_s[i - 7] -= eps   # gyro error eps = measured - true = -compensation
+    else:
+        s.accel_bias_m_s2[i - 10] -= eps  # accelerometer error nabla, likewise
     return s
 
 
@@ -70,32 +74,39 @@ def _error(state, ref):
     return np.concatenate([phi, state.v_enu[:2] - ref.v_enu[:2], [state.lat - ref.lat, state.lon - ref.lon]])
 
 
+@pytest.mark.parametrize("accel_bias", [False, True], ids=["paper-10", "accel-bias-13"])
 @pytest.mark.parametrize("k0_s", [10.0, 40.0, 90.0])
-def test_transition_matrix_matches_sins_finite_differences(truth, k0_s):
+def test_transition_matrix_matches_sins_finite_differences(truth, k0_s, accel_bias):
+    """Phi of the model over 2 s (cruise, turn, acceleration) equals the SINS's own response
+    to each perturbed error state (central differences), for the paper's 10 states and the
+    13 with accelerometer biases (a random walk: tau = inf)."""
     rate = truth.imu_rate_hz
     dt = 1.0 / rate
     k0, n = int(k0_s * rate), int(2.0 * rate)
     blk = slice(k0, k0 + n)
     heights = truth.h[k0:k0 + n + 1]
     start = _state_at(truth, k0)
-    steps = [1e-4, 1e-4, 1e-4, 1e-2, 1e-2, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6]
-    phi_fd = np.zeros((7, 10))
+    steps = [1e-4, 1e-4, 1e-4, 1e-2, 1e-2, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6] + [1e-3] * (3 if accel_bias else 0)
+    n_states = len(steps)
+    phi_fd = np.zeros((7, n_states))
     for i, eps in enumerate(steps):
         plus, _ = mechanize(_perturb(start, i, eps), truth.dtheta[blk], truth.dv[blk], heights, dt)
         minus, _ = mechanize(_perturb(start, i, -eps), truth.dtheta[blk], truth.dv[blk], heights, dt)
         phi_fd[:, i] = (_error(plus, minus)) / (2 * eps)
     # The model's transition over the same 2 s: time-ordered product of exp(A dt) over 0.1-s
     # steps, A at each step's midpoint on the trajectory (A changes during turns).
-    phi_model = np.eye(10)
+    phi_model = np.eye(n_states)
     sub = int(0.1 * rate)
     for k in range(k0, k0 + n, sub):
         km = k + sub // 2
         c_bn = dcm_from_quat(truth.q_bn[km])
         f_enu = c_bn @ (truth.dv[km] / dt)
-        a, _ = system_matrices(truth.lat[km], truth.h[km], truth.v_enu[km], f_enu, c_bn, 3600.0)
+        a, _ = system_matrices(truth.lat[km], truth.h[km], truth.v_enu[km], f_enu, c_bn, 3600.0,
+                               np.inf if accel_bias else None)
         phi_model = expm(a * sub * dt) @ phi_model
     phi_model = phi_model[:7]
-    scale = np.maximum(np.abs(phi_model).max(axis=0), 1e-12)
+    # a column of zeros (the vertical accelerometer bias of a level vehicle) is compared absolutely
+    scale = np.maximum(np.abs(phi_model).max(axis=0), 1e-7)
     rel = np.abs(phi_fd - phi_model) / scale
     assert rel.max() < 2e-3, np.array2string(rel, precision=1)
 

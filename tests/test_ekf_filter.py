@@ -1,17 +1,26 @@
-"""The paper's EKF on simulated streams: closure, consistency, and the gain over free inertial."""
+"""The EKFs on simulated streams (the paper's 10 states, ``ekf-full`` with the factor graph's
+model): closure, consistency of every state group, and the gain over free inertial."""
+
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from gravnav_fg import metrics
 from gravnav_fg.ekf.filter import EkfConfig, run_ekf
+from gravnav_fg.estimators import run_estimator
 from gravnav_fg.free_inertial import run_free_inertial
+from gravnav_fg.scenario import parse_scenario, with_duration
 from gravnav_fg.simulation import build_field_and_map, simulate
 from gravnav_fg.trajectory import generate_truth
 
 from _paper import paper_scenario as _scenario
 
+SURVEY = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "survey.toml"
 
-def test_error_free_sensors_and_exact_map_stay_on_truth():
+
+@pytest.mark.parametrize("model", ["paper", "full"])
+def test_error_free_sensors_and_exact_map_stay_on_truth(model):
     scenario = _scenario(18000.0, error_free=True)
     truth = generate_truth(scenario)
     _, map_db = build_field_and_map(scenario, truth)
@@ -20,7 +29,7 @@ def test_error_free_sensors_and_exact_map_stay_on_truth():
         return map_db.anomaly(lat, lon, method="bilinear")[0]
 
     stream, _ = simulate(scenario, seed=3, field_and_map=(exact_field, map_db), truth=truth)
-    sol = run_ekf(stream, map_db, EkfConfig(gravity_interval_s=1.0))
+    sol = run_ekf(stream, map_db, EkfConfig(gravity_interval_s=1.0, model=model))
     err = metrics.track_errors(sol.tracks["filtered"], stream.truth)
     assert err.horizontal_m.max() < 10.0
     # Noise-free innovations are zero up to the mechanization's numerical error.
@@ -40,26 +49,80 @@ def test_ekf_beats_free_inertial_after_300_min():
     assert ekf.horizontal_m.max() < 2000.0
 
 
-def test_monte_carlo_consistency():
-    """Run-averaged position NEES and NIS inside their 95 % bands for most epochs (10 runs)."""
-    scenario = _scenario(1800.0)
+#: Consistency criterion: the run-averaged NEES or NIS inside its M-run 95 % band for at
+#: least this fraction of epochs (a consistent filter: ~0.95).
+INSIDE = 0.9
+
+
+def _inside_fractions(scenario, names, runs, seed0=100):
+    """Per estimator, the fraction of epochs inside the ``runs``-run 95 % band of the
+    run-averaged NEES of each state group and NIS of each measurement kind."""
     truth = generate_truth(scenario)
     fm = build_field_and_map(scenario, truth)
-    nees, nis_g, nis_l = [], [], []
-    for seed in range(10):
-        stream, map_db = simulate(scenario, seed=100 + seed, field_and_map=fm, truth=truth)
-        sol = run_ekf(stream, map_db)
-        nees.append(metrics.track_errors(sol.tracks["filtered"], stream.truth).nees_pos)
-        nis_g.append(metrics.nis(sol.innovations["gravity"]))
-        nis_l.append(metrics.nis(sol.innovations["log"]))
-    runs = len(nees)
-    inside_nees = metrics.fraction_inside(np.mean(nees, axis=0), metrics.chi2_band(2, runs))
-    inside_grav = metrics.fraction_inside(np.mean(nis_g, axis=0), metrics.chi2_band(1, runs))
-    inside_log = metrics.fraction_inside(np.mean(nis_l, axis=0), metrics.chi2_band(2, runs))
-    print(f"fraction inside 95 % band: NEES {inside_nees:.2f}, gravity NIS {inside_grav:.2f}, log NIS {inside_log:.2f}")
-    assert inside_nees > 0.6
-    assert inside_grav > 0.6
-    assert inside_log > 0.8
+    series = {name: {} for name in names}
+    for seed in range(runs):
+        stream, map_db = simulate(scenario, seed=seed0 + seed, field_and_map=fm, truth=truth)
+        for name in names:
+            sol = run_estimator(name, stream, map_db)
+            err = metrics.track_errors(sol.tracks["filtered"], stream.truth)
+            for group, *_ in metrics.NEES_GROUPS:
+                series[name].setdefault(group, []).append(getattr(err, f"nees_{group}"))
+            for kind in ("gravity", "log"):
+                series[name].setdefault(kind, []).append(metrics.nis(sol.innovations[kind]))
+    dof = {"att": 3, "vel": 2, "pos": 2, "gravity": 1, "log": 2}
+    out = {name: {key: metrics.fraction_inside(np.mean(values, axis=0), metrics.chi2_band(dof[key], runs))
+                  for key, values in s.items()} for name, s in series.items()}
+    for name, fractions in out.items():
+        print(name, "fraction inside the 95 % band:", {k: round(v, 2) for k, v in fractions.items()})
+    return out
+
+
+def test_monte_carlo_consistency_on_the_straight_paper_track():
+    """10 seeded 30-min paper-nav-grade runs: ``ekf-full``'s run-averaged velocity and position
+    NEES and its gravity and log NIS are inside their 95 % bands for >= 90 % of epochs
+    (measured 0.97, 1.00, 0.94, 0.95). The paper's ``ekf`` fails the same criterion: its
+    white V_g gives a gravity NIS inside for 0.77 of epochs, and its attitude NEES is ~350
+    (its tilt estimate absorbs the accelerometer bias, so the tilt error is b/g while its
+    covariance shrinks). Attitude of ``ekf-full`` is reported, not asserted: on a straight
+    track the accelerometer bias and the tilt are not separable, and the bias is the same in
+    every run (the scenario's deterministic ``bias_ug``), so the runs' tilt errors are not
+    independent and the run-averaged band does not apply (measured inside 0.47, mean NEES 5)."""
+    fractions = _inside_fractions(_scenario(1800.0), ("ekf", "ekf-full"), runs=10)
+    full, paper = fractions["ekf-full"], fractions["ekf"]
+    for key in ("vel", "pos", "gravity", "log"):
+        assert full[key] >= INSIDE, (key, full[key])
+    assert paper["gravity"] < INSIDE and paper["att"] < INSIDE      # the criterion rejects the paper's filter
+
+
+def test_equal_model_filter_is_consistent_through_turns():
+    """6 seeded 45-min runs of the shipped survey (two 90-degree turns): ``ekf-full``'s velocity
+    NEES is inside its band for >= 90 % of epochs (measured 0.95), its position NEES and log
+    NIS too; the paper's ``ekf``, whose level prior holds the accelerometer bias that a turn
+    rotates in the navigation frame, is not (measured velocity NEES inside 0.55, mean 53)."""
+    scenario = parse_scenario(with_duration(SURVEY.read_text(), 2700.0, str(SURVEY)), str(SURVEY))
+    fractions = _inside_fractions(scenario, ("ekf", "ekf-full"), runs=6)
+    full, paper = fractions["ekf-full"], fractions["ekf"]
+    for key in ("vel", "pos", "log"):
+        assert full[key] >= INSIDE, (key, full[key])
+    assert paper["vel"] < INSIDE, paper["vel"]
+
+
+def test_ekf_full_carries_the_graph_model():
+    """``ekf-full``: 13 navigation states plus the map error (14 with the scenario's map-error
+    model); its bias priors are the factor graph's (:func:`gravnav_fg.noise.imu_noise`) and its
+    level prior is the scenario's, not widened by the accelerometer bias as the paper's is."""
+    from gravnav_fg import noise
+
+    scenario = _scenario(120.0)
+    stream, map_db = simulate(scenario, seed=5)
+    full, paper = run_estimator("ekf-full", stream, map_db), run_estimator("ekf", stream, map_db)
+    assert full.estimator == "ekf-full" and full.meta["model"] == "full" and full.meta["states"] == 14
+    sigma0 = full.tracks["filtered"].extra["sigma_state"][0]
+    imu = noise.imu_noise(scenario.imu)
+    assert sigma0.shape == (14,)
+    np.testing.assert_allclose(sigma0[10:13], imu.accel_bias_sigma, rtol=0.05)   # barely observed in 1 s
+    arcmin = np.pi / 180 / 60
+    assert sigma0[0] < 0.51 * arcmin < paper.tracks["filtered"].extra["sigma_state"][0][0]
 
 
 def test_gating_counts_outliers():

@@ -45,7 +45,7 @@ def test_evaluate_matches_an_independent_error_computation(files, name, capsys):
     dn = (track.lat - truth.lat[i]) * r
     assert result["pos_rms_m"] == pytest.approx(np.sqrt(np.mean(de**2 + dn**2)), rel=0.01)
     assert result["track"] == {"ekf": "filtered", "fixed-lag": "lagged"}[name]
-    assert 0 < result["nis_gravity_mean"] < 10 and 0 <= result["nees_inside"] <= 1
+    assert 0 < result["nis_gravity_mean"] < 10 and 0 <= result["nees_pos_inside"] <= 1
     assert f"pos_rms_m: {result['pos_rms_m']:.6g}" in capsys.readouterr().out
 
 

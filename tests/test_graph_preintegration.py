@@ -10,14 +10,14 @@ import gtsam
 import numpy as np
 import pytest
 
-from gravnav_fg import earth
+from gravnav_fg import earth, noise
 from gravnav_fg.attitude import dcm_from_euler, quat_from_dcm
 from gravnav_fg.graph import preintegration as pre
 from gravnav_fg.scenario import ImuSpec, load_scenario, parse_scenario
 from gravnav_fg.trajectory import generate_truth
 
 ZERO_BIAS = gtsam.imuBias.ConstantBias()
-IMU = pre.imu_noise(ImuSpec())
+IMU = noise.imu_noise(ImuSpec())
 LAT, LON, H = np.radians(30.7), np.radians(124.2), -20.0
 
 
@@ -116,7 +116,7 @@ def test_eastward_20ms_midpoint_gravitation_and_300min_chain():
 @pytest.fixture(scope="module")
 def manoeuvre():
     sc = load_scenario("data/scenarios/manoeuvre.toml")
-    return generate_truth(sc), pre.imu_noise(sc.imu)
+    return generate_truth(sc), noise.imu_noise(sc.imu)
 
 
 def truth_state(tr, k):
@@ -170,5 +170,5 @@ def test_straight_20ms_leg_60s():
     text = open("data/scenarios/paper-nav-grade.toml", encoding="utf-8").read()
     sc = parse_scenario(text.replace("duration_s = 18000.0\n\n[initial]", "duration_s = 120.0\n\n[initial]", 1))
     tr = generate_truth(sc)
-    err, _ = chain(tr, pre.imu_noise(sc.imu), 0, 60, depth=False)
+    err, _ = chain(tr, noise.imu_noise(sc.imu), 0, 60, depth=False)
     assert err < 3e-4                                              # midpoint G^e: 1.5e-4 m

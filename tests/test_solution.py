@@ -29,7 +29,7 @@ def test_every_estimator_solution_reads_back_exactly(written):
     assert back.estimator == solution.estimator and back.primary == solution.primary
     assert back.counters == solution.counters and set(back.tracks) == set(solution.tracks)
     for name, track in solution.tracks.items():
-        for key in ("t", "lat", "lon", "h", "v_enu", "q_bn", "sigma_att_rad", "sigma_vel_m_s", "pos_cov_m2"):
+        for key in ("t", "lat", "lon", "h", "v_enu", "q_bn", "att_cov_rad2", "vel_cov_m2_s2", "pos_cov_m2"):
             np.testing.assert_array_equal(getattr(back.tracks[name], key), getattr(track, key), err_msg=f"{name}_{key}")
     for kind, inn in solution.innovations.items():
         np.testing.assert_array_equal(back.innovations[kind].z, inn.z)
@@ -47,8 +47,8 @@ def test_nan_only_where_an_uncertainty_was_not_computed(written, tmp_path):
     with pytest.raises(StreamError, match=rf"nan_state.nc: {var}: non-finite value nan at index \(1,\)"):
         read_solution(bad)
     ds = solution_to_dataset(solution).copy(deep=True)  # never touch the fixture's arrays
-    var = f"{solution.primary}_sigma_vel_m_s"
-    ds[var].values[0, 0] = np.inf
+    var = f"{solution.primary}_vel_cov_m2_s2"
+    ds[var].values[0, 0, 0] = np.inf
     ds.to_netcdf(tmp_path / "inf_sigma.nc", engine="h5netcdf")
     with pytest.raises(StreamError, match=rf"{var}: non-finite value inf"):
         read_solution(tmp_path / "inf_sigma.nc")

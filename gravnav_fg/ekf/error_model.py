@@ -1,4 +1,5 @@
-"""The paper's 10-state SINS error model, Eq. (1), and its discretization.
+"""The paper's 10-state SINS error model, Eq. (1), its 13-state extension and their
+discretization.
 
 State (paper section 1.2):
     X = [phi_E, phi_N, phi_U, dv_E, dv_N, dlat, dlon, eps_rx, eps_ry, eps_rz]
@@ -20,6 +21,17 @@ ch. 12):
 
 The vertical velocity error is zero (height from the depth sensor); the true vertical velocity
 enters through v.
+
+Extension with accelerometer biases (not in the paper; the ``ekf-full`` filter, whose model is
+the factor graph's): three more states, the remaining body-frame accelerometer error
+nabla (m/s^2), X = [..., eps_r, nabla], with
+
+    dv'     += C_b^n nabla                                                    (E, N rows)
+    nabla'   = -nabla / tau_a + w_ra
+
+and W = [gyro white (3), accel white (3), gyro-bias driving (3), accel-bias driving (3)].
+A correlation time of ``numpy.inf`` makes a bias a random walk (the graph's
+CombinedImuFactor bias model).
 """
 
 import numpy as np
@@ -31,10 +43,14 @@ from ..attitude import skew
 N_STATES = 10
 N_NOISES = 9
 PHI, DV, POS, EPS = slice(0, 3), slice(3, 5), slice(5, 7), slice(7, 10)
+#: The extension's accelerometer-bias states and its state and noise counts.
+NABLA = slice(10, 13)
+N_STATES_ACCEL, N_NOISES_ACCEL = 13, 12
 
 
-def system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s):
-    """A (10x10) and G (10x9) of the paper's Eq. (1) at one operating point.
+def system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s, accel_tau_s=None):
+    """A and G of the paper's Eq. (1) at one operating point: 10x10 and 10x9, or with
+    ``accel_tau_s`` the 13x13 and 13x12 of the accelerometer-bias extension.
 
     Parameters
     ----------
@@ -47,7 +63,10 @@ def system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s):
     c_bn : ndarray (3, 3)
         Attitude C_b^n.
     markov_tau_s : float
-        Correlation time of the gyro Markov states, s.
+        Correlation time of the gyro Markov states, s (``numpy.inf``: random walk).
+    accel_tau_s : float, optional
+        Correlation time of the accelerometer-bias states, s (``numpy.inf``: random walk);
+        ``None`` (default) leaves them out, the paper's model.
     """
     v_e, v_n = v_enu[0], v_enu[1]
     r_m, r_n = earth.radii(lat)
@@ -61,7 +80,8 @@ def system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s):
     dwen_dv = np.array([[0.0, -1.0 / rm], [1.0 / rn, 0.0], [tan / rn, 0.0]])
     dwen_dlat = np.array([0.0, 0.0, v_e * sec**2 / rn])
 
-    a = np.zeros((N_STATES, N_STATES))
+    n, n_noises = (N_STATES, N_NOISES) if accel_tau_s is None else (N_STATES_ACCEL, N_NOISES_ACCEL)
+    a = np.zeros((n, n))
     a[PHI, PHI] = -skew(w_ie + w_en)
     a[PHI, DV] = dwen_dv
     a[PHI, 5] = dwie_dlat + dwen_dlat
@@ -77,10 +97,14 @@ def system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s):
     a[6, 5] = v_e * sec * tan / rn
     a[EPS, EPS] = -np.eye(3) / markov_tau_s
 
-    g = np.zeros((N_STATES, N_NOISES))
+    g = np.zeros((n, n_noises))
     g[PHI, 0:3] = -c_bn
     g[DV, 3:6] = c_bn[:2]
     g[EPS, 6:9] = np.eye(3)
+    if accel_tau_s is not None:
+        a[DV, NABLA] = c_bn[:2]
+        a[NABLA, NABLA] = -np.eye(3) / accel_tau_s
+        g[NABLA, 9:12] = np.eye(3)
     return a, g
 
 
@@ -106,8 +130,8 @@ def discretize(a, g, q_psd, dt, order=None):
 
     Parameters
     ----------
-    q_psd : ndarray (9,)
-        Power spectral densities of the 9 noises (diagonal of Q), SI units per second.
+    q_psd : ndarray (9,) or (12,)
+        Power spectral densities of the noises W (diagonal of Q), SI units per second.
     order : int, optional
         Taylor order of the matrix exponential; ``None`` uses ``scipy.linalg.expm``.
     """

@@ -1,4 +1,14 @@
-"""The paper's closed-loop 10-state EKF (section 1; Eqs. (1)-(8)) run on a stream file.
+"""The paper's closed-loop 10-state EKF (section 1; Eqs. (1)-(8)) run on a stream file, and
+its extensions with the factor graph's model.
+
+Three estimators share this filter (:func:`run_ekf_named`): ``ekf`` is the paper's 10 states;
+``ekf-map`` adds the map-error state; ``ekf-full`` carries the factor graph's model: the
+gyro biases and three accelerometer biases as random walks with the graph's densities and
+priors (:func:`gravnav_fg.noise.imu_noise`, the numbers of its CombinedImuFactor), and the
+map-error state whenever the scenario defines one (as the graph does). What still differs
+from the graph: the EKF takes the height from the depth sensor (the graph estimates it with
+depth factors), it linearizes once per update (the online graph modes too), and the
+accelerometer-bias extension has no vertical-velocity state.
 
 The SINS runs at the IMU rate; the error covariance is propagated at every event (every
 ``propagation_interval_s`` and every measurement epoch) with the exact transition matrix and
@@ -52,7 +62,7 @@ from ..scenario import build_dataclass, parse_scenario
 from ..free_inertial import initial_sins_state, stream_timeline
 from ..sins import apply_correction, mechanize
 from ..solution import Innovations, Solution, Track
-from .error_model import DV, EPS, N_STATES, PHI, POS, discretize, system_matrices
+from .error_model import DV, EPS, N_STATES, N_STATES_ACCEL, NABLA, PHI, POS, discretize, system_matrices
 
 
 #: Floors of the measurement sigmas, so that a noise-free sensor spec keeps S invertible.
@@ -69,8 +79,13 @@ class EkfConfig:
     Noise values left at ``None`` are derived from the scenario's sensor specifications by
     :mod:`gravnav_fg.noise` (the same numbers the simulator used).
 
-    ``map_error_state``: add the map error of ``[estimator.map_error]`` as an 11th state (see
+    ``map_error_state``: add the map error of ``[estimator.map_error]`` as a state (see
     :func:`run_ekf`); off by default, which is the paper's 10-state filter.
+
+    ``model``: ``"paper"``, the paper's gyro Markov states with the accelerometer bias folded
+    into the level prior (:func:`initial_covariance`), or ``"full"``, gyro and accelerometer
+    bias random walks with the factor graph's noise (:func:`gravnav_fg.noise.imu_noise`;
+    ``markov_sigma_deg_h`` and ``markov_tau_s`` apply to the paper model only).
     """
 
     propagation_interval_s: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})
@@ -87,6 +102,7 @@ class EkfConfig:
     imu_gap_accel_sigma_m_s2: float = field(default=0.01, metadata={"min": 0.0})
     imu_gap_rate_sigma_deg_s: float = field(default=0.01, metadata={"min": 0.0})
     map_error_state: bool = False
+    model: str = field(default="paper", metadata={"choices": ("paper", "full")})
 
 
 def ekf_config_from_scenario(scenario):
@@ -98,48 +114,64 @@ def ekf_config_from_scenario(scenario):
 class EkfTuning:
     """Noise parameters of the filter in SI, derived from the sensor specifications."""
 
-    q_psd: np.ndarray          # (9,) gyro white, accel white, Markov driving PSDs
-    markov_sigma_rad_s: float
-    markov_tau_s: float
+    q_psd: np.ndarray          # (9,) or (12,): gyro white, accel white, gyro (and accel) bias driving PSDs
+    markov_sigma_rad_s: float  # initial 1-sigma of the gyro bias states
+    markov_tau_s: float        # their correlation time (inf: random walk)
     gravity_sigma_m_s2: float
     log_sigma_m_s: float
+    accel_bias_sigma_m_s2: float
+    accel_tau_s: float | None = None  # accelerometer-bias states' correlation time; None: no such states
 
 
 def tuning_from_scenario(scenario, config):
     """Filter noise from the scenario's sensor specs (:mod:`gravnav_fg.noise`) and overrides.
 
-    The Markov states stand for all gyro bias the filter does not know: their stationary
-    sigma is the root sum of squares of bias, random constant and Markov sigma unless
-    ``markov_sigma_deg_h`` overrides it.
+    Paper model: the Markov states stand for all gyro bias the filter does not know: their
+    stationary sigma is the root sum of squares of bias, random constant and Markov sigma
+    unless ``markov_sigma_deg_h`` overrides it. Full model: the factor graph's bias random
+    walks and priors (:func:`gravnav_fg.noise.imu_noise`).
     """
     gyro, accel = scenario.imu.gyro, scenario.imu.accel
-    sigma = (config.markov_sigma_deg_h * noise.DEG_H if config.markov_sigma_deg_h is not None
-             else noise.gyro_bias_total_sigma(gyro))
-    tau = config.markov_tau_s if config.markov_tau_s is not None else noise.gyro_markov(gyro)[1]
-    q = np.concatenate([np.full(3, noise.gyro_white_psd(gyro)), np.full(3, noise.accel_white_psd(accel)),
-                        np.full(3, 2.0 * sigma**2 / tau)])
+    accel_tau = None
+    if config.model == "full":
+        imu = noise.imu_noise(scenario.imu)
+        sigma, tau, accel_tau, accel_sigma = imu.gyro_bias_sigma, np.inf, np.inf, imu.accel_bias_sigma
+        q = np.repeat([imu.gyro_psd, imu.accel_psd, imu.gyro_bias_rw_psd, imu.accel_bias_rw_psd], 3)
+    else:
+        sigma = (config.markov_sigma_deg_h * noise.DEG_H if config.markov_sigma_deg_h is not None
+                 else noise.gyro_bias_total_sigma(gyro))
+        tau = config.markov_tau_s if config.markov_tau_s is not None else noise.gyro_markov(gyro)[1]
+        accel_sigma = noise.accel_bias_total_sigma(accel)
+        q = np.concatenate([np.full(3, noise.gyro_white_psd(gyro)), np.full(3, noise.accel_white_psd(accel)),
+                            np.full(3, 2.0 * sigma**2 / tau)])
     grav = (config.gravity_sigma_mgal * earth.MGAL if config.gravity_sigma_mgal is not None
             else noise.gravity_sigma(scenario.gravimeter, scenario.map))
     log = config.log_sigma_m_s if config.log_sigma_m_s is not None else noise.log_sigma(scenario.log)
-    return EkfTuning(q, sigma, tau, max(grav, MIN_GRAVITY_SIGMA_M_S2), max(log, MIN_LOG_SIGMA_M_S))
+    return EkfTuning(q, sigma, tau, max(grav, MIN_GRAVITY_SIGMA_M_S2), max(log, MIN_LOG_SIGMA_M_S),
+                     accel_sigma, accel_tau)
 
 
-def initial_covariance(uncertainty, lat, h, markov_sigma_rad_s, accel_bias_sigma_m_s2):
-    """P0 (10x10) from the scenario's ``[uncertainty]`` (the same the simulator draws from).
+def initial_covariance(uncertainty, lat, h, markov_sigma_rad_s, accel_bias_sigma_m_s2, accel_bias_states=False):
+    """P0 (10x10, or 13x13 with ``accel_bias_states``) from the scenario's ``[uncertainty]``
+    (the same the simulator draws from).
 
     The paper's state has no accelerometer bias: a horizontal bias b is indistinguishable
     from a level error b/g (the filter's tilt estimate absorbs it), so the level variance is
-    widened by (b/g)^2 with b the accelerometer's total bias sigma.
+    widened by (b/g)^2 with b the accelerometer's total bias sigma. With bias states the
+    level prior is the scenario's and the biases get ``accel_bias_sigma_m_s2``.
     """
     r_m, r_n = earth.radii(lat)
     arcmin = np.pi / (180.0 * 60.0)
-    level = np.hypot(uncertainty.level_arcmin * arcmin, accel_bias_sigma_m_s2 / earth.normal_gravity(lat, h))
+    level = uncertainty.level_arcmin * arcmin
+    if not accel_bias_states:
+        level = np.hypot(level, accel_bias_sigma_m_s2 / earth.normal_gravity(lat, h))
     sig = np.array([
         level, level,
         uncertainty.heading_arcmin * arcmin,
         uncertainty.velocity_m_s, uncertainty.velocity_m_s,
         uncertainty.position_m / (r_m + h), uncertainty.position_m / ((r_n + h) * np.cos(lat)),
-        markov_sigma_rad_s, markov_sigma_rad_s, markov_sigma_rad_s])
+        markov_sigma_rad_s, markov_sigma_rad_s, markov_sigma_rad_s]
+        + [accel_bias_sigma_m_s2] * (3 if accel_bias_states else 0))
     return np.diag(np.maximum(sig, 1e-12) ** 2)
 
 
@@ -149,12 +181,13 @@ def position_jacobian_m(lat, h):
     return np.array([[0.0, (r_n + h) * np.cos(lat)], [r_m + h, 0.0]])
 
 
-def _gated_update(state, p, h_mat, r_mat, z, gate):
+def _gated_update(state, p, h_mat, r_mat, z, gate, accel_bias_states):
     """Chi-square-gated Joseph-form update with closed-loop feedback and error-state reset.
 
     Returns the corrected SINS state, the posterior covariance, the innovation covariance S,
     whether the measurement passed the gate (z^T S^-1 z <= gate) and the estimated error
-    state (zero when gated out; its map-error entry, if any, is the caller's to feed back).
+    state (zero when gated out; its map-error entry, if any, is the caller's to feed back;
+    the accelerometer-bias entries, where ``p`` has them, are fed back here).
     """
     s = h_mat @ p @ h_mat.T + r_mat
     if float(z @ np.linalg.solve(s, z)) > gate:
@@ -163,7 +196,8 @@ def _gated_update(state, p, h_mat, r_mat, z, gate):
     i_kh = np.eye(p.shape[0]) - k @ h_mat
     p = i_kh @ p @ i_kh.T + k @ r_mat @ k.T
     dx = k @ z
-    state = apply_correction(state, dx[PHI], dx[DV], dx[5], dx[6], dgyro_bias=dx[EPS])
+    state = apply_correction(state, dx[PHI], dx[DV], dx[5], dx[6], dgyro_bias=dx[EPS],
+                             daccel_bias=dx[NABLA] if accel_bias_states else None)
     return state, 0.5 * (p + p.T), s, True, dx
 
 
@@ -198,8 +232,9 @@ def run_ekf(stream, map_db, config=None, progress=False):
 
     Notes
     -----
-    With a map-error model (``[estimator.map_error]``,
-    :class:`gravnav_fg.measurements.MapErrorModel`; not in the paper) the state gets an 11th
+    With ``config.model == "full"`` the state has 13 entries, the accelerometer biases after
+    the paper's 10 (:mod:`.error_model`). With a map-error model (``[estimator.map_error]``,
+    :class:`gravnav_fg.measurements.MapErrorModel`; not in the paper) the state gets one more
     entry, the map error m (m/s^2): Z_g = H_g dx + m + V_g. Like the gyro Markov error it is
     fed back (into the estimate ``m_hat`` the gravity residual is corrected by) and reset; it
     is propagated over the distance travelled, phi = exp(-|v_h| dt / L).
@@ -208,7 +243,9 @@ def run_ekf(stream, map_db, config=None, progress=False):
     config = config or ekf_config_from_scenario(scenario)
     tuning = tuning_from_scenario(scenario, config)
     map_error = map_error_model_from_scenario(scenario) if config.map_error_state else MapErrorModel()
-    n_states = N_STATES + (1 if map_error.enabled else 0)
+    accel_bias_states = tuning.accel_tau_s is not None
+    n_nav = N_STATES_ACCEL if accel_bias_states else N_STATES   # index of the map-error state, if any
+    n_states = n_nav + (1 if map_error.enabled else 0)
     gmodel = GravityModel(config.lookup, config.gradient)
     started = time.perf_counter()
 
@@ -224,11 +261,11 @@ def run_ekf(stream, map_db, config=None, progress=False):
     init = stream.nav_init
     state = initial_sins_state(stream, heights[0])
     p = np.zeros((n_states, n_states))
-    p[:N_STATES, :N_STATES] = initial_covariance(scenario.uncertainty, init.lat, init.h, tuning.markov_sigma_rad_s,
-                                                 noise.accel_bias_total_sigma(scenario.imu.accel))
+    p[:n_nav, :n_nav] = initial_covariance(scenario.uncertainty, init.lat, init.h, tuning.markov_sigma_rad_s,
+                                           tuning.accel_bias_sigma_m_s2, accel_bias_states)
     m_hat = 0.0                       # fed-back map error estimate (m/s^2), with a map-error model
     if map_error.enabled:
-        p[N_STATES, N_STATES] = map_error.sigma_m_s2**2
+        p[n_nav, n_nav] = map_error.sigma_m_s2**2
     decay_per_s = 1.0 / tuning.markov_tau_s
 
     idx_log, idx_grav = _event_indices(stream)
@@ -249,7 +286,7 @@ def run_ekf(stream, map_db, config=None, progress=False):
     r_log = np.eye(2) * tuning.log_sigma_m_s**2
     counters = {"gravity_updates": 0, "gravity_rejected": 0, "gravity_outside_map": 0,
                 "log_updates": 0, "log_rejected": 0, "imu_gap_s": 0.0}
-    rec = {k: [] for k in ("t", "lat", "lon", "h", "v", "q", "sig", "pcov")}
+    rec = {k: [] for k in ("t", "lat", "lon", "h", "v", "q", "sig", "acov", "vcov", "pcov")}
     inn = {"gravity": ([], [], [], []), "log": ([], [], [], [])}
     latency = []
 
@@ -267,7 +304,8 @@ def run_ekf(stream, map_db, config=None, progress=False):
         state, _ = mechanize(state, dtheta, dv, heights[k_prev:k + 1], dt)
         state.gyro_bias_rad_s = state.gyro_bias_rad_s * np.exp(-interval * decay_per_s)
         c_bn = dcm_from_quat_single(state.q_bn)
-        a, g = system_matrices(state.lat, state.h, state.v_enu, c_bn @ f_body, c_bn, tuning.markov_tau_s)
+        a, g = system_matrices(state.lat, state.h, state.v_enu, c_bn @ f_body, c_bn, tuning.markov_tau_s,
+                               tuning.accel_tau_s)
         q_psd = tuning.q_psd
         if n_missing:
             counters["imu_gap_s"] += n_missing * dt
@@ -292,9 +330,9 @@ def run_ekf(stream, map_db, config=None, progress=False):
                 z, jac_v, jac_phi = log_residual_body(state.q_bn, state.v_enu, stream.log_v[j])
                 h_mat[:, DV] = jac_v[:, :2]
                 h_mat[:, PHI] = jac_phi
-            state, p, s, accepted, dx = _gated_update(state, p, h_mat, r_log, z, gate_2)
+            state, p, s, accepted, dx = _gated_update(state, p, h_mat, r_log, z, gate_2, accel_bias_states)
             if map_error.enabled:         # the log moves m through its correlation with position
-                m_hat += dx[N_STATES]
+                m_hat += dx[n_nav]
             counters["log_updates" if accepted else "log_rejected"] += 1
             for lst, val in zip(inn["log"], (stream.log_t[j], z, s, accepted)):
                 lst.append(val)
@@ -308,11 +346,12 @@ def run_ekf(stream, map_db, config=None, progress=False):
                 h_mat = np.zeros((1, n_states))
                 h_mat[0, 3:7] = jac
                 if map_error.enabled:
-                    h_mat[0, N_STATES] = 1.0
+                    h_mat[0, n_nav] = 1.0
                     z -= m_hat
-                state, p, s, accepted, dx = _gated_update(state, p, h_mat, r_grav, np.array([z]), gate_1)
+                state, p, s, accepted, dx = _gated_update(state, p, h_mat, r_grav, np.array([z]), gate_1,
+                                                          accel_bias_states)
                 if map_error.enabled:
-                    m_hat += dx[N_STATES]
+                    m_hat += dx[n_nav]
                 counters["gravity_updates" if accepted else "gravity_rejected"] += 1
                 for lst, val in zip(inn["gravity"], (stream.grav_t[j], z, s, accepted)):
                     lst.append(val)
@@ -326,30 +365,40 @@ def run_ekf(stream, map_db, config=None, progress=False):
             rec["v"].append(state.v_enu.copy())
             rec["q"].append(state.q_bn.copy())
             rec["sig"].append(np.sqrt(np.diag(p)))
+            rec["acov"].append(p[PHI, PHI].copy())
+            rec["vcov"].append(p[DV, DV].copy())
             jpos = position_jacobian_m(state.lat, state.h)
             rec["pcov"].append(jpos @ p[POS, POS] @ jpos.T)
 
     sig = np.array(rec["sig"]).reshape(-1, n_states)
     track = Track(t=np.array(rec["t"]), lat=np.array(rec["lat"]), lon=np.array(rec["lon"]), h=np.array(rec["h"]),
                   v_enu=np.array(rec["v"]).reshape(-1, 3), q_bn=np.array(rec["q"]).reshape(-1, 4),
-                  sigma_att_rad=sig[:, PHI], sigma_vel_m_s=sig[:, DV], pos_cov_m2=np.array(rec["pcov"]).reshape(-1, 2, 2),
+                  att_cov_rad2=np.array(rec["acov"]).reshape(-1, 3, 3), vel_cov_m2_s2=np.array(rec["vcov"]).reshape(-1, 2, 2),
+                  pos_cov_m2=np.array(rec["pcov"]).reshape(-1, 2, 2),
                   extra={"sigma_state": sig})
     innovations = {}
     for kind, dim in (("gravity", 1), ("log", 2)):
         t_i, z_i, s_i, a_i = inn[kind]
         innovations[kind] = Innovations(t=np.array(t_i, float), z=np.array(z_i, float).reshape(-1, dim),
                                         s=np.array(s_i, float).reshape(-1, dim, dim), accepted=np.array(a_i, bool))
-    return Solution(estimator="ekf-map" if map_error.enabled else "ekf", tracks={"filtered": track}, primary="filtered", innovations=innovations,
+    name = "ekf-full" if accel_bias_states else "ekf-map" if map_error.enabled else "ekf"
+    return Solution(estimator=name, tracks={"filtered": track}, primary="filtered", innovations=innovations,
                     counters=counters, wall_time_s=time.perf_counter() - started,
-                    update_latency_s=np.array(latency), meta={"lookup": config.lookup, "gradient": config.gradient})
+                    update_latency_s=np.array(latency),
+                    meta={"lookup": config.lookup, "gradient": config.gradient, "model": config.model,
+                          "states": n_states})
 
 
 def run_ekf_named(name, stream, map_db, progress=False):
     """Entry point of :func:`gravnav_fg.estimators.run_estimator`: ``"ekf"`` is the scenario's
-    ``[estimator.ekf]`` configuration, ``"ekf-map"`` the same with ``map_error_state`` on."""
+    ``[estimator.ekf]`` configuration, ``"ekf-map"`` the same with ``map_error_state`` on,
+    ``"ekf-full"`` the same with the full model and the map-error state whenever the scenario
+    defines one (the factor graph's model)."""
     scenario = parse_scenario(stream.scenario_text, source=stream.source)
     config = ekf_config_from_scenario(scenario)
-    if name == "ekf-map":
+    if name == "ekf-full":
+        config = replace(config, model="full", map_error_state=map_error_model_from_scenario(scenario).enabled)
+    elif name == "ekf-map":
         if not map_error_model_from_scenario(scenario).enabled:
             raise ScenarioError(scenario.source, "estimator.map_error.sigma_mgal",
                                 "the 'ekf-map' estimator needs a map-error model (sigma_mgal > 0)")

@@ -199,7 +199,7 @@ class GraphBuilder:
         self.timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz,
                                     source=stream.source)
         self.n_kf = len(self.kf.t)
-        self.imu = pre.imu_noise(scenario.imu)
+        self.imu = noise.imu_noise(scenario.imu)
         self.dt_imu = 1.0 / stream.imu_rate_hz
         self.gravity_model = GravityModel(config.lookup, config.gradient)
         self.map_error = (measurements.map_error_model_from_scenario(scenario) if config.map_error_state
@@ -345,7 +345,7 @@ def keyframe_values(k, pose, vel, bias, map_error=None):
 
 
 def enu_covariances(r_e, c_be, pose_cov, vel_cov):
-    """Marginal covariances -> (sigma_att ENU (3,), sigma_vel E,N (2,), pos_cov E,N (2,2)).
+    """Marginal covariances -> (att_cov ENU (3,3), vel_cov E,N (2,2), pos_cov E,N (2,2)).
 
     The Pose3 tangent is body-frame [rotation, translation]: the platform error angle is
     phi = -C_b^n d_rot and the ENU position error C_b^n d_trans; the velocity key is ECEF.
@@ -363,8 +363,7 @@ def enu_covariances(r_e, c_be, pose_cov, vel_cov):
     att = rotated(c_bn, pose_cov[..., :3, :3])
     pos = rotated(c_bn, pose_cov[..., 3:, 3:])
     vel = rotated(np.swapaxes(c_ne, -1, -2), vel_cov)
-    diag = np.diagonal
-    return (np.sqrt(diag(att, 0, -2, -1)), np.sqrt(diag(vel, 0, -2, -1)[..., :2]), pos[..., :2, :2])
+    return att, vel[..., :2, :2], pos[..., :2, :2]
 
 
 #: Covariance placeholders of keyframes recorded without marginals (read-only, shared).
@@ -392,9 +391,9 @@ class TrackRecorder:
         cols = list(zip(*rows)) if rows else [[]] * len(shapes)
         t, r_e, c_be, v_e, bias, pose_cov, vel_cov = (np.array(c, float).reshape(s) for c, s in zip(cols, shapes))
         lat, lon, h, v_enu, q_bn = pre.geodetic_from_ecef(r_e, v_e, c_be)
-        sig_att, sig_vel, pos_cov = enu_covariances(r_e, c_be, pose_cov, vel_cov)
+        att_cov, vel_cov, pos_cov = enu_covariances(r_e, c_be, pose_cov, vel_cov)
         return Track(t=t, lat=np.atleast_1d(lat), lon=np.atleast_1d(lon), h=np.atleast_1d(h), v_enu=v_enu,
-                     q_bn=q_bn, sigma_att_rad=sig_att, sigma_vel_m_s=sig_vel, pos_cov_m2=pos_cov,
+                     q_bn=q_bn, att_cov_rad2=att_cov, vel_cov_m2_s2=vel_cov, pos_cov_m2=pos_cov,
                      extra={"bias": bias})
 
 

@@ -31,76 +31,14 @@ non-constant rates within one 10 ms sample (second order in the sample length); 
 every approximation is measured in ``tests/test_graph_preintegration.py``.
 """
 
-from dataclasses import dataclass
-
 import gtsam
 import numpy as np
 
-from .. import earth, noise
+from .. import earth
 from ..attitude import dcm_from_quat, quat_from_dcm
 
 #: Earth rate in ECEF (rad/s), GTSAM's ``omegaCoriolis`` for the ECEF navigation frame.
 OMEGA_IE_ECEF = np.array([0.0, 0.0, earth.OMEGA_IE])
-
-
-@dataclass(frozen=True)
-class ImuNoise:
-    """Continuous-time IMU noise of the graph, all SI (GTSAM's parameter conventions).
-
-    Attributes
-    ----------
-    gyro_psd : float
-        Gyro white-noise PSD, rad^2/s (angle random walk squared).
-    accel_psd : float
-        Accelerometer white-noise PSD, (m/s^2)^2/Hz (velocity random walk squared).
-    gyro_bias_rw_psd, accel_bias_rw_psd : float
-        Bias random-walk PSDs, rad^2/s^3 and (m/s^2)^2/s: the driving noise 2 sigma^2/tau of
-        the first-order Gauss-Markov errors (the graph models them as random walks).
-    gyro_bias_sigma, accel_bias_sigma : float
-        1-sigma of the initial bias prior, rad/s and m/s^2.
-    integration_psd : float
-        GTSAM's integration (position) noise PSD, m^2/s^3.
-    """
-
-    gyro_psd: float
-    accel_psd: float
-    gyro_bias_rw_psd: float
-    accel_bias_rw_psd: float
-    gyro_bias_sigma: float
-    accel_bias_sigma: float
-    integration_psd: float = 1e-12
-
-
-#: Lower limits applied to :class:`ImuNoise` so that error-free specifications still give
-#: finite information (GTSAM needs positive-definite covariances): ARW 1e-6 deg/sqrt(h),
-#: VRW 0.01 micro-g/sqrt(Hz), bias random walks of 1e-5 deg/h and 0.01 micro-g per sqrt(h),
-#: bias priors of 1e-4 deg/h and 0.1 micro-g.
-NOISE_FLOOR = ImuNoise(
-    gyro_psd=(1e-6 * noise.DEG_SQRT_H) ** 2,
-    accel_psd=(0.01 * noise.UG) ** 2,
-    gyro_bias_rw_psd=(1e-5 * noise.DEG_H) ** 2 / 3600.0,
-    accel_bias_rw_psd=(0.01 * noise.UG) ** 2 / 3600.0,
-    gyro_bias_sigma=1e-4 * noise.DEG_H,
-    accel_bias_sigma=0.1 * noise.UG,
-)
-
-
-def imu_noise(imu_spec, floor=NOISE_FLOOR):
-    """The graph's :class:`ImuNoise` from a scenario ``ImuSpec`` (via :mod:`gravnav_fg.noise`).
-
-    Each value is at least the corresponding value of ``floor``.
-    """
-    g_sigma, g_tau = noise.gyro_markov(imu_spec.gyro)
-    a_sigma, a_tau = noise.accel_markov(imu_spec.accel)
-    return ImuNoise(
-        gyro_psd=max(noise.gyro_white_psd(imu_spec.gyro), floor.gyro_psd),
-        accel_psd=max(noise.accel_white_psd(imu_spec.accel), floor.accel_psd),
-        gyro_bias_rw_psd=max(2.0 * g_sigma**2 / g_tau, floor.gyro_bias_rw_psd),
-        accel_bias_rw_psd=max(2.0 * a_sigma**2 / a_tau, floor.accel_bias_rw_psd),
-        gyro_bias_sigma=max(noise.gyro_bias_total_sigma(imu_spec.gyro), floor.gyro_bias_sigma),
-        accel_bias_sigma=max(noise.accel_bias_total_sigma(imu_spec.accel), floor.accel_bias_sigma),
-        integration_psd=floor.integration_psd,
-    )
 
 
 def navstate_from_geodetic(lat, lon, h, v_enu, q_bn):
@@ -140,7 +78,7 @@ def interval_params(imu, gravitation):
 
     Parameters
     ----------
-    imu : ImuNoise
+    imu : gravnav_fg.noise.ImuNoise
         Noise densities.
     gravitation : array_like (3,)
         G^e at the interval's midpoint (m/s^2), see :func:`midpoint_gravitation`.

@@ -1,0 +1,97 @@
+"""Consistency through turns: every estimator on the shipped lawnmower survey (issue 15).
+
+Each 90-degree turn of ``data/scenarios/survey.toml`` rotates the accelerometer bias in the
+navigation frame. The paper's ``ekf`` (and ``ekf-map``) fold that bias into the level prior and
+cannot follow it; ``ekf-full`` carries the factor graph's model (gyro and accelerometer bias
+random walks, map error), the same model as ``isam2``, ``fixed-lag`` and ``batch``. This
+script runs :func:`gravnav_fg.compare.run_study` on seeded survey streams (every estimator
+reads the same stream file) and reports, per estimator, accuracy and the NEES of attitude,
+velocity and position: the fraction of epochs where the run-averaged NEES is inside the
+M-run 95 % chi-square band.
+
+Usage::
+
+    python experiments/turn_consistency.py              # 10 runs x 180 min, every estimator
+    python experiments/turn_consistency.py --quick      # 3 runs x 45 min (two turns)
+
+Writes the study report to ``experiments/results/turn_consistency/`` (``--quick``:
+``experiments/results/quick/turn_consistency/``) and prints ``figure: <name>_vel_nees_inside``,
+``<name>_att_nees_inside``, ``<name>_pos_nees_inside``, ``<name>_vel_rms_m_s``,
+``<name>_att_rms_deg_U`` and ``<name>_pos_rms_m`` for every estimator (``<name>`` without
+hyphens: ekf, ekfmap, ekffull, isam2, fixedlag, batch), and the paired tests of ekf-full
+against each smoother on velocity and heading RMS. Exits 1 when an estimator could not be
+measured.
+"""
+
+import argparse
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gravnav_fg.compare import PAIRED_METRICS, find_pair, publish_report, run_study, summary_tables  # noqa: E402
+from gravnav_fg.report.html import markdown_table  # noqa: E402
+
+SCENARIO = ROOT / "data" / "scenarios" / "survey.toml"
+RESULTS = ROOT / "experiments" / "results" / "turn_consistency"
+RESULTS_QUICK = ROOT / "experiments" / "results" / "quick" / "turn_consistency"
+ESTIMATORS = "ekf,ekf-map,ekf-full,isam2,fixed-lag,batch"
+#: (aggregate key, figure suffix, unit, format) printed for every estimator.
+FIGURES = (("nees_vel_inside", "vel_nees_inside", "fraction", ".3f"),
+           ("nees_att_inside", "att_nees_inside", "fraction", ".3f"),
+           ("nees_pos_inside", "pos_nees_inside", "fraction", ".3f"),
+           ("vel_rms_m_s", "vel_rms_m_s", "m/s", ".4f"), ("att_rms_deg_U", "att_rms_deg_U", "deg", ".4f"),
+           ("pos_rms_m", "pos_rms_m", "m", ".1f"))
+
+
+def figure_key(name):
+    return name.replace("-", "")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=2027)
+    parser.add_argument("--estimators", default=ESTIMATORS)
+    parser.add_argument("--quick", action="store_true", help="3 runs of 45 min")
+    parser.add_argument("--workers", type=int)
+    parser.add_argument("--study-dir", type=Path, default=Path(tempfile.gettempdir()) / "gravnav_turn_consistency")
+    parser.add_argument("--out", type=Path, help=f"report directory (default {RESULTS.relative_to(ROOT)}, "
+                                                 f"with --quick {RESULTS_QUICK.relative_to(ROOT)})")
+    args = parser.parse_args(argv)
+    out = args.out or (RESULTS_QUICK if args.quick else RESULTS)
+    runs = 3 if args.quick else args.runs
+    study_dir = args.study_dir / ("quick" if args.quick else "full")
+    study = run_study(study_dir, args.estimators, scenario=SCENARIO, runs=runs, seed=args.seed,
+                      duration_s=2700.0 if args.quick else None, workers=args.workers)
+    publish_report(study_dir, out)
+    for title, header, rows in summary_tables(study.aggregate):
+        print(f"\n{title}\n{markdown_table(header, rows)}")
+    ok = not study.failures
+    for f in study.failures:
+        print(f"FAILED run {f['run']} {f['estimator']}: {f['error']}", file=sys.stderr)
+    for name in study.spec.estimators:
+        agg = study.aggregate.get(name)
+        if agg is None or agg["runs"] < runs:
+            ok = False
+            continue
+        for key, suffix, unit, fmt in FIGURES:
+            value = agg.get(key, float("nan"))
+            ok = ok and math.isfinite(value)
+            print(f"figure: {figure_key(name)}_{suffix} = {value:{fmt}} {unit}")
+    for metric in ("vel_rms_m_s", "att_rms_deg_U"):
+        for other in ("isam2", "fixed-lag", "batch"):
+            pair = find_pair(study.paired, other, "ekf-full", metric)
+            if pair is not None:
+                print(f"figure: {figure_key(other)}_vs_ekffull_{metric.split('_')[0]}_p_value = {pair['p_value']:.4g} 1")
+                print(f"  {metric}: {pair['first']} minus {pair['second']}: {pair['test']} test over {pair['n']} "
+                      f"runs, median {pair['median_diff']:.4g} {PAIRED_METRICS[metric]} -> {pair['verdict']}")
+    print(f"report: {out / 'report.html'} (study directory {study_dir})")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
