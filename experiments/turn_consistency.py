@@ -32,7 +32,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gravnav_fg.compare import PAIRED_METRICS, find_pair, publish_report, run_study, summary_tables  # noqa: E402
+from gravnav_fg.compare import (PAIRED_METRICS, REFERENCE, find_pair, publish_report, run_study,  # noqa: E402
+                                summary_tables)
 from gravnav_fg.report.html import markdown_table  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "survey.toml"
@@ -80,6 +81,8 @@ def main(argv=None):
             continue
         for key, suffix, unit, fmt in FIGURES:
             value = agg.get(key, float("nan"))
+            if not math.isfinite(value) and name == REFERENCE:   # free inertial: no covariance, no NEES
+                continue
             ok = ok and math.isfinite(value)
             print(f"figure: {figure_key(name)}_{suffix} = {value:{fmt}} {unit}")
     for metric in ("vel_rms_m_s", "att_rms_deg_U"):

@@ -23,7 +23,7 @@ from gravnav_fg.stream import read_stream, stream_hash, write_stream
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 #: Estimators of the full study test: every aided estimator.
-STUDY_ESTIMATORS = ("ekf", "isam2", "fixed-lag", "batch")
+STUDY_ESTIMATORS = ("ekf", "ekf-full", "isam2", "fixed-lag", "batch")
 STUDY_DURATION_S = 180.0
 
 
@@ -88,9 +88,18 @@ def test_study_report_files_hold_every_estimator(study):
         assert f"<td>{name}</td><td>2</td><td>{agg['pos_rms_m']:.4g}</td>" in html
         assert sum(line.split(",")[1] == name for line in csv_text.splitlines()[1:]) == 3  # 2 runs + "all"
     for fig in ("errors_position", "errors_velocity", "errors_attitude", "map_tracks", "nees_position",
-                "nis_gravity", "pos_rms_box", "cost_realtime", "cost_memory"):
+                "nees_velocity", "nees_attitude", "nis_gravity", "pos_rms_box", "cost_realtime", "cost_memory"):
         assert (out / "figures" / f"{fig}.png").stat().st_size > 1000
-    assert html.count("data:image/png;base64,") >= 9
+    assert html.count("data:image/png;base64,") >= 11
+    # consistency of every state group, in every output; paired tests on position, velocity, heading
+    for column in ("NEES att inside", "NEES vel inside", "NEES pos inside"):
+        assert column in summary_md and column in html
+    for group in ("att", "vel", "pos"):
+        assert 0 <= doc["aggregate"]["ekf-full"][f"nees_{group}_inside"] <= 1
+        assert f"nees_{group}_inside" in csv_text.splitlines()[0].split(",")
+    assert {p["metric"] for p in doc["paired"]} == {"pos_rms_m", "vel_rms_m_s", "att_rms_deg_U"}
+    for title in ("per-run position RMS", "per-run velocity RMS", "per-run heading RMS"):
+        assert title in summary_md
     assert "src=\"http" not in html and "<script" not in html
     # online modes report update latencies, the reference does not
     assert np.isfinite(doc["aggregate"]["ekf"]["latency_p99_ms"])

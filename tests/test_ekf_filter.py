@@ -112,6 +112,7 @@ def test_ekf_full_carries_the_graph_model():
     model); its bias priors are the factor graph's (:func:`gravnav_fg.noise.imu_noise`) and its
     level prior is the scenario's, not widened by the accelerometer bias as the paper's is."""
     from gravnav_fg import noise
+    from gravnav_fg.errors import ScenarioError
 
     scenario = _scenario(120.0)
     stream, map_db = simulate(scenario, seed=5)
@@ -123,6 +124,9 @@ def test_ekf_full_carries_the_graph_model():
     np.testing.assert_allclose(sigma0[10:13], imu.accel_bias_sigma, rtol=0.05)   # barely observed in 1 s
     arcmin = np.pi / 180 / 60
     assert sigma0[0] < 0.51 * arcmin < paper.tracks["filtered"].extra["sigma_state"][0][0]
+    stream.scenario_text = _scenario(60.0, extra="\n[estimator.ekf]\nmarkov_tau_s = 600.0\n").text
+    with pytest.raises(ScenarioError, match=r"estimator\.ekf\.markov_tau_s: .*paper model only"):
+        run_estimator("ekf-full", stream, map_db)
 
 
 def test_gating_counts_outliers():

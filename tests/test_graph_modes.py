@@ -16,6 +16,8 @@ from gravnav_fg.graph.builder import graph_config_from_scenario, keyframe_data
 from gravnav_fg.scenario import parse_scenario
 from gravnav_fg.simulation import simulate
 
+from _paper import paper_text
+
 CLOSURE = """
 [scenario]
 name = "closure"
@@ -226,44 +228,53 @@ def _informative_gravity_text():
     without production error (and no map-error model: the map is exact), a 0.5-mGal
     gravimeter."""
     from gravnav_fg.scenario import with_value
-    from _paper import paper_text
 
     text = with_value(with_value(paper_text(3600.0, map_error=False), "map", "resolution_deg", 0.005),
                       "map", "white_error_mgal", 0.0)
     return with_value(text, "gravimeter", "white_mgal", 0.5)
 
 
-def _paper_text_60min():
-    from _paper import paper_text
-    return paper_text(3600.0)
-
-
-@pytest.mark.parametrize("make_text", [_informative_gravity_text, _paper_text_60min],
-                         ids=["informative-gravity", "paper-scenario"])
-def test_smoothers_beat_the_paper_ekf(make_text):
-    """On 60-min seeded paper-nav-grade streams the batch smoother's and the fixed-lag lagged
-    estimate's horizontal RMS are <= the paper's 10-state EKF's (seed 2024):
-
-    - ``paper-scenario``, issue 5's acceptance: the shipped scenario (5-mGal gravimeter,
-      0.05-deg map, the map-error model of its ``[estimator.map_error]`` table in the
-      smoothers); measured batch 174.9 m, lagged 174.4 m against 187.1 m. Without the
-      map-error state both were above the EKF on this stream (196.2 and 188.3 m); the EKF with
-      the same state, ``ekf-map``, reaches 173.3 m (experiments/smoother_vs_ekf_60min.py).
-    - ``informative-gravity``: a map as fine as the field and a 0.5-mGal gravimeter, where
-      smoothing itself pays; measured batch 99.0 m, lagged 114.7 m against 116.7 m.
-    """
+def _rms_over_seeds(text, seeds, names):
+    """{estimator: [per-seed horizontal position RMS (m)], ...} and the same for velocity (m/s)."""
     from gravnav_fg import metrics
-    from gravnav_fg.ekf.filter import run_ekf
+    from gravnav_fg.estimators import run_estimator
 
-    stream, map_db = simulate(parse_scenario(make_text(), "paper-60min.toml"), seed=2024)
+    pos, vel = {n: [] for n in names}, {n: [] for n in names}
+    for seed in seeds:
+        stream, map_db = simulate(parse_scenario(text, "claim.toml"), seed=seed)
+        for name in names:
+            sol = run_estimator(name, stream, map_db)
+            err = metrics.track_errors(sol.tracks[sol.primary], stream.truth)
+            pos[name].append(float(metrics.rms(err.horizontal_m)))
+            vel[name].append(float(metrics.rms(np.hypot(err.vel_m_s[:, 0], err.vel_m_s[:, 1]))))
+    print("position RMS", pos, "velocity RMS", vel)
+    return pos, vel
 
-    def rms(sol):
-        return float(metrics.rms(metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m))
 
-    ekf = rms(run_ekf(stream, map_db))
-    batch, lagged = rms(modes.run(stream, map_db, mode="batch")), rms(modes.run(stream, map_db, mode="fixed-lag"))
-    assert batch <= ekf, (batch, ekf)
-    assert lagged <= ekf, (lagged, ekf)
+def test_smoothing_beats_filtering_on_velocity_with_the_same_model():
+    """Equal models (``ekf-full`` carries the graph's biases and map error): on 5 seeded 30-min
+    paper-nav-grade streams the batch smoother's and the fixed-lag lagged estimate's velocity
+    RMS are below the filter's in every run (one-sided sign test, p = 1/32; measured batch
+    0.056-0.076, lagged 0.081-0.107, filter 0.108-0.147 m/s). Position is reported, not
+    asserted: on this scenario smoothing does not change it by more than the run-to-run
+    spread (see the 20-run study in the README)."""
+    from scipy.stats import binomtest
+
+    _, vel = _rms_over_seeds(paper_text(1800.0), range(1, 6), ("ekf-full", "fixed-lag", "batch"))
+    for smoother in ("fixed-lag", "batch"):
+        wins = int(np.sum(np.array(vel[smoother]) < np.array(vel["ekf-full"])))
+        assert binomtest(wins, 5, 0.5, alternative="greater").pvalue < 0.05, (smoother, vel)
+
+
+def test_batch_smoothing_beats_filtering_on_position_with_informative_gravity():
+    """Where the map is informative (a map as fine as the field without production error, no
+    map-error state, a 0.5-mGal gravimeter), on 5 seeded 60-min streams the batch smoother's
+    position RMS is below the equal-model filter's (one-sided Wilcoxon signed-rank test,
+    p < 0.05; measured 99.0/116.5, 52.6/60.6, 14.5/96.2, 131.5/133.1, 50.4/63.2 m)."""
+    from scipy.stats import wilcoxon
+
+    pos, _ = _rms_over_seeds(_informative_gravity_text(), range(2024, 2029), ("ekf-full", "batch"))
+    assert wilcoxon(pos["batch"], pos["ekf-full"], alternative="less").pvalue < 0.05, pos
 
 
 @pytest.mark.parametrize("map_error", [False, True])
@@ -320,7 +331,6 @@ def test_map_error_state_absorbs_a_map_offset():
     (20-min paper-nav-grade stream, seed 1)."""
     from gravnav_fg import metrics
     from gravnav_fg.estimators import run_estimator
-    from _paper import paper_text
 
     text = paper_text(1200.0, map_error=False).replace("[map]\n", "[map]\noffset_mgal = 10.0\n")
     stream, map_db = simulate(parse_scenario(text, "paper-20min-map-offset.toml"), seed=1)

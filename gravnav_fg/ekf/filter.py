@@ -134,6 +134,11 @@ def tuning_from_scenario(scenario, config):
     gyro, accel = scenario.imu.gyro, scenario.imu.accel
     accel_tau = None
     if config.model == "full":
+        for key in ("markov_sigma_deg_h", "markov_tau_s"):
+            if getattr(config, key) is not None:
+                raise ScenarioError(scenario.source, f"estimator.ekf.{key}",
+                                    f"{getattr(config, key)!r} applies to the paper model only; the full model "
+                                    "takes the factor graph's bias noise from [imu.gyro] and [imu.accel]")
         imu = noise.imu_noise(scenario.imu)
         sigma, tau, accel_tau, accel_sigma = imu.gyro_bias_sigma, np.inf, np.inf, imu.accel_bias_sigma
         q = np.repeat([imu.gyro_psd, imu.accel_psd, imu.gyro_bias_rw_psd, imu.accel_bias_rw_psd], 3)
