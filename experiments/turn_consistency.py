@@ -7,7 +7,10 @@ random walks, map error), the same model as ``isam2``, ``fixed-lag`` and ``batch
 script runs :func:`gravnav_fg.compare.run_study` on seeded survey streams (every estimator
 reads the same stream file) and reports, per estimator, accuracy and the NEES of attitude,
 velocity and position: the fraction of epochs where the run-averaged NEES is inside the
-M-run 95 % chi-square band.
+M-run 95 % chi-square band. No estimator models the gyro scale factor (100 ppm) and
+misalignment (10 arcsec) of the scenario, which turn the 90-degree turns into heading and level
+errors of ~0.5 arcmin each: the attitude NEES of every estimator includes them (with both set
+to zero the ``ekf-full`` attitude NEES is inside its band, measured on 6 runs x 45 min).
 
 Usage::
 

@@ -50,6 +50,9 @@ VARIABLES = (
     ("*_vel_cov_m2_s2", {"units": "m2 s-2", "long_name": "east-north velocity error covariance ({0})"}),
     ("*_pos_cov_m2", {"units": "m2", "long_name": "east-north position error covariance ({0})"}),
     ("*_extra_sigma_state", {"long_name": "1-sigma of each EKF error state ({0})", "comment": _EKF_STATES}),
+    ("*_extra_gyro_bias_rad_s", {"units": "rad s-1", "long_name": "body-frame gyro bias estimate x, y, z ({0})"}),
+    ("*_extra_accel_bias_m_s2", {"units": "m s-2",
+                                 "long_name": "body-frame accelerometer bias estimate x, y, z ({0})"}),
     ("*_extra_bias", {"long_name": "IMU bias estimate ({0})",
                       "comment": "columns accelerometer x, y, z (m s-2), gyro x, y, z (rad s-1), body frame"}),
     # navigation states of streams (truth, nav_init) and solution tracks

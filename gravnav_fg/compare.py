@@ -832,8 +832,9 @@ def study_figures(spec, agg, directory):
         path = plot_map(map_db, tracks=tracks, path=directory / "map_tracks.png", extent=extent, show_cells=True,
                         title="map database with run 0's tracks")
         out.append((path, "Map database (cells outlined) with run 0's true and estimated tracks."))
-    for group, label, dof in (("pos", "position", 2), ("vel", "velocity", 2), ("att", "attitude", 3)):
-        key = f"nees_{group}"
+    labels = {"att": "attitude", "vel": "velocity", "pos": "position"}
+    for group, _, _, dof in reversed(metrics.NEES_GROUPS):       # position first
+        key, label = f"nees_{group}", labels[group]
         nees = {n: series[n][key] for n in names if key in series[n] and series[n][key][0].size}
         if nees:
             m = min(aggregate[n]["runs"] for n in nees)
@@ -922,11 +923,14 @@ def _description(spec):
 METHOD_NOTES = (
     "Errors are estimate minus truth at each estimator's primary track epochs (EKF: filtered; fixed-lag: "
     "estimate at the lag; iSAM2 and batch: smoothed). RMS columns are the RMS over runs and epochs; max is the "
-    "maximum over runs; final the RMS over runs of the last epoch; CEPs pool every epoch of every run. NEES and "
-    "NIS are averaged over runs and compared with the 95 % chi-square band of the run average "
-    "(Bar-Shalom, Li & Kirubarajan 2001, sec. 5.4.2); 'inside' is the fraction of epochs inside. NIS uses every "
-    "innovation, gated ones included. Paired tests: per-run differences of position, velocity and heading RMS, Wilcoxon signed-rank "
-    "(scipy) with >= 6 non-zero pairs, else the sign test; a winner is named only when p < 0.05. Latency is per "
+    "maximum over runs; final the RMS over runs of the last epoch; CEPs pool every epoch of every run. NEES (of "
+    "attitude, 3 dof; horizontal velocity and position, 2 dof each) and NIS are averaged over runs and compared "
+    "with the 95 % chi-square band of the run average (Bar-Shalom, Li & Kirubarajan 2001, sec. 5.4.2); 'inside' "
+    "is the fraction of epochs inside. The band assumes independent runs: errors shared by every run (the field "
+    "and map, a scenario's deterministic sensor biases) make it approximate. NIS uses every innovation, gated "
+    "ones included. Paired tests: per-run differences of position, velocity and heading RMS, Wilcoxon "
+    "signed-rank (scipy) with >= 6 non-zero pairs, else the sign test; a winner is named only when p < 0.05, "
+    "each comparison on its own (no correction for the number of pairs and metrics tested). Latency is per "
     "update (batch: per outer iteration)."
 )
 

@@ -64,7 +64,7 @@ class Track:
     :attr:`sigma_att_rad` and :attr:`sigma_vel_m_s` are their diagonals' square roots.
     extra : dict
         Estimator-specific per-epoch arrays of leading length K (e.g. the EKF's 1-sigma of
-        every state ``sigma_state``, shape (K, 10)).
+        every state ``sigma_state``, shape (K, n_states)).
     """
 
     t: np.ndarray

@@ -92,19 +92,47 @@ def test_monte_carlo_consistency_on_the_straight_paper_track():
     for key in ("vel", "pos", "gravity", "log"):
         assert full[key] >= INSIDE, (key, full[key])
     assert paper["gravity"] < INSIDE and paper["att"] < INSIDE      # the criterion rejects the paper's filter
+    assert paper["pos"] >= INSIDE and paper["log"] >= INSIDE        # where the paper's model holds (1.00, 0.95)
 
 
 def test_equal_model_filter_is_consistent_through_turns():
-    """6 seeded 45-min runs of the shipped survey (two 90-degree turns): ``ekf-full``'s velocity
-    NEES is inside its band for >= 90 % of epochs (measured 0.95), its position NEES and log
-    NIS too; the paper's ``ekf``, whose level prior holds the accelerometer bias that a turn
-    rotates in the navigation frame, is not (measured velocity NEES inside 0.55, mean 53)."""
+    """6 seeded 45-min runs of the shipped survey (line 1, two 90-degree turns, line 2):
+    ``ekf-full``'s velocity NEES is inside its band for >= 90 % of epochs, its position NEES
+    and log NIS too; the paper's ``ekf``, whose level prior holds the accelerometer bias that a
+    turn rotates in the navigation frame, is not (measured values printed)."""
     scenario = parse_scenario(with_duration(SURVEY.read_text(), 2700.0, str(SURVEY)), str(SURVEY))
     fractions = _inside_fractions(scenario, ("ekf", "ekf-full"), runs=6)
     full, paper = fractions["ekf-full"], fractions["ekf"]
     for key in ("vel", "pos", "log"):
         assert full[key] >= INSIDE, (key, full[key])
     assert paper["vel"] < INSIDE, paper["vel"]
+
+
+def test_equal_model_filter_recovers_the_accelerometer_bias_in_turns():
+    """After two turns the horizontal accelerometer bias (500 micro-g on each axis, the
+    scenario's deterministic bias) is observable: ``ekf-full``'s estimate (the fed-back
+    compensation, last 1-sigma from its covariance) is within 3 sigma of it on each of 3 seeds,
+    with 1-sigma below 100 micro-g (prior 500); on a straight track of the same length its
+    1-sigma stays more than twice as large (tilt and bias are separable only through the slow
+    Schuler and Earth-rate dynamics there)."""
+    from gravnav_fg import noise
+
+    scenario = parse_scenario(with_duration(SURVEY.read_text(), 2700.0, str(SURVEY)), str(SURVEY))
+    true_bias = scenario.imu.accel.bias_ug * noise.UG
+    sigmas = []
+    for seed in (1, 2, 3):
+        stream, map_db = simulate(scenario, seed=seed)
+        sol = run_estimator("ekf-full", stream, map_db)
+        estimate = sol.tracks["filtered"].extra["accel_bias_m_s2"][-1, :2]
+        sigma = sol.tracks["filtered"].extra["sigma_state"][-1, 10:12]
+        sigmas.append(sigma)
+        print("survey seed", seed, "accel bias estimate", estimate / noise.UG, "sigma", sigma / noise.UG, "micro-g")
+        assert np.all(sigma < 100 * noise.UG), sigma / noise.UG
+        assert np.all(np.abs(estimate - true_bias) < 3 * sigma), (estimate / noise.UG, sigma / noise.UG)
+    stream, map_db = simulate(_scenario(2700.0), seed=1)
+    straight = run_estimator("ekf-full", stream, map_db).tracks["filtered"].extra["sigma_state"][-1, 10:12]
+    print("straight track accel bias sigma", straight / noise.UG, "micro-g")
+    assert np.all(straight > 2.0 * np.max(sigmas)), (straight / noise.UG, np.max(sigmas) / noise.UG)
 
 
 def test_ekf_full_carries_the_graph_model():

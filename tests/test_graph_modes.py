@@ -270,7 +270,8 @@ def test_batch_smoothing_beats_filtering_on_position_with_informative_gravity():
     """Where the map is informative (a map as fine as the field without production error, no
     map-error state, a 0.5-mGal gravimeter), on 5 seeded 60-min streams the batch smoother's
     position RMS is below the equal-model filter's (one-sided Wilcoxon signed-rank test,
-    p < 0.05; measured 99.0/116.5, 52.6/60.6, 14.5/96.2, 131.5/133.1, 50.4/63.2 m)."""
+    p < 0.05, which with 5 pairs means a win in every run; measured 99.0/116.5, 52.6/60.6,
+    14.5/96.2, 131.5/133.1, 50.4/63.2 m)."""
     from scipy.stats import wilcoxon
 
     pos, _ = _rms_over_seeds(_informative_gravity_text(), range(2024, 2029), ("ekf-full", "batch"))

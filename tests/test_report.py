@@ -166,7 +166,7 @@ def test_nis_caption_says_which_estimators_have_no_nis_and_why(tmp_path):
     empty = (np.zeros(0), np.zeros(0))
     aggregate = {n: {"truth": True, "runs": 2, "pos_rms_m_per_run": [1.0, 2.0], "realtime_ratio": 10.0,
                      "peak_increase_mb": 5.0, "memory_method": "VmHWM", "nis_gravity_dof": 1} for n in names}
-    series = {n: {"nees": (T, np.ones(T.size)), "track": (np.zeros(T.size), np.zeros(T.size)), "innovations": {},
+    series = {n: {"nees_pos": (T, np.ones(T.size)), "track": (np.zeros(T.size), np.zeros(T.size)), "innovations": {},
                   **{k: error_series([n], d)[n] for k, d in (("pos_m", 2), ("vel_m_s", 2), ("att_rad", 3))}}
               for n in names}
     series["ekf"]["nis_gravity"] = (T, np.ones(T.size))
