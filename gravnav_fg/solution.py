@@ -37,6 +37,9 @@ INNOVATION_FIELDS = {"t": (), "z": ("dim",), "s": ("dim", "dimb"), "accepted": (
 #: Track fields where NaN means "not computed at this epoch" (the smoothers compute marginal
 #: covariances every ``covariance_stride`` keyframes; the free-inertial SINS has none).
 UNCERTAINTY_FIELDS = ("att_cov_rad2", "vel_cov_m2_s2", "pos_cov_m2")
+#: The 1-sigma fields earlier versions wrote instead of the attitude and velocity covariances
+#: (read only to refuse such a file with what to do).
+OLDER_UNCERTAINTY_FIELDS = ("sigma_att_rad", "sigma_vel_m_s")
 
 
 @dataclass
@@ -159,13 +162,17 @@ def read_solution(path):
     Every value must be finite, except NaN in the :data:`UNCERTAINTY_FIELDS` of each track.
     """
     ds = read_dataset(path, required={}, kind="solution",
-                      nan_allowed=lambda var: var.endswith(tuple(f"_{key}" for key in UNCERTAINTY_FIELDS)))
+                      nan_allowed=lambda var: var.endswith(tuple(f"_{key}" for key in UNCERTAINTY_FIELDS
+                                                                 + OLDER_UNCERTAINTY_FIELDS)))
     try:
         tracks = {}
         for name in json.loads(ds.attrs["tracks"]):
             values = {}
             for key in TRACK_FIELDS:
                 var = f"{name}_{key}"
+                if var not in ds and f"{name}_sigma_att_rad" in ds:
+                    raise StreamError(path, var, "missing: the file holds 1-sigma values instead of covariances, "
+                                                 "as earlier versions of gravnav_fg wrote; re-run the estimator")
                 if var not in ds:
                     raise StreamError(path, var, "required variable is missing")
                 values[key] = ds[var].values

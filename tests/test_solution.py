@@ -59,3 +59,14 @@ def test_strided_smoother_covariances_are_nan_between_strides(stream_and_map):
     solution = run_estimator("fixed-lag", *stream_and_map)
     sigma = solution.tracks["lagged"].sigma_att_rad
     assert np.isnan(sigma).any() and np.isfinite(sigma).any()
+
+
+def test_a_solution_file_of_the_older_layout_is_refused_with_what_to_do(written, tmp_path):
+    """Before the covariances, tracks held 1-sigma values (``*_sigma_att_rad``)."""
+    solution, _ = written
+    ds = solution_to_dataset(solution).copy(deep=True)
+    name = solution.primary
+    ds = ds.rename({f"{name}_att_cov_rad2": f"{name}_sigma_att_rad"})
+    ds.to_netcdf(tmp_path / "old.nc", engine="h5netcdf")
+    with pytest.raises(StreamError, match=rf"old.nc: {name}_att_cov_rad2: missing: .*re-run the estimator"):
+        read_solution(tmp_path / "old.nc")
