@@ -65,7 +65,7 @@ def main(argv=None):
         print("could not measure the fixed-lag smoother", file=sys.stderr)
         return 1
     print(f"figure: ekf_pos_rms_m = {ekf['pos_rms_m']:.1f} m")
-    header = ["lag [s]", "pos RMS at lag [m]", "causal pos RMS [m]", "NEES inside", "latency p50 [ms]",
+    header = ["lag [s]", "pos RMS at lag [m]", "causal pos RMS [m]", "pos NEES inside", "latency p50 [ms]",
               "latency p99 [ms]", "x real time", "peak increase [MB]"]
     table = markdown_table(header, rows)
     text = (f"# Fixed-lag sweep\n\n{runs} runs of {duration:g} s of paper-nav-grade, seed {args.seed}; EKF on the "

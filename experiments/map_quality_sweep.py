@@ -73,7 +73,7 @@ def main(argv=None):
         return 1
     text = (f"# Map quality sweep\n\n{runs} runs of {duration:g} s of paper-nav-grade per setting (seed "
             f"{args.seed}); one factor changed at a time from the scenario's values.\n\n"
-            + markdown_table(["factor", "value", "estimator", "pos RMS [m]", "pos RMS [cells]", "NEES inside"], rows)
+            + markdown_table(["factor", "value", "estimator", "pos RMS [m]", "pos RMS [cells]", "pos NEES inside"], rows)
             + "\n")
     out = RESULTS / "quick" if args.quick else RESULTS  # --quick leaves the committed results alone
     out.mkdir(parents=True, exist_ok=True)
