@@ -33,18 +33,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gravnav_fg.compare import (PAIRED_METRICS, QUICK_DURATION_S, find_pair, publish_report, run_study,  # noqa: E402
-                                summary_tables)
-from gravnav_fg.report.html import markdown_table  # noqa: E402
+from gravnav_fg.compare import (PAIRED_METRICS, QUICK_DURATION_S, figure_key, find_pair, print_pair,  # noqa: E402
+                                print_study, publish_report, run_study)
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 RESULTS = ROOT / "experiments" / "results" / "ekf_vs_smoother"
 #: Where ``--quick`` writes (so that it leaves the full study's report alone).
 RESULTS_QUICK = ROOT / "experiments" / "results" / "ekf_vs_smoother_quick"
-
-
-def figure_key(name):
-    return name.replace("-", "")
 
 
 def main(argv=None):
@@ -66,16 +61,8 @@ def main(argv=None):
     study = run_study(study_dir, estimators, scenario=SCENARIO, runs=runs, seed=args.seed, lag_s=args.lag,
                       duration_s=QUICK_DURATION_S if args.quick else None, workers=args.workers)
     publish_report(study_dir, args.out)
-    for title, header, rows in summary_tables(study.aggregate):
-        print(f"\n{title}\n{markdown_table(header, rows)}")
-    ok = not study.failures
-    for f in study.failures:
-        print(f"FAILED run {f['run']} {f['estimator']}: {f['error']}", file=sys.stderr)
-    for name in study.spec.estimators:
-        agg = study.aggregate.get(name)
-        if agg is None or agg["runs"] < runs:
-            ok = False
-            continue
+    ok, complete = print_study(study, runs)
+    for name, agg in complete.items():
         for metric, unit, fmt in (("pos_rms_m", "m", ".1f"), ("pos_cep95_m", "m", ".1f"),
                                   ("vel_rms_m_s", "m/s", ".4f"), ("att_rms_deg_U", "deg", ".4f"),
                                   ("att_rms_deg_E", "deg", ".4f"), ("nees_pos_inside", "fraction", ".3f"),
@@ -85,15 +72,13 @@ def main(argv=None):
                                   ("latency_p99_ms", "ms", ".2f")):
             if math.isfinite(agg[metric]):  # e.g. the free-inertial reference has no NEES or latency
                 print(f"figure: {figure_key(name)}_{metric} = {agg[metric]:{fmt}} {unit}")
-    for metric, unit in PAIRED_METRICS.items():
+    for metric in PAIRED_METRICS:
         suffix = "" if metric == "pos_rms_m" else f"_{metric.split('_')[0]}"   # pos (as before), vel, att
         for ekf in ("ekf", "ekf-map", "ekf-full"):
             for other in ("batch", "fixed-lag", "isam2"):
                 pair = find_pair(study.paired, other, ekf, metric)
                 if pair is not None:
-                    print(f"figure: {figure_key(other)}_vs_{figure_key(ekf)}{suffix}_p_value = {pair['p_value']:.4g} 1")
-                    print(f"  {metric}: {pair['first']} minus {pair['second']}: {pair['test']} test over {pair['n']} "
-                          f"runs, median {pair['median_diff']:.4g} {unit} -> {pair['verdict']}")
+                    print_pair(pair, f"{figure_key(other)}_vs_{figure_key(ekf)}{suffix}_p_value")
     print(f"report: {args.out / 'report.html'} (study directory {study_dir})")
     return 0 if ok else 1
 

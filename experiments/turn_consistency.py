@@ -35,9 +35,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gravnav_fg.compare import (PAIRED_METRICS, REFERENCE, find_pair, publish_report, run_study,  # noqa: E402
-                                summary_tables)
-from gravnav_fg.report.html import markdown_table  # noqa: E402
+from gravnav_fg.compare import (REFERENCE, figure_key, find_pair, print_pair, print_study,  # noqa: E402
+                                publish_report, run_study)
 
 SCENARIO = ROOT / "data" / "scenarios" / "survey.toml"
 RESULTS = ROOT / "experiments" / "results" / "turn_consistency"
@@ -49,10 +48,6 @@ FIGURES = (("nees_vel_inside", "vel_nees_inside", "fraction", ".3f"),
            ("nees_pos_inside", "pos_nees_inside", "fraction", ".3f"),
            ("vel_rms_m_s", "vel_rms_m_s", "m/s", ".4f"), ("att_rms_deg_U", "att_rms_deg_U", "deg", ".4f"),
            ("pos_rms_m", "pos_rms_m", "m", ".1f"))
-
-
-def figure_key(name):
-    return name.replace("-", "")
 
 
 def main(argv=None):
@@ -72,16 +67,8 @@ def main(argv=None):
     study = run_study(study_dir, args.estimators, scenario=SCENARIO, runs=runs, seed=args.seed,
                       duration_s=2700.0 if args.quick else None, workers=args.workers)
     publish_report(study_dir, out)
-    for title, header, rows in summary_tables(study.aggregate):
-        print(f"\n{title}\n{markdown_table(header, rows)}")
-    ok = not study.failures
-    for f in study.failures:
-        print(f"FAILED run {f['run']} {f['estimator']}: {f['error']}", file=sys.stderr)
-    for name in study.spec.estimators:
-        agg = study.aggregate.get(name)
-        if agg is None or agg["runs"] < runs:
-            ok = False
-            continue
+    ok, complete = print_study(study, runs)
+    for name, agg in complete.items():
         for key, suffix, unit, fmt in FIGURES:
             value = agg.get(key, float("nan"))
             if not math.isfinite(value) and name == REFERENCE:   # free inertial: no covariance, no NEES
@@ -92,9 +79,7 @@ def main(argv=None):
         for other in ("isam2", "fixed-lag", "batch"):
             pair = find_pair(study.paired, other, "ekf-full", metric)
             if pair is not None:
-                print(f"figure: {figure_key(other)}_vs_ekffull_{metric.split('_')[0]}_p_value = {pair['p_value']:.4g} 1")
-                print(f"  {metric}: {pair['first']} minus {pair['second']}: {pair['test']} test over {pair['n']} "
-                      f"runs, median {pair['median_diff']:.4g} {PAIRED_METRICS[metric]} -> {pair['verdict']}")
+                print_pair(pair, f"{figure_key(other)}_vs_ekffull_{metric.split('_')[0]}_p_value")
     print(f"report: {out / 'report.html'} (study directory {study_dir})")
     return 0 if ok else 1
 

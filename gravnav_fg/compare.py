@@ -900,6 +900,37 @@ def publish_report(study_dir, out):
     shutil.copytree(Path(study_dir) / "figures", out / "figures", dirs_exist_ok=True)
 
 
+def figure_key(name):
+    """An estimator's name as experiment scripts spell it in ``figure:`` names (no hyphens)."""
+    return name.replace("-", "")
+
+
+def print_study(study, runs):
+    """Print a study's summary tables (markdown) and its failed tasks, for experiment scripts.
+
+    Returns (ok, complete): ``complete`` maps each estimator that finished all ``runs`` runs to
+    its aggregate; ``ok`` is False when a task failed or an estimator is incomplete.
+    """
+    import sys
+
+    from .report.html import markdown_table
+
+    for title, header, rows in summary_tables(study.aggregate):
+        print(f"\n{title}\n{markdown_table(header, rows)}")
+    for f in study.failures:
+        print(f"FAILED run {f['run']} {f['estimator']}: {f['error']}", file=sys.stderr)
+    complete = {name: study.aggregate[name] for name in study.spec.estimators
+                if name in study.aggregate and study.aggregate[name]["runs"] >= runs}
+    return not study.failures and len(complete) == len(study.spec.estimators), complete
+
+
+def print_pair(pair, figure_name):
+    """Print a paired test's p-value as ``figure: <figure_name> = p 1`` and what it compared."""
+    print(f"figure: {figure_name} = {pair['p_value']:.4g} 1")
+    print(f"  {pair['metric']}: {pair['first']} minus {pair['second']}: {pair['test']} test over {pair['n']} "
+          f"runs, median {pair['median_diff']:.4g} {PAIRED_METRICS[pair['metric']]} -> {pair['verdict']}")
+
+
 def _made_by(spec):
     """One sentence: the command line, commit and code version that wrote the report."""
     p = dict(spec.provenance)

@@ -68,15 +68,23 @@ def portable_path(path, *bases):
     return path.name
 
 
+def _portable_argument(arg):
+    """A command-line argument with an absolute path (``/x/y`` or ``--opt=/x/y``) made
+    portable (:func:`portable_path` relative to the working directory)."""
+    option, sep, value = arg.rpartition("=") if arg.startswith("-") else ("", "", arg)
+    return f"{option}{sep}{portable_path(value, os.getcwd())}" if os.path.isabs(value) else arg
+
+
 def command_line(argv=None):
     """The command line of this process (``sys.argv``) as one shell-quoted string: a script
-    as ``python <its portable path>``, an installed command (``gravnav``) by its name."""
+    as ``python <its portable path>``, an installed command (``gravnav``) by its name, and
+    absolute paths among the arguments made portable (never a machine's directories)."""
     argv = list(sys.argv if argv is None else argv) or ["python"]
     if argv[0].endswith(".py"):
         program = ["python", portable_path(argv[0])]
     else:  # an installed command, or "-c" / "-m" of the interpreter
         program = ["python", argv[0]] if argv[0] in ("-c", "-m") else [Path(argv[0]).name]
-    return shlex.join(program + argv[1:])
+    return shlex.join(program + [_portable_argument(arg) for arg in argv[1:]])
 
 
 def provenance(argv=None):

@@ -28,6 +28,9 @@ def test_command_line_names_scripts_portably(monkeypatch):
     assert command_line([script, "--runs", "20"]) == "python experiments/ekf_vs_smoother.py --runs 20"
     assert command_line(["/opt/venv/bin/gravnav", "compare", "a b.toml"]) == "gravnav compare 'a b.toml'"
     assert command_line(["-c"]) == "python -c"
+    # absolute paths among the arguments: relative to the working directory, else the name
+    assert (command_line([script, "--study-dir", "/tmp/studies/evs", f"--out={ROOT / 'runs' / 'a'}"])
+            == "python experiments/ekf_vs_smoother.py --study-dir evs --out=runs/a")
 
 
 def test_code_version_and_provenance():
