@@ -19,7 +19,7 @@ Usage::
     python experiments/ekf_vs_smoother.py --quick         # 3 runs of 10 min
 
 Prints per estimator ``figure: <estimator>_pos_rms_m``, velocity and attitude RMS, the NEES
-fractions of each state group and the cost, and the paired tests' p-values
+fractions of each state group (biases where the estimator has them) and the cost, and the paired tests' p-values
 ``<smoother>_vs_<filter>[_vel|_att]_p_value`` (position, velocity, heading RMS); exits 1 when an
 estimator could not be measured.
 """
@@ -67,10 +67,12 @@ def main(argv=None):
                                   ("vel_rms_m_s", "m/s", ".4f"), ("att_rms_deg_U", "deg", ".4f"),
                                   ("att_rms_deg_E", "deg", ".4f"), ("nees_pos_inside", "fraction", ".3f"),
                                   ("nees_vel_inside", "fraction", ".3f"), ("nees_att_inside", "fraction", ".3f"),
+                                  ("nees_gyro_bias_inside", "fraction", ".3f"),
+                                  ("nees_accel_bias_inside", "fraction", ".3f"),
                                   ("realtime_ratio", "x", ".1f"),
                                   ("wall_s", "s", ".2f"), ("peak_increase_mb", "MB", ".0f"),
                                   ("latency_p99_ms", "ms", ".2f")):
-            if math.isfinite(agg[metric]):  # e.g. the free-inertial reference has no NEES or latency
+            if math.isfinite(agg[metric]):  # the free-inertial reference has no NEES or latency, ekf no accel bias
                 print(f"figure: {figure_key(name)}_{metric} = {agg[metric]:{fmt}} {unit}")
     for metric in PAIRED_METRICS:
         suffix = "" if metric == "pos_rms_m" else f"_{metric.split('_')[0]}"   # pos (as before), vel, att

@@ -6,8 +6,8 @@ cannot follow it; ``ekf-full`` carries the factor graph's model (gyro and accele
 random walks, map error), the same model as ``isam2``, ``fixed-lag`` and ``batch``. This
 script runs :func:`gravnav_fg.compare.run_study` on seeded survey streams (every estimator
 reads the same stream file) and reports, per estimator, accuracy and the NEES of attitude,
-velocity and position: the fraction of epochs where the run-averaged NEES is inside the
-M-run 95 % chi-square band. No estimator models the gyro scale factor (100 ppm) and
+velocity, position and (where the estimator has them) the gyro and accelerometer biases: the
+fraction of epochs where the run-averaged NEES is inside the M-run 95 % chi-square band. No estimator models the gyro scale factor (100 ppm) and
 misalignment (10 arcsec) of the scenario, which turn the 90-degree turns into heading and level
 errors of ~0.5 arcmin each: the attitude NEES of every estimator includes them (with both set
 to zero the ``ekf-full`` attitude NEES is inside its band, measured on 6 runs x 45 min).
@@ -19,7 +19,8 @@ Usage::
 
 Writes the study report to ``experiments/results/turn_consistency/`` (``--quick``:
 ``experiments/results/quick/turn_consistency/``) and prints ``figure: <name>_vel_nees_inside``,
-``<name>_att_nees_inside``, ``<name>_pos_nees_inside``, ``<name>_vel_rms_m_s``,
+``<name>_att_nees_inside``, ``<name>_pos_nees_inside``, ``<name>_gyro_bias_nees_inside`` and
+``<name>_accel_bias_nees_inside`` (estimators with those states), ``<name>_vel_rms_m_s``,
 ``<name>_att_rms_deg_U`` and ``<name>_pos_rms_m`` for every estimator (``<name>`` without
 hyphens: ekf, ekfmap, ekffull, isam2, fixedlag, batch), and the paired tests of ekf-full
 against each smoother on velocity and heading RMS. Exits 1 when an estimator could not be
@@ -46,8 +47,12 @@ ESTIMATORS = "ekf,ekf-map,ekf-full,isam2,fixed-lag,batch"
 FIGURES = (("nees_vel_inside", "vel_nees_inside", "fraction", ".3f"),
            ("nees_att_inside", "att_nees_inside", "fraction", ".3f"),
            ("nees_pos_inside", "pos_nees_inside", "fraction", ".3f"),
+           ("nees_gyro_bias_inside", "gyro_bias_nees_inside", "fraction", ".3f"),
+           ("nees_accel_bias_inside", "accel_bias_nees_inside", "fraction", ".3f"),
            ("vel_rms_m_s", "vel_rms_m_s", "m/s", ".4f"), ("att_rms_deg_U", "att_rms_deg_U", "deg", ".4f"),
            ("pos_rms_m", "pos_rms_m", "m", ".1f"))
+#: Figures an estimator lacks when it has no such states (the paper's EKF: no accelerometer bias).
+STATE_FIGURES = ("nees_gyro_bias_inside", "nees_accel_bias_inside")
 
 
 def main(argv=None):
@@ -71,7 +76,7 @@ def main(argv=None):
     for name, agg in complete.items():
         for key, suffix, unit, fmt in FIGURES:
             value = agg.get(key, float("nan"))
-            if not math.isfinite(value) and name == REFERENCE:   # free inertial: no covariance, no NEES
+            if not math.isfinite(value) and (name == REFERENCE or key in STATE_FIGURES):   # no covariance or state
                 continue
             ok = ok and math.isfinite(value)
             print(f"figure: {figure_key(name)}_{suffix} = {value:{fmt}} {unit}")

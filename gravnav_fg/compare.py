@@ -218,8 +218,8 @@ def evaluate(solution, stream, map_db, cost):
 
     The summary is :func:`gravnav_fg.evaluate.solution_metrics` (what ``gravnav evaluate``
     prints) plus cost. Series: errors of the primary track against the truth at its epochs
-    (``epoch_t``, ``att_rad``, ``vel_m_s``, ``pos_m``, ``nees_att``, ``nees_vel``, ``nees_pos``, the
-    track's own ``sigma_*``),
+    (``epoch_t``, ``att_rad``, ``vel_m_s``, ``pos_m``, ``nees_<group>`` of each of
+    :data:`gravnav_fg.metrics.NEES_GROUPS`, the track's own ``sigma_*``),
     NIS of each innovation kind (``nis_<kind>``) and update latencies. Without truth only NIS,
     latencies and cost.
     """
@@ -236,7 +236,7 @@ def evaluate(solution, stream, map_db, cost):
         pos_sigma = np.sqrt(np.diagonal(np.asarray(track.pos_cov_m2, float), axis1=1, axis2=2))
         data.update(epoch_t=(("epoch",), err.t), att_rad=(("epoch", "axis3"), err.att_rad),
                     vel_m_s=(("epoch", "axis2"), err.vel_m_s), pos_m=(("epoch", "axis2"), err.pos_m),
-                    **{f"nees_{g}": (("epoch",), getattr(err, f"nees_{g}")) for g, *_ in metrics.NEES_GROUPS},
+                    **{f"nees_{g.name}": (("epoch",), getattr(err, f"nees_{g.name}")) for g in metrics.NEES_GROUPS},
                     sigma_att_rad=(("epoch", "axis3"), np.asarray(track.sigma_att_rad, float)),
                     sigma_vel_m_s=(("epoch", "axis2"), np.asarray(track.sigma_vel_m_s, float)),
                     sigma_pos_m=(("epoch", "axis2"), pos_sigma))
@@ -617,11 +617,11 @@ def _aggregate_estimator(summaries, acc, horizontal, latencies):
             agg[key] = float(np.max(col(key)))
         pooled = np.concatenate(horizontal)
         agg["pos_cep50_m"], agg["pos_cep95_m"] = metrics.cep(pooled, 0.5), metrics.cep(pooled, 0.95)
-        for group, _, _, dof in metrics.NEES_GROUPS:
-            t, nees = acc[f"nees_{group}"].mean(m)
-            agg[f"nees_{group}_avg_mean"] = float(nees.mean()) if nees.size else float("nan")
-            agg[f"nees_{group}_inside"] = (metrics.fraction_inside(nees, metrics.chi2_band(dof, m)) if nees.size
-                                           else float("nan"))
+        for g in metrics.NEES_GROUPS:
+            t, nees = acc[f"nees_{g.name}"].mean(m)
+            agg[f"nees_{g.name}_avg_mean"] = float(nees.mean()) if nees.size else float("nan")
+            agg[f"nees_{g.name}_inside"] = (metrics.fraction_inside(nees, metrics.chi2_band(g.dof, m)) if nees.size
+                                            else float("nan"))
     for key in summaries[0]:
         if key.startswith("nis_") and key.endswith("_dof"):
             kind = key[4:-4]
@@ -689,8 +689,9 @@ def aggregate_study(spec, paths):
                 e["first"] = {k: ds[k].values for k in ("epoch_t", "att_rad", "vel_m_s", "pos_m")}
             for k in ("att_rad", "vel_m_s", "pos_m"):
                 acc.setdefault(f"{k}_sq", RunAverage()).add(t, ds[k].values ** 2)
-            for k in ("sigma_att_rad", "sigma_vel_m_s", "sigma_pos_m", "nees_att", "nees_vel", "nees_pos"):
-                acc.setdefault(k, RunAverage()).add(t, ds[k].values)
+            for k in ("sigma_att_rad", "sigma_vel_m_s", "sigma_pos_m", *(f"nees_{g.name}" for g in metrics.NEES_GROUPS)):
+                if k in ds:           # result files of earlier versions lack the bias groups
+                    acc.setdefault(k, RunAverage()).add(t, ds[k].values)
             e["horizontal"].append(np.hypot(ds["pos_m"].values[:, 0], ds["pos_m"].values[:, 1]))
         for var in ds.data_vars:
             if var.startswith("nis_") and not var.endswith("_t"):
@@ -733,8 +734,7 @@ TRUTH_COLUMNS = (
     ("CEP95 [m]", "pos_cep95_m", 1.0), ("final pos [m]", "pos_final_m", 1.0), ("max pos [m]", "pos_max_m", 1.0),
     ("vel RMS [m/s]", "vel_rms_m_s", 1.0), ("att RMS E [deg]", "att_rms_deg_E", 1.0),
     ("att RMS N [deg]", "att_rms_deg_N", 1.0), ("att RMS U [deg]", "att_rms_deg_U", 1.0),
-    ("NEES att inside", "nees_att_inside", 1.0), ("NEES vel inside", "nees_vel_inside", 1.0),
-    ("NEES pos inside", "nees_pos_inside", 1.0),
+    *((f"NEES {g.name.replace('_', ' ')} inside", f"nees_{g.name}_inside", 1.0) for g in metrics.NEES_GROUPS),
 )
 #: The consistency columns at the end of :data:`TRUTH_COLUMNS`.
 N_NEES_COLUMNS = len(metrics.NEES_GROUPS)
@@ -832,15 +832,15 @@ def study_figures(spec, agg, directory):
         path = plot_map(map_db, tracks=tracks, path=directory / "map_tracks.png", extent=extent, show_cells=True,
                         title="map database with run 0's tracks")
         out.append((path, "Map database (cells outlined) with run 0's true and estimated tracks."))
-    labels = {"att": "attitude", "vel": "velocity", "pos": "position"}
-    for group, _, _, dof in reversed(metrics.NEES_GROUPS):       # position first
-        key, label = f"nees_{group}", labels[group]
+    for g in sorted(metrics.NEES_GROUPS, key=lambda g: g.name != "pos"):      # position first
+        key = f"nees_{g.name}"
         nees = {n: series[n][key] for n in names if key in series[n] and series[n][key][0].size}
         if nees:
             m = min(aggregate[n]["runs"] for n in nees)
-            path = figures.plot_consistency(nees, metrics.chi2_band(dof, m), directory / f"nees_{label}.png",
-                                            f"run-averaged {label} NEES ({m} runs, {dof} dof)", "NEES")
-            out.append((path, f"{label.capitalize()} NEES averaged over runs with the {m}-run 95 % chi-square "
+            path = figures.plot_consistency(nees, metrics.chi2_band(g.dof, m),
+                                            directory / f"nees_{g.label.replace(' ', '_')}.png",
+                                            f"run-averaged {g.label} NEES ({m} runs, {g.dof} dof)", "NEES")
+            out.append((path, f"{g.label.capitalize()} NEES averaged over runs with the {m}-run 95 % chi-square "
                               "band (epochs with the estimator's covariance)."))
     kinds = sorted({k[4:] for n in names for k in series[n] if k.startswith("nis_")})
     why = {REFERENCE: "the free-inertial reference has no measurements",
@@ -955,9 +955,12 @@ METHOD_NOTES = (
     "Errors are estimate minus truth at each estimator's primary track epochs (EKF: filtered; fixed-lag: "
     "estimate at the lag; iSAM2 and batch: smoothed). RMS columns are the RMS over runs and epochs; max is the "
     "maximum over runs; final the RMS over runs of the last epoch; CEPs pool every epoch of every run. NEES (of "
-    "attitude, 3 dof; horizontal velocity and position, 2 dof each) and NIS are averaged over runs and compared "
+    "attitude, 3 dof; horizontal velocity and position, 2 dof each; body-frame gyro and accelerometer biases, 3 dof "
+    "each, where the estimator has those states) and NIS are averaged over runs and compared "
     "with the 95 % chi-square band of the run average (Bar-Shalom, Li & Kirubarajan 2001, sec. 5.4.2); 'inside' "
-    "is the fraction of epochs inside. The band assumes independent runs: errors shared by every run (the field "
+    "is the fraction of epochs inside. The true bias is the simulated IMU's equivalent bias: every systematic "
+    "error of the measured rate (bias, random constant, Gauss-Markov error, and scale factor and misalignment "
+    "acting on the true rate, which no estimator models). The band assumes independent runs: errors shared by every run (the field "
     "and map, a scenario's deterministic sensor biases) make it approximate. NIS uses every innovation, gated "
     "ones included. Paired tests: per-run differences of position, velocity and heading RMS, Wilcoxon "
     "signed-rank (scipy) with >= 6 non-zero pairs, else the sign test; a winner is named only when p < 0.05, "

@@ -29,18 +29,25 @@ class TrackErrors:
         East, North velocity error, m/s.
     pos_m : ndarray (K, 2)
         East, North position error, m.
-    nees_att, nees_vel, nees_pos : ndarray (K,)
-        NEES of each state group with the track's covariance of that group (NaN where it has
-        none): attitude (3 dof), horizontal velocity (2 dof), horizontal position (2 dof).
+    gyro_bias_rad_s, accel_bias_m_s2 : ndarray (K, 3)
+        Body-frame bias estimate minus the truth's equivalent bias (NaN where the track or
+        the truth has none), rad/s and m/s^2.
+    nees_att, nees_vel, nees_pos, nees_gyro_bias, nees_accel_bias : ndarray (K,)
+        NEES of each of :data:`NEES_GROUPS` with the track's covariance of that group (NaN
+        where it has none).
     """
 
     t: np.ndarray
     att_rad: np.ndarray
     vel_m_s: np.ndarray
     pos_m: np.ndarray
+    gyro_bias_rad_s: np.ndarray
+    accel_bias_m_s2: np.ndarray
     nees_att: np.ndarray
     nees_vel: np.ndarray
     nees_pos: np.ndarray
+    nees_gyro_bias: np.ndarray
+    nees_accel_bias: np.ndarray
 
     @property
     def horizontal_m(self):
@@ -63,20 +70,49 @@ def position_error_m(lat, lon, lat_ref, lon_ref, h_ref):
     return np.stack([(lon - lon_ref) * (r_n + h_ref) * np.cos(lat_ref), (lat - lat_ref) * (r_m + h_ref)], -1)
 
 
-#: The state groups whose NEES is reported: (name, TrackErrors attribute, Track covariance, dof).
-NEES_GROUPS = (("att", "att_rad", "att_cov_rad2", 3), ("vel", "vel_m_s", "vel_cov_m2_s2", 2),
-               ("pos", "pos_m", "pos_cov_m2", 2))
+@dataclass(frozen=True)
+class NeesGroup:
+    """A state group whose NEES is reported (``nees_<name>`` in files and summaries)."""
+
+    name: str
+    #: Words for tables, figures and file names.
+    label: str
+    #: The :class:`TrackErrors` attribute of the group's errors.
+    error: str
+    #: The :class:`gravnav_fg.solution.Track` attribute of its covariances.
+    covariance: str
+    dof: int
+
+
+#: The state groups whose NEES is reported. The bias groups compare a track's bias estimates
+#: with the equivalent biases of the simulated IMU (:func:`gravnav_fg.sensors.imu.equivalent_bias`).
+NEES_GROUPS = (NeesGroup("att", "attitude", "att_rad", "att_cov_rad2", 3),
+               NeesGroup("vel", "velocity", "vel_m_s", "vel_cov_m2_s2", 2),
+               NeesGroup("pos", "position", "pos_m", "pos_cov_m2", 2),
+               NeesGroup("gyro_bias", "gyro bias", "gyro_bias_rad_s", "gyro_bias_cov_rad2_s2", 3),
+               NeesGroup("accel_bias", "accelerometer bias", "accel_bias_m_s2", "accel_bias_cov_m2_s4", 3))
 
 
 def nees(errors, cov):
-    """NEES e^T P^-1 e of errors (K, d) with covariances (K, d, d); NaN where P is not finite."""
-    errors, cov = np.asarray(errors, float), np.asarray(cov, float)
-    finite = np.all(np.isfinite(cov), axis=(1, 2))
+    """NEES e^T P^-1 e of errors (K, d) with covariances (K, d, d); NaN where e or P is not
+    finite, everywhere when ``cov`` is None."""
+    errors = np.asarray(errors, float)
     out = np.full(len(errors), np.nan)
+    if cov is None:
+        return out
+    cov = np.asarray(cov, float)
+    finite = np.all(np.isfinite(cov), axis=(1, 2)) & np.all(np.isfinite(errors), axis=1)
     if finite.any():
         e = errors[finite]
         out[finite] = np.einsum("ki,ki->k", e, np.linalg.solve(cov[finite], e[..., None])[..., 0])
     return out
+
+
+def _bias_error(estimate, true, index):
+    """Bias estimate minus the truth's at ``index`` (NaN when either is missing), (K, 3)."""
+    if estimate is None or true is None:
+        return np.full((len(index), 3), np.nan)
+    return np.asarray(estimate, float) - np.asarray(true, float)[index]
 
 
 def track_errors(track, truth):
@@ -84,8 +120,10 @@ def track_errors(track, truth):
     NEES of each of :data:`NEES_GROUPS`."""
     i = match_times(truth.t, track.t)
     err = {"att_rad": platform_error(track.q_bn, truth.q_bn[i]), "vel_m_s": track.v_enu[:, :2] - truth.v_enu[i, :2],
-           "pos_m": position_error_m(track.lat, track.lon, truth.lat[i], truth.lon[i], truth.h[i])}
-    values = {f"nees_{group}": nees(err[attr], getattr(track, cov)) for group, attr, cov, _ in NEES_GROUPS}
+           "pos_m": position_error_m(track.lat, track.lon, truth.lat[i], truth.lon[i], truth.h[i]),
+           "gyro_bias_rad_s": _bias_error(track.gyro_bias_rad_s, truth.gyro_bias_rad_s, i),
+           "accel_bias_m_s2": _bias_error(track.accel_bias_m_s2, truth.accel_bias_m_s2, i)}
+    values = {f"nees_{g.name}": nees(err[g.error], getattr(track, g.covariance)) for g in NEES_GROUPS}
     return TrackErrors(t=track.t, **err, **values)
 
 
@@ -150,11 +188,11 @@ def error_summary(errors, cell_m):
         pos_rms_cells=float(rms(np.hypot(cells[:, 0], cells[:, 1]))),
         pos_max_cells=float(np.max(np.abs(cells))),
     )
-    for group, _, _, dof in NEES_GROUPS:
-        values = getattr(errors, f"nees_{group}")
+    for g in NEES_GROUPS:
+        values = getattr(errors, f"nees_{g.name}")
         values = values[np.isfinite(values)]
-        out[f"nees_{group}_mean"] = float(values.mean()) if values.size else float("nan")
-        out[f"nees_{group}_inside"] = fraction_inside(values, chi2_band(dof)) if values.size else float("nan")
+        out[f"nees_{g.name}_mean"] = float(values.mean()) if values.size else float("nan")
+        out[f"nees_{g.name}_inside"] = fraction_inside(values, chi2_band(g.dof)) if values.size else float("nan")
     return out
 
 

@@ -31,9 +31,9 @@ from .gravity.io import read_grid
 from .gravity.mapdb import MapSpec, make_map_database
 from .sensors.depth import simulate_depth
 from .sensors.gravimeter import simulate_gravimeter
-from .sensors.imu import corrupt_imu
+from .sensors.imu import corrupt_imu, equivalent_bias
 from .sensors.log import simulate_log
-from .stream import NavInit, Stream, decimate_truth
+from .stream import TRUTH_STRIDE, NavInit, Stream, decimate_truth
 from .trajectory import generate_truth
 
 #: Order of the generators spawned from the run seed.
@@ -204,6 +204,17 @@ def draw_initial_error(truth, uncertainty, rng):
     return nav, {"phi_rad": phi.tolist(), "dv_m_s": dv.tolist(), "dpos_en_m": d_en.tolist()}
 
 
+def truth_with_imu_bias(truth, imu_errors, stride=TRUTH_STRIDE):
+    """The stream's truth: every ``stride``-th sample of ``truth`` (a ``trajectory.Truth``) with
+    the equivalent gyro and accelerometer biases (:func:`.sensors.imu.equivalent_bias`) of
+    the increment that starts at each sample (the last sample takes the last increment's)."""
+    index = np.minimum(np.arange(0, truth.t.size, stride), truth.dtheta.shape[0] - 1)
+    dt = 1.0 / truth.imu_rate_hz
+    return replace(decimate_truth(truth, stride),
+                   gyro_bias_rad_s=equivalent_bias(imu_errors.gyro, truth.dtheta, dt, index),
+                   accel_bias_m_s2=equivalent_bias(imu_errors.accel, truth.dv, dt, index))
+
+
 def simulate(scenario, seed, field_and_map=None, truth=None, progress=None):
     """Simulate one run of a scenario.
 
@@ -231,7 +242,7 @@ def simulate(scenario, seed, field_and_map=None, truth=None, progress=None):
     field, map_db = field_and_map if field_and_map is not None else build_field_and_map(scenario, truth)
     rngs = dict(zip(SENSOR_STREAMS, (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(SENSOR_STREAMS)))))
     say("imu")
-    dtheta, dv, _ = corrupt_imu(truth.dtheta, truth.dv, scenario.imu, rngs["imu"])
+    dtheta, dv, imu_errors = corrupt_imu(truth.dtheta, truth.dv, scenario.imu, rngs["imu"])
     say("aiding sensors")
     fl = scenario.faults
     log_spec = scenario.log
@@ -265,7 +276,7 @@ def simulate(scenario, seed, field_and_map=None, truth=None, progress=None):
         imu_t=imu_t.copy(), imu_dtheta=dtheta, imu_dv=dv, imu_rate_hz=float(scenario.imu.rate_hz),
         log_t=log_t, log_v=log_v, log_model=scenario.log.model,
         grav_t=grav_t, grav_g=grav_g, depth_t=depth_t, depth_h=depth_h,
-        nav_init=nav_init, truth=decimate_truth(truth),
+        nav_init=nav_init, truth=truth_with_imu_bias(truth, imu_errors),
         scenario_text=scenario.text, seeds={"run_seed": int(seed), "field_seed": scenario.field.seed,
                                             "map_seed": scenario.map.seed, "streams": list(SENSOR_STREAMS)},
         map_identity=map_db.identity,

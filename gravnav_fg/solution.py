@@ -33,10 +33,17 @@ TRACK_FIELDS = {
     "vel_cov_m2_s2": ("axis2", "axis2b"),
     "pos_cov_m2": ("axis2", "axis2b"),
 }
+#: Track fields of the bias states, written only by estimators that have them.
+BIAS_FIELDS = {
+    "gyro_bias_rad_s": ("axis3",),
+    "accel_bias_m_s2": ("axis3",),
+    "gyro_bias_cov_rad2_s2": ("axis3", "axis3b"),
+    "accel_bias_cov_m2_s4": ("axis3", "axis3b"),
+}
 INNOVATION_FIELDS = {"t": (), "z": ("dim",), "s": ("dim", "dimb"), "accepted": ()}
 #: Track fields where NaN means "not computed at this epoch" (the smoothers compute marginal
 #: covariances every ``covariance_stride`` keyframes; the free-inertial SINS has none).
-UNCERTAINTY_FIELDS = ("att_cov_rad2", "vel_cov_m2_s2", "pos_cov_m2")
+UNCERTAINTY_FIELDS = ("att_cov_rad2", "vel_cov_m2_s2", "pos_cov_m2", "gyro_bias_cov_rad2_s2", "accel_bias_cov_m2_s4")
 #: The 1-sigma fields earlier versions wrote instead of the attitude and velocity covariances
 #: (read only to refuse such a file with what to do).
 OLDER_UNCERTAINTY_FIELDS = ("sigma_att_rad", "sigma_vel_m_s")
@@ -62,12 +69,18 @@ class Track:
         East and North velocity error covariance, (m/s)^2.
     pos_cov_m2 : ndarray (K, 2, 2)
         Horizontal position error covariance in (East, North) metres.
-
-    The three covariances give the NEES of each state group (:func:`gravnav_fg.metrics.track_errors`);
-    :attr:`sigma_att_rad` and :attr:`sigma_vel_m_s` are their diagonals' square roots.
+    gyro_bias_rad_s, accel_bias_m_s2 : ndarray (K, 3), or None
+        Body-frame IMU bias estimates (the rates subtracted from the measurements), for
+        estimators with bias states.
+    gyro_bias_cov_rad2_s2, accel_bias_cov_m2_s4 : ndarray (K, 3, 3), or None
+        Their error covariances (None where the estimator has no such states: the paper's EKF
+        has gyro but no accelerometer states).
     extra : dict
         Estimator-specific per-epoch arrays of leading length K (e.g. the EKF's 1-sigma of
         every state ``sigma_state``, shape (K, n_states)).
+
+    The covariances give the NEES of each state group (:func:`gravnav_fg.metrics.track_errors`);
+    :attr:`sigma_att_rad` and :attr:`sigma_vel_m_s` are their diagonals' square roots.
     """
 
     t: np.ndarray
@@ -79,6 +92,10 @@ class Track:
     att_cov_rad2: np.ndarray
     vel_cov_m2_s2: np.ndarray
     pos_cov_m2: np.ndarray
+    gyro_bias_rad_s: np.ndarray | None = None
+    accel_bias_m_s2: np.ndarray | None = None
+    gyro_bias_cov_rad2_s2: np.ndarray | None = None
+    accel_bias_cov_m2_s4: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
     @property
@@ -126,8 +143,9 @@ def solution_to_dataset(solution):
     module docstring)."""
     data = {}
     for name, track in solution.tracks.items():
-        for key, trailing in TRACK_FIELDS.items():
-            data[f"{name}_{key}"] = (_dims(name, trailing), np.asarray(getattr(track, key), float))
+        for key, trailing in {**TRACK_FIELDS, **BIAS_FIELDS}.items():
+            if getattr(track, key) is not None:
+                data[f"{name}_{key}"] = (_dims(name, trailing), np.asarray(getattr(track, key), float))
         for key, value in track.extra.items():
             value = np.asarray(value, float)
             data[f"{name}_extra_{key}"] = (_dims(name, ()) + tuple(f"{name}_{key}_d{i}" for i in range(1, value.ndim)), value)
@@ -176,6 +194,7 @@ def read_solution(path):
                 if var not in ds:
                     raise StreamError(path, var, "required variable is missing")
                 values[key] = ds[var].values
+            values.update((key, ds[f"{name}_{key}"].values) for key in BIAS_FIELDS if f"{name}_{key}" in ds)
             extra = {v[len(name) + 7:]: ds[v].values for v in ds.data_vars if v.startswith(f"{name}_extra_")}
             tracks[name] = Track(**values, extra=extra)
         innovations = {}

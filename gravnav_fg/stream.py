@@ -38,6 +38,8 @@ nav_init_q_bn          (quat)            initial attitude, scalar-first quaterni
 truth_t/lat/lon/h      (truth)           optional decimated truth (s, rad, rad, m)
 truth_v_enu            (truth, enu)      true ENU velocity (m/s)
 truth_q_bn             (truth, quat)     true attitude quaternion of C_b^n
+truth_gyro_bias_rad_s  (truth, xyz)      optional equivalent gyro bias (rad/s) and
+truth_accel_bias_m_s2  (truth, xyz)      accelerometer bias (m/s^2) of a simulated run
 scenario_text          ()                the scenario file's exact text
 =====================  ================  ================================================
 
@@ -89,6 +91,8 @@ TRUTH_VARIABLES = {
     "truth_t": ("truth",), "truth_lat": ("truth",), "truth_lon": ("truth",),
     "truth_h": ("truth",), "truth_v_enu": ("truth", "enu"), "truth_q_bn": ("truth", "quat"),
 }
+#: Truth variables a stream may lack (the simulated IMU's equivalent biases).
+TRUTH_BIAS_VARIABLES = {"truth_gyro_bias_rad_s": ("truth", "xyz"), "truth_accel_bias_m_s2": ("truth", "xyz")}
 FIXED_SIZES = {"xyz": 3, "axis2": 2, "enu": 3, "quat": 4}
 LOG_MODELS = ("enu", "body")
 
@@ -147,18 +151,19 @@ def stream_head(stream, duration_s):
     truth = stream.truth
     if truth is not None:
         keep = np.asarray(truth.t) <= t_end
-        truth = TruthSamples(**{f.name: np.asarray(getattr(truth, f.name))[keep] for f in fields(truth)})
+        truth = truth.at_indices(np.flatnonzero(keep))
     return replace(stream, imu_t=imu_t, imu_dtheta=dtheta, imu_dv=dv, log_t=log_t, log_v=log_v, grav_t=grav_t,
                    grav_g=grav_g, depth_t=depth_t, depth_h=depth_h, truth=truth)
 
 
 def decimate_truth(truth, stride=TRUTH_STRIDE):
-    """Every ``stride``-th sample of a truth object (anything with attributes t, lat, lon, h,
-    v_enu, q_bn, such as ``trajectory.Truth``), starting with the first."""
+    """Every ``stride``-th sample of a truth object (anything with the attributes of
+    :class:`~gravnav_fg.trajectory.TruthSamples`, such as ``trajectory.Truth``; the IMU biases
+    may be missing), starting with the first."""
     if not (isinstance(stride, int) and stride >= 1):
         raise ValueError(f"truth stride must be a positive integer, got {stride!r}")
-    return TruthSamples(**{name: np.array(getattr(truth, name)[::stride], dtype=float)
-                           for name in ("t", "lat", "lon", "h", "v_enu", "q_bn")})
+    return TruthSamples(**{f.name: None if getattr(truth, f.name, None) is None
+                           else np.array(getattr(truth, f.name)[::stride], dtype=float) for f in fields(TruthSamples)})
 
 
 # --------------------------------------------------------------------------- generic files
@@ -371,9 +376,10 @@ def _stream_dataset(stream):
         "scenario_text": ((), np.array(stream.scenario_text, dtype=object)),
     }
     if stream.truth is not None:
-        for name in ("t", "lat", "lon", "h", "v_enu", "q_bn"):
-            key = f"truth_{name}"
-            data[key] = (TRUTH_VARIABLES[key], f(getattr(stream.truth, name)))
+        for key, dims in {**TRUTH_VARIABLES, **TRUTH_BIAS_VARIABLES}.items():
+            value = getattr(stream.truth, key[len("truth_"):])
+            if value is not None:
+                data[key] = (dims, f(value))
     attrs = {
         "gravnav_kind": "stream",
         "gravnav_format_version": FORMAT_VERSION,
@@ -451,8 +457,6 @@ def read_stream(path):
     path = Path(path)
     ds = read_dataset(path, STREAM_VARIABLES, kind="stream")
     has_truth = any(name in ds.variables for name in TRUTH_VARIABLES)
-    if has_truth:
-        check_variables(ds, path, TRUTH_VARIABLES)
     for dim, size in FIXED_SIZES.items():
         if dim in ds.sizes and ds.sizes[dim] != size:
             raise StreamError(path, f"dimension {dim}",
@@ -464,11 +468,14 @@ def read_stream(path):
     text = ds["scenario_text"].values.item()
     if not isinstance(text, str):
         raise StreamError(path, "scenario_text", f"expected a string, got {type(text).__name__}")
-    arrays = {name: _numbers(ds, path, name) for name in (*STREAM_VARIABLES, *TRUTH_VARIABLES)
-              if name != "scenario_text" and (has_truth or name not in TRUTH_VARIABLES)}
+    truth_vars = {}
+    if has_truth:
+        truth_vars = {**TRUTH_VARIABLES, **{name: dims for name, dims in TRUTH_BIAS_VARIABLES.items()
+                                            if name in ds.variables}}
+        check_variables(ds, path, truth_vars)
+    arrays = {name: _numbers(ds, path, name) for name in (*STREAM_VARIABLES, *truth_vars) if name != "scenario_text"}
     _check_imu_steps(arrays["imu_t"], rate, path)
-    truth = (TruthSamples(**{name[len("truth_"):]: arrays[name] for name in TRUTH_VARIABLES})
-             if has_truth else None)
+    truth = TruthSamples(**{name[len("truth_"):]: arrays[name] for name in truth_vars}) if has_truth else None
     nav = NavInit(t0=float(arrays["nav_init_t0"]), lat=float(arrays["nav_init_lat"]),
                   lon=float(arrays["nav_init_lon"]), h=float(arrays["nav_init_h"]),
                   v_enu=arrays["nav_init_v_enu"], q_bn=arrays["nav_init_q_bn"])

@@ -58,7 +58,7 @@ References
   latitude and rhumb lines on the ellipsoid).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numba import njit, prange
@@ -106,6 +106,10 @@ class TruthSamples:
         Ground velocity in ENU (m/s).
     q_bn : ndarray, shape (M, 4)
         Scalar-first unit quaternion of C_b^n (w >= 0).
+    gyro_bias_rad_s, accel_bias_m_s2 : ndarray, shape (M, 3), or None
+        Equivalent body-frame IMU biases of a simulated run over the increment that starts at
+        each sample (:func:`gravnav_fg.sensors.imu.equivalent_bias`); None for the trajectory
+        alone and for recorded data.
     """
 
     t: np.ndarray
@@ -114,23 +118,26 @@ class TruthSamples:
     h: np.ndarray
     v_enu: np.ndarray
     q_bn: np.ndarray
+    gyro_bias_rad_s: np.ndarray | None = None
+    accel_bias_m_s2: np.ndarray | None = None
 
     def euler(self):
         """Heading in [0, 2 pi), pitch and roll (rad), each shape (M,)."""
         return euler_from_dcm(dcm_from_quat(self.q_bn))
 
     def at_indices(self, idx):
-        """The states at sample indices ``idx`` (any integer index array)."""
+        """The samples at indices ``idx`` (any integer index array), as a :class:`TruthSamples`
+        (the IMU biases where present)."""
         idx = np.asarray(idx)
-        return TruthSamples(t=self.t[idx], lat=self.lat[idx], lon=self.lon[idx], h=self.h[idx],
-                            v_enu=self.v_enu[idx], q_bn=self.q_bn[idx])
+        return TruthSamples(**{f.name: None if getattr(self, f.name) is None else np.asarray(getattr(self, f.name))[idx]
+                               for f in fields(TruthSamples)})
 
     def sample(self, stride):
         """Every ``stride``-th state, starting with the first."""
         return self.at_indices(np.arange(0, self.t.size, int(stride)))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Truth(TruthSamples):
     """Truth at the IMU rate and the ideal IMU increments (see the module docstring).
 

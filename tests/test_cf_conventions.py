@@ -13,10 +13,12 @@ from _paper import paper_scenario
 from gravnav_fg import cf
 from gravnav_fg.estimators import run_estimator
 from gravnav_fg.gravity.io import write_grid
+from gravnav_fg.metrics import NEES_GROUPS
 from gravnav_fg.provenance import code_version
 from gravnav_fg.simulation import simulate
-from gravnav_fg.solution import INNOVATION_FIELDS, TRACK_FIELDS, solution_to_dataset, write_solution
-from gravnav_fg.stream import STREAM_VARIABLES, TRUTH_VARIABLES, _stream_dataset, write_dataset_atomic, write_stream
+from gravnav_fg.solution import BIAS_FIELDS, INNOVATION_FIELDS, TRACK_FIELDS, solution_to_dataset, write_solution
+from gravnav_fg.stream import (STREAM_VARIABLES, TRUTH_BIAS_VARIABLES, TRUTH_VARIABLES, _stream_dataset,
+                               write_dataset_atomic, write_stream)
 
 #: The command line the files of the fixture are written under (a quoted argument included).
 ARGV = ["gravnav", "run", "ekf", "my stream.nc", "--out", "sol.nc"]
@@ -137,8 +139,9 @@ def test_any_written_dataset_gets_the_global_attributes(tmp_path, monkeypatch):
 
 def test_the_table_covers_every_variable_the_writers_make():
     tracks = ("free", "filtered", "causal", "smoothed", "lagged")
-    names = [*STREAM_VARIABLES, *TRUTH_VARIABLES, "update_latency_s", "lat", "lon", "z"]
-    names += [f"{track}_{key}" for track in tracks for key in (*TRACK_FIELDS, "extra_sigma_state", "extra_bias")]
+    names = [*STREAM_VARIABLES, *TRUTH_VARIABLES, *TRUTH_BIAS_VARIABLES, "update_latency_s", "lat", "lon", "z"]
+    names += [f"{track}_{key}" for track in tracks for key in (*TRACK_FIELDS, *BIAS_FIELDS, "extra_sigma_state")]
+    names += [f"nees_{g.name}" for g in NEES_GROUPS]
     names += [f"innov_{kind}_{key}" for kind in ("gravity", "log") for key in INNOVATION_FIELDS]
     for name in names:
         attrs = cf.cf_attributes(name)

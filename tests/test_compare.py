@@ -92,11 +92,14 @@ def test_study_report_files_hold_every_estimator(study):
         assert (out / "figures" / f"{fig}.png").stat().st_size > 1000
     assert html.count("data:image/png;base64,") >= 11
     # consistency of every state group, in every output; paired tests on position, velocity, heading
-    for column in ("NEES att inside", "NEES vel inside", "NEES pos inside"):
+    for column in ("NEES att inside", "NEES vel inside", "NEES pos inside", "NEES gyro bias inside",
+                   "NEES accel bias inside"):
         assert column in summary_md and column in html
-    for group in ("att", "vel", "pos"):
+    for group in ("att", "vel", "pos", "gyro_bias", "accel_bias"):
         assert 0 <= doc["aggregate"]["ekf-full"][f"nees_{group}_inside"] <= 1
         assert f"nees_{group}_inside" in csv_text.splitlines()[0].split(",")
+    for fig in ("nees_gyro_bias", "nees_accelerometer_bias"):
+        assert (out / "figures" / f"{fig}.png").stat().st_size > 1000
     assert {p["metric"] for p in doc["paired"]} == {"pos_rms_m", "vel_rms_m_s", "att_rms_deg_U"}
     for title in ("per-run position RMS", "per-run velocity RMS", "per-run heading RMS"):
         assert title in summary_md
@@ -268,9 +271,12 @@ def test_paired_test_names_a_winner_only_when_significant():
 def test_error_summary_against_hand_values():
     t = np.arange(4.0)
     pos = np.array([[3.0, 4.0], [0.0, 0.0], [6.0, 8.0], [0.0, 5.0]])
+    nan = np.full(4, np.nan)
     err = metrics.TrackErrors(t=t, att_rad=np.zeros((4, 3)) + np.deg2rad([0.1, 0.2, 0.3]),
-                              vel_m_s=np.zeros((4, 2)), pos_m=pos, nees_att=np.full(4, np.nan),
-                              nees_vel=np.array([1.0, 1.0, 1.0, 1.0]), nees_pos=np.array([1.0, 2.0, np.nan, 100.0]))
+                              vel_m_s=np.zeros((4, 2)), pos_m=pos, gyro_bias_rad_s=np.zeros((4, 3)),
+                              accel_bias_m_s2=np.zeros((4, 3)), nees_att=nan,
+                              nees_vel=np.array([1.0, 1.0, 1.0, 1.0]), nees_pos=np.array([1.0, 2.0, np.nan, 100.0]),
+                              nees_gyro_bias=np.array([0.1, 0.2, 0.3, 20.0]), nees_accel_bias=nan)
     s = metrics.error_summary(err, cell_m=np.array([5.0, 10.0]))
     assert s["pos_rms_m"] == pytest.approx(np.sqrt((25 + 0 + 100 + 25) / 4))
     assert s["pos_max_m"] == 10.0 and s["pos_final_m"] == 5.0
@@ -279,6 +285,33 @@ def test_error_summary_against_hand_values():
     assert s["nees_pos_mean"] == pytest.approx(103.0 / 3)
     assert s["nees_pos_inside"] == pytest.approx(2.0 / 3)  # 1 and 2 inside [0.05, 7.38]; 100 outside
     assert s["nees_vel_inside"] == 1.0 and np.isnan(s["nees_att_mean"]) and np.isnan(s["nees_att_inside"])
+    assert s["nees_gyro_bias_inside"] == pytest.approx(1.0 / 4)  # 3-dof band [0.216, 9.35]: only 0.3
+    assert np.isnan(s["nees_accel_bias_inside"])
+
+
+def test_bias_nees_against_a_hand_computed_value():
+    """Bias errors are estimate minus the truth's equivalent bias; NEES e^T P^-1 e per epoch,
+    NaN where the track (the paper's EKF: accelerometer) or the truth (recorded data) has none."""
+    from gravnav_fg.solution import Track
+    from gravnav_fg.trajectory import TruthSamples
+
+    k = 3
+    t = np.arange(k, dtype=float)
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (k, 1))
+    true_gyro = np.tile([1e-7, 2e-7, 3e-7], (k, 1))
+    truth = TruthSamples(t=t, lat=np.full(k, 0.5), lon=np.full(k, 2.0), h=np.zeros(k), v_enu=np.zeros((k, 3)),
+                         q_bn=q, gyro_bias_rad_s=true_gyro, accel_bias_m_s2=np.zeros((k, 3)))
+    cov = np.tile(np.diag([1e-14, 4e-14, 1e-14]), (k, 1, 1))
+    track = Track(t=t, lat=truth.lat, lon=truth.lon, h=truth.h, v_enu=truth.v_enu, q_bn=q,
+                  att_cov_rad2=np.tile(np.eye(3), (k, 1, 1)), vel_cov_m2_s2=np.tile(np.eye(2), (k, 1, 1)),
+                  pos_cov_m2=np.tile(np.eye(2), (k, 1, 1)), gyro_bias_rad_s=true_gyro + [1e-7, 2e-7, 0.0],
+                  gyro_bias_cov_rad2_s2=cov)
+    err = metrics.track_errors(track, truth)
+    np.testing.assert_allclose(err.gyro_bias_rad_s, np.tile([1e-7, 2e-7, 0.0], (k, 1)), atol=1e-20)
+    np.testing.assert_allclose(err.nees_gyro_bias, 1.0 + 1.0)        # (1e-7)^2/1e-14 + (2e-7)^2/4e-14
+    assert np.isnan(err.nees_accel_bias).all() and np.isnan(err.accel_bias_m_s2).all()
+    recorded = metrics.track_errors(track, TruthSamples(**{**truth.__dict__, "gyro_bias_rad_s": None}))
+    assert np.isnan(recorded.nees_gyro_bias).all()
 
 
 def test_dask_executor_without_dask_names_the_extra(monkeypatch):

@@ -278,6 +278,24 @@ def test_batch_smoothing_beats_filtering_on_position_with_informative_gravity():
     assert wilcoxon(pos["batch"], pos["ekf-full"], alternative="less").pvalue < 0.05, pos
 
 
+def test_bias_marginals_are_the_prior_at_the_first_keyframe_and_shrink():
+    """The recorded bias covariances are GTSAM's marginals of B(k) in the bias's own order
+    [accelerometer, gyro]: at the first keyframe, before any IMU factor, exactly the prior
+    (:func:`gravnav_fg.noise.imu_noise`, 4.9e-3 m/s^2 against 8.4e-8 rad/s); later at most the
+    prior plus the random walk's growth (measurements can only take information away from it)."""
+    scenario = parse_scenario(paper_text(120.0))
+    stream, map_db = simulate(scenario, seed=2)
+    causal = modes.run(stream, map_db, mode="isam2").tracks["causal"]
+    imu = noise.imu_noise(scenario.imu)
+    np.testing.assert_allclose(causal.accel_bias_cov_m2_s4[0], imu.accel_bias_sigma**2 * np.eye(3), rtol=1e-9)
+    np.testing.assert_allclose(causal.gyro_bias_cov_rad2_s2[0], imu.gyro_bias_sigma**2 * np.eye(3), rtol=1e-9)
+    last = np.flatnonzero(np.isfinite(causal.gyro_bias_cov_rad2_s2[:, 0, 0]))[-1]
+    elapsed = causal.t[last] - causal.t[0]
+    for cov, sigma, psd in ((causal.accel_bias_cov_m2_s4, imu.accel_bias_sigma, imu.accel_bias_rw_psd),
+                            (causal.gyro_bias_cov_rad2_s2, imu.gyro_bias_sigma, imu.gyro_bias_rw_psd)):
+        assert np.all(np.diagonal(cov[last]) <= (sigma**2 + psd * elapsed) * (1 + 1e-6))
+
+
 @pytest.mark.parametrize("map_error", [False, True])
 def test_online_innovations_match_the_ekf(map_error):
     """The online modes' innovations (residual at the prediction, S = H P H^T + R from the

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gravnav_fg.scenario import AccelSpec, GyroSpec, ImuSpec
-from gravnav_fg.sensors.imu import corrupt_imu
+from gravnav_fg.sensors.imu import corrupt_imu, equivalent_bias
 
 DEG_H = np.pi / 180.0 / 3600.0          # rad/s per deg/h, by hand
 DEG_SQRT_H = np.pi / 180.0 / 60.0       # rad/sqrt(s) per deg/sqrt(h)
@@ -32,6 +32,27 @@ def test_zero_spec_returns_the_input_exactly():
     m_th, m_dv, err = corrupt_imu(dth, dv, ImuSpec(rate_hz=RATE), np.random.default_rng(1))
     assert np.array_equal(m_th, dth) and np.array_equal(m_dv, dv)
     assert np.all(err.gyro.markov == 0) and np.all(err.gyro.matrix == np.eye(3))
+
+
+def test_equivalent_bias_is_the_whole_systematic_error_of_the_measured_rate():
+    """Without white noise, measured - true increments = equivalent bias x dt exactly, with
+    every other term on (bias, random constant, Gauss-Markov, scale factor, misalignment)."""
+    dth, dv = ideal(2000, seed=3)
+    dth += 1e-2 * DT                      # a 0.57 deg/s turn about every axis: scale factor counts
+    dv[:, 2] += 9.8 * DT                  # gravity on z: the accelerometer's scale factor counts
+    s = spec(g_bias_deg_h=0.01, g_random_constant_deg_h=0.01, g_markov_sigma_deg_h=0.01, g_markov_tau_s=60.0,
+             g_scale_factor_ppm=100.0, g_misalignment_arcsec=10.0, a_bias_ug=500.0, a_random_constant_ug=100.0,
+             a_markov_sigma_ug=50.0, a_markov_tau_s=60.0, a_scale_factor_ppm=100.0, a_misalignment_arcsec=10.0)
+    m_th, m_dv, err = corrupt_imu(dth, dv, s, np.random.default_rng(4))
+    index = np.array([0, 7, 1999])
+    np.testing.assert_allclose(equivalent_bias(err.gyro, dth, DT, index), (m_th - dth)[index] / DT,
+                               rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(equivalent_bias(err.accel, dv, DT, index), (m_dv - dv)[index] / DT,
+                               rtol=1e-9, atol=1e-12)
+    # at rest it is the bias, the random constant and the Gauss-Markov error; the turn adds ~1e-6 rad/s
+    at_rest = equivalent_bias(err.gyro, np.zeros_like(dth), DT, index)
+    np.testing.assert_array_equal(at_rest, err.gyro.bias + err.gyro.markov[index])
+    assert np.abs(equivalent_bias(err.gyro, dth, DT, index) - at_rest).max() > 1e-7
 
 
 def test_deterministic_bias_gives_the_mean():

@@ -7,7 +7,7 @@ from _paper import paper_scenario
 from gravnav_fg.errors import StreamError
 from gravnav_fg.estimators import ESTIMATORS, run_estimator
 from gravnav_fg.simulation import simulate
-from gravnav_fg.solution import read_solution, solution_to_dataset, write_solution
+from gravnav_fg.solution import BIAS_FIELDS, read_solution, solution_to_dataset, write_solution
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +31,10 @@ def test_every_estimator_solution_reads_back_exactly(written):
     for name, track in solution.tracks.items():
         for key in ("t", "lat", "lon", "h", "v_enu", "q_bn", "att_cov_rad2", "vel_cov_m2_s2", "pos_cov_m2"):
             np.testing.assert_array_equal(getattr(back.tracks[name], key), getattr(track, key), err_msg=f"{name}_{key}")
+        for key in BIAS_FIELDS:            # present only for estimators with those states
+            assert (getattr(back.tracks[name], key) is None) == (getattr(track, key) is None), (name, key)
+            if getattr(track, key) is not None:
+                np.testing.assert_array_equal(getattr(back.tracks[name], key), getattr(track, key))
     for kind, inn in solution.innovations.items():
         np.testing.assert_array_equal(back.innovations[kind].z, inn.z)
         np.testing.assert_array_equal(back.innovations[kind].accepted, inn.accepted)
@@ -52,6 +56,15 @@ def test_nan_only_where_an_uncertainty_was_not_computed(written, tmp_path):
     ds.to_netcdf(tmp_path / "inf_sigma.nc", engine="h5netcdf")
     with pytest.raises(StreamError, match=rf"{var}: non-finite value inf"):
         read_solution(tmp_path / "inf_sigma.nc")
+
+
+@pytest.mark.parametrize("name,has_accel", [("ekf", False), ("ekf-map", False), ("ekf-full", True),
+                                             ("isam2", True), ("fixed-lag", True), ("batch", True)])
+def test_estimators_with_bias_states_report_them(stream_and_map, name, has_accel):
+    """The paper's EKF has gyro but no accelerometer states; ekf-full and the graph have both."""
+    track = (solution := run_estimator(name, *stream_and_map)).tracks[solution.primary]
+    assert track.gyro_bias_rad_s.shape == (len(track.t), 3) and track.gyro_bias_cov_rad2_s2.shape == (len(track.t), 3, 3)
+    assert (track.accel_bias_m_s2 is not None) == (track.accel_bias_cov_m2_s4 is not None) == has_accel
 
 
 def test_strided_smoother_covariances_are_nan_between_strides(stream_and_map):

@@ -21,7 +21,7 @@ from gravnav_fg import stream as st
 from gravnav_fg.errors import StreamError
 
 
-def make_stream(n=2000, seed=0, truth=True, log_model="enu"):
+def make_stream(n=2000, seed=0, truth=True, log_model="enu", truth_bias=True):
     rng = np.random.default_rng(seed)
     rate = 100.0
     imu_t = np.arange(1, n + 1) / rate
@@ -29,6 +29,8 @@ def make_stream(n=2000, seed=0, truth=True, log_model="enu"):
     full = SimpleNamespace(t=np.arange(n + 1) / rate, lat=0.5 + rng.normal(0, 1e-3, n + 1),
                            lon=2.1 + rng.normal(0, 1e-3, n + 1), h=rng.normal(-10, 1, n + 1),
                            v_enu=rng.normal(0, 10, (n + 1, 3)), q_bn=rng.normal(0, 1, (n + 1, 4)))
+    if truth_bias:
+        full.gyro_bias_rad_s, full.accel_bias_m_s2 = rng.normal(0, 1e-7, (n + 1, 3)), rng.normal(0, 5e-3, (n + 1, 3))
     return st.Stream(
         imu_t=imu_t, imu_dtheta=rng.normal(0, 1e-4, (n, 3)), imu_dv=rng.normal(0, 0.1, (n, 3)),
         imu_rate_hz=rate, log_t=np.arange(1, m + 1, dtype=float), log_v=rng.normal(0, 10, (m, 2)),
@@ -54,6 +56,9 @@ def assert_streams_equal(a, b):
             assert (x is None) == (y is None)
             if x is not None:
                 for g in dataclasses.fields(x):
+                    assert (getattr(x, g.name) is None) == (getattr(y, g.name) is None), (f.name, g.name)
+                    if getattr(x, g.name) is None:
+                        continue
                     u, w = np.asarray(getattr(x, g.name)), np.asarray(getattr(y, g.name))
                     assert u.dtype == w.dtype == np.float64 and np.array_equal(u, w), (f.name, g.name)
         elif isinstance(x, np.ndarray):
@@ -89,6 +94,18 @@ def test_round_trip_is_exact(tmp_path, truth, log_model, compress):
     assert_streams_equal(s, back)
     assert (back.truth is None) == (not truth)
     assert back.source == str(tmp_path / "s.nc")  # messages about the stream name its file
+
+
+def test_a_truth_without_imu_biases_reads_back_without_them(tmp_path):
+    """Streams written before the truth carried the IMU's equivalent biases still read."""
+    s = make_stream(truth_bias=False)
+    st.write_stream(s, tmp_path / "s.nc")
+    back = st.read_stream(tmp_path / "s.nc")
+    assert_streams_equal(s, back)
+    assert back.truth.gyro_bias_rad_s is None and back.truth.accel_bias_m_s2 is None
+    st.write_stream(make_stream(), tmp_path / "b.nc")
+    with_bias = st.read_stream(tmp_path / "b.nc")
+    assert with_bias.truth.gyro_bias_rad_s.shape == with_bias.truth.accel_bias_m_s2.shape == (201, 3)
 
 
 def test_empty_sensor_series_round_trip(tmp_path):

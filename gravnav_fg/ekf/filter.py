@@ -233,9 +233,9 @@ def run_ekf(stream, map_db, config=None, progress=False):
     -------
     gravnav_fg.solution.Solution
         Track ``filtered`` (posterior at each propagation epoch) with the 1-sigma of every
-        state in ``extra["sigma_state"]`` and the fed-back body-frame bias estimates in
-        ``extra["gyro_bias_rad_s"]`` and ``extra["accel_bias_m_s2"]`` (zero without
-        accelerometer-bias states), gravity and log innovations, gating counters.
+        state in ``extra["sigma_state"]``, the fed-back body-frame bias estimates and their
+        covariances (the accelerometer's only with accelerometer-bias states), gravity and log
+        innovations, gating counters.
 
     Notes
     -----
@@ -293,7 +293,8 @@ def run_ekf(stream, map_db, config=None, progress=False):
     r_log = np.eye(2) * tuning.log_sigma_m_s**2
     counters = {"gravity_updates": 0, "gravity_rejected": 0, "gravity_outside_map": 0,
                 "log_updates": 0, "log_rejected": 0, "imu_gap_s": 0.0}
-    rec = {k: [] for k in ("t", "lat", "lon", "h", "v", "q", "sig", "acov", "vcov", "pcov", "bg", "ba")}
+    rec = {k: [] for k in ("t", "lat", "lon", "h", "v", "q", "sig", "acov", "vcov", "pcov", "bg", "ba", "bgcov",
+                           "bacov")}
     inn = {"gravity": ([], [], [], []), "log": ([], [], [], [])}
     latency = []
 
@@ -374,6 +375,9 @@ def run_ekf(stream, map_db, config=None, progress=False):
             rec["sig"].append(np.sqrt(np.diag(p)))
             rec["bg"].append(state.gyro_bias_rad_s.copy())
             rec["ba"].append(state.accel_bias_m_s2.copy())
+            rec["bgcov"].append(p[EPS, EPS].copy())
+            if accel_bias_states:
+                rec["bacov"].append(p[NABLA, NABLA].copy())
             rec["acov"].append(p[PHI, PHI].copy())
             rec["vcov"].append(p[DV, DV].copy())
             jpos = position_jacobian_m(state.lat, state.h)
@@ -384,8 +388,11 @@ def run_ekf(stream, map_db, config=None, progress=False):
                   v_enu=np.array(rec["v"]).reshape(-1, 3), q_bn=np.array(rec["q"]).reshape(-1, 4),
                   att_cov_rad2=np.array(rec["acov"]).reshape(-1, 3, 3), vel_cov_m2_s2=np.array(rec["vcov"]).reshape(-1, 2, 2),
                   pos_cov_m2=np.array(rec["pcov"]).reshape(-1, 2, 2),
-                  extra={"sigma_state": sig, "gyro_bias_rad_s": np.array(rec["bg"]).reshape(-1, 3),
-                         "accel_bias_m_s2": np.array(rec["ba"]).reshape(-1, 3)})
+                  gyro_bias_rad_s=np.array(rec["bg"]).reshape(-1, 3),
+                  gyro_bias_cov_rad2_s2=np.array(rec["bgcov"]).reshape(-1, 3, 3),
+                  accel_bias_m_s2=np.array(rec["ba"]).reshape(-1, 3) if accel_bias_states else None,
+                  accel_bias_cov_m2_s4=np.array(rec["bacov"]).reshape(-1, 3, 3) if accel_bias_states else None,
+                  extra={"sigma_state": sig})
     innovations = {}
     for kind, dim in (("gravity", 1), ("log", 2)):
         t_i, z_i, s_i, a_i = inn[kind]

@@ -367,8 +367,8 @@ def enu_covariances(r_e, c_be, pose_cov, vel_cov):
 
 
 #: Covariance placeholders of keyframes recorded without marginals (read-only, shared).
-_NO_POSE_COV, _NO_VEL_COV = np.full((6, 6), np.nan), np.full((3, 3), np.nan)
-_NO_POSE_COV.flags.writeable = _NO_VEL_COV.flags.writeable = False
+_NO_POSE_COV, _NO_VEL_COV, _NO_BIAS_COV = np.full((6, 6), np.nan), np.full((3, 3), np.nan), np.full((6, 6), np.nan)
+_NO_POSE_COV.flags.writeable = _NO_VEL_COV.flags.writeable = _NO_BIAS_COV.flags.writeable = False
 
 
 class TrackRecorder:
@@ -378,33 +378,38 @@ class TrackRecorder:
     def __init__(self):
         self.rows = []
 
-    def add(self, t, pose, vel, bias, pose_cov=None, vel_cov=None):
+    def add(self, t, pose, vel, bias, pose_cov=None, vel_cov=None, bias_cov=None):
+        """Keyframe estimates at time ``t`` (s); the covariances are GTSAM marginals of X, V and
+        B (tangent order: Pose3 [rotation, translation], bias [accelerometer, gyro])."""
         if pose_cov is None:              # shared read-only placeholders, copied by track()
-            pose_cov, vel_cov = _NO_POSE_COV, _NO_VEL_COV
+            pose_cov, vel_cov, bias_cov = _NO_POSE_COV, _NO_VEL_COV, _NO_BIAS_COV
         self.rows.append((t, pose.translation(), pose.rotation().matrix(), np.asarray(vel, float),
-                          bias.vector(), pose_cov, vel_cov))
+                          bias.vector(), pose_cov, vel_cov, bias_cov))
 
     def track(self):
-        """The Track, sorted by time; ``extra["bias"]`` (K, 6) is [accel, gyro] bias."""
+        """The Track, sorted by time, with the body-frame bias estimates and covariances."""
         rows = sorted(self.rows, key=lambda r: r[0])
-        shapes = [(-1,), (-1, 3), (-1, 3, 3), (-1, 3), (-1, 6), (-1, 6, 6), (-1, 3, 3)]
+        shapes = [(-1,), (-1, 3), (-1, 3, 3), (-1, 3), (-1, 6), (-1, 6, 6), (-1, 3, 3), (-1, 6, 6)]
         cols = list(zip(*rows)) if rows else [[]] * len(shapes)
-        t, r_e, c_be, v_e, bias, pose_cov, vel_cov = (np.array(c, float).reshape(s) for c, s in zip(cols, shapes))
+        t, r_e, c_be, v_e, bias, pose_cov, vel_cov, bias_cov = (np.array(c, float).reshape(s)
+                                                                for c, s in zip(cols, shapes))
         lat, lon, h, v_enu, q_bn = pre.geodetic_from_ecef(r_e, v_e, c_be)
         att_cov, vel_cov, pos_cov = enu_covariances(r_e, c_be, pose_cov, vel_cov)
         return Track(t=t, lat=np.atleast_1d(lat), lon=np.atleast_1d(lon), h=np.atleast_1d(h), v_enu=v_enu,
                      q_bn=q_bn, att_cov_rad2=att_cov, vel_cov_m2_s2=vel_cov, pos_cov_m2=pos_cov,
-                     extra={"bias": bias})
+                     accel_bias_m_s2=bias[:, :3], gyro_bias_rad_s=bias[:, 3:],
+                     accel_bias_cov_m2_s4=bias_cov[:, :3, :3], gyro_bias_cov_rad2_s2=bias_cov[:, 3:, 3:])
 
 
 def states_from_track(track):
-    """(poses, velocities, biases) lists from a Track (biases from ``extra["bias"]`` or zero)."""
+    """(poses, velocities, biases) lists from a Track (biases zero where it has none)."""
     poses, vels, biases = [], [], []
-    bias_rows = track.extra.get("bias")
+    zeros = np.zeros((len(track.t), 3))
+    accel = track.accel_bias_m_s2 if track.accel_bias_m_s2 is not None else zeros
+    gyro = track.gyro_bias_rad_s if track.gyro_bias_rad_s is not None else zeros
     for i in range(len(track.t)):
         ns = pre.navstate_from_geodetic(track.lat[i], track.lon[i], track.h[i], track.v_enu[i], track.q_bn[i])
         poses.append(ns.pose())
         vels.append(ns.velocity())
-        b = bias_rows[i] if bias_rows is not None and len(bias_rows) else np.zeros(6)
-        biases.append(gtsam.imuBias.ConstantBias(b[:3], b[3:]))
+        biases.append(gtsam.imuBias.ConstantBias(accel[i], gyro[i]))
     return poses, vels, biases

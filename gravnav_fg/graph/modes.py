@@ -84,7 +84,7 @@ def _record(recorder, solver, builder, k):
     pose, vel, bias = _estimate(solver, k)
     if k % builder.config.covariance_stride == 0 or k == builder.n_kf - 1:
         recorder.add(builder.kf.t[k], pose, vel, bias, solver.marginalCovariance(X(k)),
-                     solver.marginalCovariance(V(k)))
+                     solver.marginalCovariance(V(k)), solver.marginalCovariance(B(k)))
     else:
         recorder.add(builder.kf.t[k], pose, vel, bias)
     return pose, vel, bias

@@ -132,3 +132,34 @@ def corrupt_imu(dtheta, dv, spec, rng):
         *noise.accel_markov(a), noise.accel_white_psd(a), a.scale_factor_ppm * noise.PPM,
         a.misalignment_arcsec * noise.ARCSEC, rng)
     return dtheta_meas, dv_meas, ImuErrors(gyro=gyro, accel=accel)
+
+
+def equivalent_bias(errors, true, dt, index):
+    """The equivalent bias of one triad over increments ``index``: every systematic error of
+    the measured rate, white noise excluded.
+
+    It is (S + M) true / dt + b + b_rc + x_gm[k] (module docstring): what an estimator's bias
+    state (rate subtracted from the measurement) would have to be for the corrected increment
+    to equal the true one up to white noise. Scale factor and misalignment act on the true
+    rate, so the equivalent bias of a gyro changes in a turn (100 ppm of 1 deg/s is
+    0.36 deg/h) and an accelerometer's carries (S + M) applied to gravity.
+
+    Parameters
+    ----------
+    errors : TriadErrors
+        The triad's error realization (from :func:`corrupt_imu`).
+    true : ndarray (N, 3)
+        The ideal increments the errors were applied to (rad or m/s).
+    dt : float
+        IMU period, s.
+    index : array_like of int
+        Increments to evaluate.
+
+    Returns
+    -------
+    ndarray (len(index), 3)
+        Equivalent bias, rad/s or m/s^2.
+    """
+    index = np.asarray(index)
+    scale_and_misalignment = errors.matrix - np.eye(3)
+    return true[index] @ scale_and_misalignment.T / dt + errors.bias + errors.markov[index]
