@@ -30,8 +30,9 @@ The main entry points, importable from the package (loaded on first use)::
 
 ``load_scenario``, ``simulate``, ``run_estimator`` (names in ``ESTIMATORS``),
 ``solution_metrics``, ``read_stream`` / ``write_stream``, ``read_solution`` /
-``write_solution``, ``read_grid`` / ``write_grid`` (map databases) and ``run_study`` (the
-Monte Carlo comparison harness).
+``write_solution``, ``read_grid`` / ``write_grid`` (map databases), ``posterior_bounds``
+(filtering, fixed-lag and smoothing Cramer-Rao bounds along a simulated run's truth) and
+``run_study`` (the Monte Carlo comparison harness).
 """
 
 import importlib
@@ -45,6 +46,7 @@ _API = {
     "run_estimator": "estimators", "ESTIMATORS": "estimators", "solution_metrics": "evaluate",
     "read_stream": "stream", "write_stream": "stream", "read_solution": "solution", "write_solution": "solution",
     "read_grid": "gravity.io", "write_grid": "gravity.io", "run_study": "compare", "InputError": "errors",
+    "posterior_bounds": "bounds",
 }
 __all__ = sorted(_API) + ["__version__"]
 

@@ -75,6 +75,12 @@ VARIABLES = (
     ("sigma_att_rad", {"units": "rad", "long_name": "estimated 1-sigma attitude error about east, north, up"}),
     ("sigma_vel_m_s", {"units": "m s-1", "long_name": "estimated 1-sigma east and north velocity error"}),
     ("sigma_pos_m", {"units": "m", "long_name": "estimated 1-sigma east and north position error"}),
+    ("*_pos_sigma_m", {"units": "m", "long_name": "posterior Cramer-Rao bound, east and north position 1-sigma "
+                                                  "({0})"}),
+    ("*_vel_sigma_m_s", {"units": "m s-1", "long_name": "posterior Cramer-Rao bound, east and north velocity "
+                                                        "1-sigma ({0})"}),
+    ("*_att_sigma_rad", {"units": "rad", "long_name": "posterior Cramer-Rao bound, attitude 1-sigma about east, "
+                                                      "north, up ({0})"}),
     ("innov_gravity_sigma", {"units": "m s-2", "long_name": "predicted 1-sigma of the gravity innovation"}),
     ("innov_log_sigma", {"units": "m s-1", "long_name": "predicted 1-sigma of the log velocity innovations"}),
     ("nis_*", {"units": "1", "long_name": "normalized innovation squared ({0})"}),

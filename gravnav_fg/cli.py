@@ -188,8 +188,8 @@ def _cmd_compare(args):
     study = run_study(args.out, args.estimators, scenario=None if streams else inputs[0], runs=args.runs,
                       seed=args.seed, streams=streams, map_path=args.map, lag_s=args.lag, duration_s=duration,
                       reference=not args.no_reference, executor=args.executor, workers=args.workers,
-                      scheduler=args.scheduler, progress=not args.quiet)
-    for title, header, rows in summary_tables(study.aggregate):
+                      scheduler=args.scheduler, progress=not args.quiet, bounds=not args.no_bounds)
+    for title, header, rows in summary_tables(study.aggregate, study.bounds):
         print(f"\n{title}\n{markdown_table(header, rows)}")
     for p in study.paired:
         print(f"{p['first']} vs {p['second']}: {p['test']} test, p = {p['p_value']:.3g} -> {p['verdict']}")
@@ -288,6 +288,8 @@ def build_parser():
     p.add_argument("--duration", type=float, help="cut the scenario to this many seconds")
     p.add_argument("--quick", action="store_true", help="cut the scenario to 600 s")
     p.add_argument("--no-reference", action="store_true", help="leave out the free-inertial reference row")
+    p.add_argument("--no-bounds", action="store_true",
+                   help="leave out the posterior Cramer-Rao bounds and efficiencies (simulated studies)")
     p.add_argument("--executor", choices=["local", "dask"], default="local",
                    help="local: a process pool on this machine (default); dask: an existing dask.distributed "
                         "cluster (--scheduler; workers must see the study directory)")

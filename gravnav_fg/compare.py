@@ -15,6 +15,8 @@ Layout of a study directory ``DIR``::
     solutions/run0003_<estimator>.nc        solution files (``stream_hash`` inside)
     results/run0003_<estimator>_<key>.nc    per-run errors, NEES/NIS series, latencies and
                                             the scalar metrics (attribute ``summary_json``)
+    results/run0003_bound_<key>.nc          the run's posterior Cramer-Rao bounds (studies
+                                            with truth; :mod:`gravnav_fg.bounds`)
     report.html, summary.md, metrics.csv, metrics.json, figures/*.png
 
 Run seeds: run ``r`` of a study with seed ``S`` uses the first 32-bit word of
@@ -27,6 +29,11 @@ files with the expected key are reused, so an interrupted study resumes where it
 every file is written atomically (temporary file + ``os.replace``), so a killed study leaves
 complete files or none. The code version is the package version plus a digest of the
 package's source files: changing the code invalidates earlier results.
+
+Bounds: in a study with truth each run also gets its filtering, fixed-lag and smoothing
+bounds (:func:`gravnav_fg.bounds.posterior_bounds`, task name :data:`BOUND`), and every
+estimator its efficiency: its position RMS over the matching bound's (:data:`MATCHING_BOUND`),
+with a bootstrap 95 % interval over the runs.
 
 Executors: tasks (one simulation per run, then one task per run and estimator) run on a
 ``concurrent.futures.ProcessPoolExecutor`` (all cores by default) or, with
@@ -99,6 +106,7 @@ class StudySpec:
     lag_s: float = 60.0
     code_version: str = ""
     provenance: tuple = ()
+    bounds: bool = False
 
     @property
     def recorded(self):
@@ -172,6 +180,12 @@ def _map_for(spec, stream):
         check_map_can_be_rebuilt(stream)
     return check_map_identity(stream, _estimation_map(spec.out, spec.map_path,
                                                       stream.scenario_text if spec.recorded else ""))
+
+
+def study_stream(spec, run):
+    """(stream, map database) of run ``run`` of a study, as its estimators read them."""
+    stream = read_stream(stream_path(spec, run))
+    return stream, _map_for(spec, stream)
 
 
 def simulate_task(spec, run):
@@ -273,6 +287,44 @@ def estimate_task(spec, run, estimator, stream_file, sha256):
                    run_seed=stream.seeds.get("run_seed"), code_version=spec.code_version)
     ds.attrs["summary_json"] = json.dumps(summary, sort_keys=True)
     write_dataset_atomic(ds, result_path(spec, run, estimator, sha256))
+    return summary
+
+
+#: Task name of a run's posterior Cramer-Rao bounds (not an estimator).
+BOUND = "bound"
+#: The bound each estimator is measured against: filters against the filtering bound, the
+#: fixed-lag smoother's lagged estimate against the fixed-lag bound, smoothed estimates
+#: against the smoothing bound.
+MATCHING_BOUND = {"ekf": "filter", "ekf-map": "filter", "ekf-full": "filter", "fixed-lag": "fixed-lag",
+                  "isam2": "smoother", "batch": "smoother"}
+
+
+def bound_task(spec, run, stream_file, sha256):
+    """Compute run ``run``'s bounds (:func:`gravnav_fg.bounds.posterior_bounds`, fixed lag
+    ``spec.lag_s``) and write them as a result file: per kind, the 1-sigma per epoch of
+    position (E, N; m), velocity (E, N; m/s) and attitude (E, N, U; rad), and the RMS scalars.
+    Returns the summary dict."""
+    from .bounds import KINDS, posterior_bounds
+
+    stream = read_stream(stream_file)
+    if stream_hash(stream_file) != sha256:
+        raise RuntimeError(f"{stream_file}: content changed during the study (SHA-256 mismatch)")
+    bounds, cost = measured(lambda: posterior_bounds(stream, _map_for(spec, stream), spec.lag_s))
+    summary = {"run": run, "estimator": BOUND, "stream_sha256": sha256, "code_version": spec.code_version,
+               "wall_s": cost["wall_s"]}
+    data = {}
+    for kind in KINDS:
+        b, key = bounds[kind], kind.replace("-", "")
+        data["bound_t"] = (("epoch",), b.t)
+        for name, cov, dims in (("pos_sigma_m", b.pos_cov_m2, "axis2"), ("vel_sigma_m_s", b.vel_cov_m2_s2, "axis2"),
+                                ("att_sigma_rad", b.att_cov_rad2, "axis3")):
+            data[f"{key}_{name}"] = (("epoch", dims), np.sqrt(np.diagonal(cov, axis1=1, axis2=2)))
+        summary[f"{key}_pos_rms_m"] = b.pos_rms_m
+        summary[f"{key}_vel_rms_m_s"] = float(np.sqrt(np.mean(np.trace(b.vel_cov_m2_s2, axis1=1, axis2=2))))
+        summary[f"{key}_att_rms_deg_U"] = float(np.rad2deg(np.sqrt(np.mean(b.att_cov_rad2[:, 2, 2]))))
+    ds = with_cf_attributes(xr.Dataset(data, attrs={"gravnav_kind": "compare-bound",
+                                                     "summary_json": json.dumps(summary, sort_keys=True)}))
+    write_dataset_atomic(ds, result_path(spec, run, BOUND, sha256))
     return summary
 
 
@@ -393,6 +445,9 @@ class Study:
         Tasks that raised (run, estimator, error); they are retried by the next call.
     report : pathlib.Path
         The HTML report.
+    bounds : dict
+        Posterior Cramer-Rao bounds aggregated over the runs (kind -> RMS values and
+        curves; empty without truth or with ``bounds=False``).
     """
 
     spec: StudySpec
@@ -402,6 +457,7 @@ class Study:
     executed: list
     failures: list
     report: Path
+    bounds: dict
 
 
 def _parse_estimators(estimators, reference):
@@ -417,8 +473,9 @@ def _parse_estimators(estimators, reference):
 
 
 def make_spec(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(), map_path=None,
-              lag_s=60.0, duration_s=None, reference=True):
-    """Build a :class:`StudySpec` from user arguments (see :func:`run_study`)."""
+              lag_s=60.0, duration_s=None, reference=True, bounds=True):
+    """Build a :class:`StudySpec` from user arguments (see :func:`run_study`; bounds only for
+    simulated studies, whose streams carry the truth)."""
     names = _parse_estimators(estimators, reference)
     if streams:
         return StudySpec(out=str(out), estimators=names, stream_paths=tuple(str(Path(s).resolve()) for s in streams),
@@ -437,7 +494,7 @@ def make_spec(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
     parse_scenario(text, source)
     return StudySpec(out=str(out), estimators=names, scenario_text=text, scenario_source=source, runs=runs,
                      seed=seed, lag_s=float(lag_s), code_version=code_version(),
-                     provenance=tuple(provenance().items()))
+                     provenance=tuple(provenance().items()), bounds=bool(bounds))
 
 
 def _prepare(spec):
@@ -460,7 +517,8 @@ def _prepare(spec):
 
 
 def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(), map_path=None, lag_s=60.0,
-              duration_s=None, reference=True, executor="local", workers=None, scheduler=None, progress=True):
+              duration_s=None, reference=True, executor="local", workers=None, scheduler=None, progress=True,
+              bounds=True):
     """Run (or resume) a comparison study and write its report.
 
     Parameters
@@ -489,6 +547,9 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
         Dask scheduler address (``executor="dask"``).
     progress : bool
         Progress bar over runs x estimators.
+    bounds : bool
+        Compute each run's posterior Cramer-Rao bounds and the estimators' efficiencies
+        (simulated studies only).
 
     Returns
     -------
@@ -505,19 +566,22 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
     """
     from tqdm import tqdm
 
-    spec = make_spec(out, estimators, scenario, runs, seed, streams, map_path, lag_s, duration_s, reference)
+    spec = make_spec(out, estimators, scenario, runs, seed, streams, map_path, lag_s, duration_s, reference, bounds)
     _prepare(spec)
     executed, failures, done = [], [], {}
     with make_executor(executor, workers, scheduler) as pool, \
-            tqdm(total=spec.n_runs * len(spec.estimators), desc="compare", unit="task", disable=not progress) as bar:
+            tqdm(total=spec.n_runs * (len(spec.estimators) + spec.bounds), desc="compare", unit="task",
+                 disable=not progress) as bar:
         pending = {}
 
         def schedule(run, stream_file, sha):
-            for name in spec.estimators:
+            for name in spec.estimators + ((BOUND,) if spec.bounds else ()):
                 path = result_path(spec, run, name, sha)
                 if path.exists():
                     done[(run, name)] = path
                     bar.update(1)
+                elif name == BOUND:
+                    pending[pool.submit(bound_task, spec, run, stream_file, sha)] = ("estimate", run, name)
                 else:
                     pending[pool.submit(estimate_task, spec, run, name, stream_file, sha)] = ("estimate", run, name)
 
@@ -539,7 +603,7 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
                     except Exception as exc:  # noqa: BLE001 -- one failed task must not end the study
                         failures.append({"run": run, "estimator": name or "simulate",
                                          "error": f"{type(exc).__name__}: {exc}"})
-                        bar.update(len(spec.estimators) if kind == "simulate" else 1)
+                        bar.update(len(spec.estimators) + spec.bounds if kind == "simulate" else 1)
                         continue
                     if kind == "simulate":
                         schedule(run, value["stream"], value["sha256"])
@@ -551,12 +615,12 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
             with _sigint_ignored():  # a second Ctrl-C must not abort the stop
                 pool.stop(list(pending))
             raise
-    order = {name: i for i, name in enumerate(spec.estimators)}
+    order = {name: i for i, name in enumerate(spec.estimators + (BOUND,))}
     results = [done[k] for k in sorted(done, key=lambda k: (k[0], order[k[1]]))]
     agg = aggregate_study(spec, results)
     report = write_study_report(spec, agg, failures)
     return Study(spec=spec, summaries=agg["summaries"], aggregate=agg["aggregate"], paired=agg["paired"],
-                 executed=sorted(executed), failures=failures, report=report)
+                 executed=sorted(executed), failures=failures, report=report, bounds=agg["bounds"])
 
 
 # --------------------------------------------------------------------------- aggregation
@@ -672,8 +736,12 @@ def aggregate_study(spec, paths):
     """
     state = {name: {"summaries": [], "acc": {}, "first": None, "horizontal": [], "latency": []}
              for name in spec.estimators}
+    bound_runs = []
     for path in paths:
         summary, ds = read_result(path)
+        if summary["estimator"] == BOUND:
+            bound_runs.append((summary, ds))
+            continue
         e = state[summary["estimator"]]
         acc = e["acc"]
         e["summaries"].append(summary)
@@ -718,7 +786,55 @@ def aggregate_study(spec, paths):
                 verdict = {"first better": f"{a} better",
                            "second better": f"{b} better"}.get(test["verdict"], test["verdict"])
                 paired.append(dict(test, first=a, second=b, verdict=verdict, metric=metric))
-    return {"summaries": summaries, "aggregate": aggregate, "series": series, "paired": paired}
+    bounds = _aggregate_bounds(bound_runs)
+    for name, a in aggregate.items():
+        if bounds and name in MATCHING_BOUND and a["truth"]:
+            a.update(_efficiency(state[name]["summaries"], bounds, MATCHING_BOUND[name]))
+    return {"summaries": summaries, "aggregate": aggregate, "series": series, "paired": paired, "bounds": bounds}
+
+
+def _aggregate_bounds(bound_runs):
+    """kind -> the bound's RMS over runs (``pos_rms_m``, ``vel_rms_m_s``, ``att_rms_deg_U``),
+    its per-run values (``per_run``: run -> pos RMS) and its curves for the figures (``t``,
+    ``pos_drms_m``: sqrt of the run-averaged trace at each epoch); empty without bounds."""
+    from .bounds import KINDS
+
+    if not bound_runs:
+        return {}
+    out = {}
+    for kind in KINDS:
+        key = kind.replace("-", "")
+        col = lambda name: [s[f"{key}_{name}"] for s, _ in bound_runs]  # noqa: E731
+        acc = RunAverage()
+        for _, ds in bound_runs:
+            acc.add(ds["bound_t"].values, np.sum(ds[f"{key}_pos_sigma_m"].values ** 2, axis=1))
+        t, mean_var = acc.mean(len(bound_runs))
+        out[kind] = {"runs": len(bound_runs), "pos_rms_m": _rms_over_runs(col("pos_rms_m")),
+                     "vel_rms_m_s": _rms_over_runs(col("vel_rms_m_s")),
+                     "att_rms_deg_U": _rms_over_runs(col("att_rms_deg_U")),
+                     "per_run": {s["run"]: s[f"{key}_pos_rms_m"] for s, _ in bound_runs},
+                     "t": t, "pos_drms_m": np.sqrt(mean_var)}
+    return out
+
+
+def _efficiency(summaries, bounds, kind, n_resamples=2000):
+    """An estimator's efficiency: its position RMS over the runs divided by the bound's over
+    the same runs, with a paired bootstrap 95 % interval (runs resampled; scipy's BCa)."""
+    from scipy.stats import bootstrap
+
+    per_run = bounds[kind]["per_run"]
+    pairs = [(s["pos_rms_m"], per_run[s["run"]]) for s in summaries if s["run"] in per_run]
+    est, bnd = (np.array(x, float) for x in zip(*pairs)) if pairs else (np.zeros(0), np.zeros(0))
+
+    def ratio(e, b, axis=-1):
+        return np.sqrt(np.mean(e**2, axis=axis) / np.mean(b**2, axis=axis))
+
+    value, low, high = float(ratio(est, bnd)) if est.size else float("nan"), float("nan"), float("nan")
+    if est.size >= 3:
+        ci = bootstrap((est, bnd), ratio, paired=True, vectorized=True, n_resamples=n_resamples,
+                       random_state=np.random.default_rng(0)).confidence_interval
+        low, high = float(ci.low), float(ci.high)
+    return {"efficiency_bound": kind, "efficiency": value, "efficiency_ci_low": low, "efficiency_ci_high": high}
 
 
 def find_pair(paired, a, b, metric="pos_rms_m"):
@@ -745,18 +861,33 @@ COST_COLUMNS = (
 )
 
 
-def summary_tables(aggregate):
+#: Title of the efficiency table.
+EFFICIENCY_TITLE = "Efficiency: position RMS over the matching posterior Cramer-Rao bound"
+
+
+def summary_tables(aggregate, bounds=None):
     """The per-estimator summary as a list of (title, header, rows): accuracy (only with
-    truth), then consistency and cost."""
+    truth; with ``bounds``, one row per bound), the efficiencies (with ``bounds``), then
+    consistency and cost."""
     truth = any(a["truth"] for a in aggregate.values())
     kinds = sorted({k[4:-7] for a in aggregate.values() for k in a if k.startswith("nis_") and k.endswith("_inside")})
     second = (TRUTH_COLUMNS[-N_NEES_COLUMNS:] if truth else ()) + tuple((f"NIS {k} inside", f"nis_{k}_inside", 1.0)
                                                                         for k in kinds) + COST_COLUMNS
     tables = [("Accuracy", TRUTH_COLUMNS[:-N_NEES_COLUMNS])] if truth else []
     tables.append(("Consistency and cost", second))
-    return [(title, ["estimator", "runs"] + [c[0] for c in columns],
-             [[name, a["runs"]] + [float(a.get(key, float("nan"))) * scale for _, key, scale in columns]
-              for name, a in aggregate.items()]) for title, columns in tables]
+    out = [(title, ["estimator", "runs"] + [c[0] for c in columns],
+            [[name, a["runs"]] + [float(a.get(key, float("nan"))) * scale for _, key, scale in columns]
+             for name, a in aggregate.items()]) for title, columns in tables]
+    if truth and bounds:
+        columns = TRUTH_COLUMNS[:-N_NEES_COLUMNS]
+        out[0][2].extend([f"bound: {kind}", b["runs"]] + [float(b.get(key, float("nan"))) * scale
+                                                           for _, key, scale in columns]
+                         for kind, b in bounds.items())
+        rows = [[name, a["runs"], a["efficiency_bound"], a["efficiency"], a["efficiency_ci_low"],
+                 a["efficiency_ci_high"]] for name, a in aggregate.items() if "efficiency" in a]
+        out.insert(1, (EFFICIENCY_TITLE, ["estimator", "runs", "bound", "efficiency", "95 % CI low",
+                                          "95 % CI high"], rows))
+    return out
 
 
 def paired_table(paired, metric):
@@ -781,21 +912,24 @@ def _flat(summary):
 
 def write_metrics_files(out, agg, made_by=None):
     """``metrics.csv`` (one row per run and estimator, then one ``run = all`` row per
-    estimator) and ``metrics.json`` (with ``made_by``, the :func:`provenance` dict), written
-    atomically."""
+    estimator and per bound, ``estimator = bound: <kind>``) and ``metrics.json`` (with
+    ``made_by``, the :func:`provenance` dict, and the bounds' scalars), written atomically."""
     import csv
     import io
 
+    bounds = {kind: {k: v for k, v in b.items() if k not in ("t", "pos_drms_m")}
+              for kind, b in agg.get("bounds", {}).items()}
     rows = [_flat(s) for s in agg["summaries"]]
     rows += [dict(_flat({k: v for k, v in a.items() if k != "pos_rms_m_per_run"}), run="all", estimator=name)
              for name, a in agg["aggregate"].items()]
+    rows += [dict(_flat(b), run="all", estimator=f"bound: {kind}") for kind, b in bounds.items()]
     fields = ["run", "estimator"] + sorted({k for r in rows for k in r} - {"run", "estimator"})
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=fields, restval="")
     writer.writeheader()
     writer.writerows(rows)
     write_text_atomic(buf.getvalue(), Path(out) / "metrics.csv")
-    doc = {"made_by": made_by or {}, **{k: agg[k] for k in ("aggregate", "paired", "summaries")}}
+    doc = {"made_by": made_by or {}, **{k: agg[k] for k in ("aggregate", "paired", "summaries")}, "bounds": bounds}
     write_text_atomic(json.dumps(doc, indent=1, default=float), Path(out) / "metrics.json")
 
 
@@ -818,8 +952,7 @@ def study_figures(spec, agg, directory):
                               f"estimator's mean ±1σ and the ±RMS over {max(aggregate[n]['runs'] for n in truth)} "
                               f"runs ({REFERENCE} left out)."))
     try:
-        stream = read_stream(stream_path(spec, 0))
-        map_db = _map_for(spec, stream)
+        stream, map_db = study_stream(spec, 0)
     except Exception as exc:  # noqa: BLE001 -- the figure is optional; say why it is missing
         out.append((None, f"map figure not drawn: {type(exc).__name__}: {exc}"))
     else:
@@ -870,6 +1003,18 @@ def study_figures(spec, agg, directory):
                                                 f"run 0 {kind} innovations", unit, scale)
                 out.append((path, f"Run 0's {kind} innovations with their predicted ±2σ, one row per estimator."
                                   + left_out("innovations", kind, inn)))
+    bounds = agg.get("bounds") or {}
+    curves = {n: (series[n]["pos_m"]["t"], np.sqrt(np.sum(series[n]["pos_m"]["spread"] ** 2, axis=1)))
+              for n in truth if "pos_m" in series[n]}
+    if bounds and curves:
+        runs = min(b["runs"] for b in bounds.values())
+        path = figures.plot_rms_with_bounds(curves, {k: (b["t"], b["pos_drms_m"]) for k, b in bounds.items()},
+                                            directory / "bounds_position.png",
+                                            f"horizontal position RMS over runs and its lower bounds ({runs} runs)",
+                                            "position [m]")
+        out.append((path, "Each estimator's horizontal position RMS over the runs at each epoch, with the "
+                          "filtering, fixed-lag and smoothing posterior Cramer-Rao bounds of the estimators' model "
+                          "(evaluated along each run's true trajectory, RMS over the runs)."))
     boxes = {n: [v for v in aggregate[n]["pos_rms_m_per_run"] if v is not None] for n in truth}
     if boxes:
         path = figures.plot_boxes(boxes, directory / "pos_rms_box.png", "per-run horizontal position RMS",
@@ -915,7 +1060,7 @@ def print_study(study, runs):
 
     from .report.html import markdown_table
 
-    for title, header, rows in summary_tables(study.aggregate):
+    for title, header, rows in summary_tables(study.aggregate, study.bounds):
         print(f"\n{title}\n{markdown_table(header, rows)}")
     for f in study.failures:
         print(f"FAILED run {f['run']} {f['estimator']}: {f['error']}", file=sys.stderr)
@@ -965,7 +1110,15 @@ METHOD_NOTES = (
     "ones included. Paired tests: per-run differences of position, velocity and heading RMS, Wilcoxon "
     "signed-rank (scipy) with >= 6 non-zero pairs, else the sign test; a winner is named only when p < 0.05, "
     "each comparison on its own (no correction for the number of pairs and metrics tested). Latency is per "
-    "update (batch: per outer iteration)."
+    "update (batch: per outer iteration). Bounds: the posterior Cramer-Rao bounds (Tichavsky, Muravchik & "
+    "Nehorai 1998) of the model ekf-full and the smoothers carry (attitude, velocity, position, gyro and "
+    "accelerometer biases, map error), evaluated along each run's true trajectory with the map gradient at "
+    "the true position; their RMS is sqrt of the mean over runs and epochs of the horizontal position "
+    "variance. Efficiency: an estimator's position RMS over its matching bound's (filters: filtering bound; "
+    "fixed-lag: fixed-lag bound at the same lag; isam2 and batch: smoothing bound), with a paired bootstrap "
+    "95 % interval over the runs (BCa). Where the simulation departs from that model (biases shared by every "
+    "run, scale factors and misalignments, the map's true error field, nonlinearity) an estimator can lie "
+    "above or below it."
 )
 
 
@@ -982,7 +1135,7 @@ def write_study_report(spec, agg, failures=()):
     else:
         figs = study_figures(spec, agg, out / "figures")
         blocks = [("p", _description(spec)), ("p", _made_by(spec))]
-        for title, header, rows in summary_tables(agg["aggregate"]):
+        for title, header, rows in summary_tables(agg["aggregate"], agg.get("bounds")):
             blocks += [("h2", title), ("table", (header, rows))]
         if agg["paired"]:
             for metric in PAIRED_METRICS:
@@ -1005,7 +1158,7 @@ def write_study_report(spec, agg, failures=()):
     report = write_html(out / "report.html", title, blocks)
     md = [f"# {title}", "", _description(spec), "", _made_by(spec), ""]
     if agg["aggregate"]:
-        for title, header, rows in summary_tables(agg["aggregate"]):
+        for title, header, rows in summary_tables(agg["aggregate"], agg.get("bounds")):
             md += [f"## {title}", "", markdown_table(header, rows), ""]
     if agg["paired"]:
         for metric in PAIRED_METRICS:

@@ -14,7 +14,8 @@ import pytest
 import xarray as xr
 
 from gravnav_fg import metrics
-from gravnav_fg.compare import REFERENCE, find_pair, result_path, run_seed, run_study, stream_path
+from gravnav_fg.compare import (BOUND, EFFICIENCY_TITLE, MATCHING_BOUND, REFERENCE, find_pair, result_path,
+                                run_seed, run_study, stream_path)
 from gravnav_fg.scenario import with_duration
 from gravnav_fg.scenario import parse_scenario
 from gravnav_fg.simulation import simulate
@@ -74,7 +75,7 @@ def test_study_report_files_hold_every_estimator(study):
     out = Path(study.spec.out)
     names = (REFERENCE,) + STUDY_ESTIMATORS
     assert study.failures == []
-    assert sorted(study.executed) == sorted((r, n) for r in range(2) for n in names)
+    assert sorted(study.executed) == sorted((r, n) for r in range(2) for n in names + (BOUND,))
     doc = json.loads((out / "metrics.json").read_text())
     summary_md = (out / "summary.md").read_text()
     html = (out / "report.html").read_text()
@@ -124,12 +125,41 @@ def test_study_results_carry_no_absolute_path_and_say_what_made_them(study):
     assert "paper-nav-grade.toml" in texts["summary.md"]
 
 
+def test_every_study_reports_the_bounds_and_each_estimator_efficiency(study):
+    """Bounds computed once per run from the same stream; the accuracy table gets a row per
+    bound, an efficiency table names each estimator's matching bound; the figure, metrics.json
+    and metrics.csv carry them. Efficiency is the estimator's RMS over the bound's RMS."""
+    out = Path(study.spec.out)
+    assert set(study.bounds) == {"filter", "fixed-lag", "smoother"}
+    for run in range(2):
+        assert len(list((out / "results").glob(f"run{run:04d}_{BOUND}_*.nc"))) == 1
+    b = study.bounds
+    assert b["smoother"]["pos_rms_m"] <= b["fixed-lag"]["pos_rms_m"] <= b["filter"]["pos_rms_m"]
+    for name in STUDY_ESTIMATORS:
+        agg = study.aggregate[name]
+        kind = MATCHING_BOUND[name]
+        assert agg["efficiency_bound"] == kind
+        assert agg["efficiency"] == pytest.approx(agg["pos_rms_m"] / b[kind]["pos_rms_m"], rel=1e-12)
+        assert np.isnan(agg["efficiency_ci_low"])          # two runs: no interval
+    summary_md = (out / "summary.md").read_text()
+    for kind in b:
+        assert f"| bound: {kind} | 2 | {b[kind]['pos_rms_m']:.4g} |" in summary_md
+    assert f"## {EFFICIENCY_TITLE}" in summary_md
+    assert (out / "figures" / "bounds_position.png").stat().st_size > 1000
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["bounds"]["filter"]["pos_rms_m"] == pytest.approx(b["filter"]["pos_rms_m"])
+    assert "bound: smoother" in (out / "metrics.csv").read_text()
+
+
 def test_result_files_carry_cf_units(study):
+    for pattern in ("run0000_fixed-lag_*.nc", f"run0000_{BOUND}_*.nc"):
+        path = next((Path(study.spec.out) / "results").glob(pattern))
+        with xr.open_dataset(path, engine="h5netcdf") as ds:
+            assert ds.attrs["Conventions"].startswith("CF-")
+            for name, var in ds.variables.items():
+                assert var.attrs.get("units") and var.attrs.get("long_name"), (pattern, name)
     path = next((Path(study.spec.out) / "results").glob("run0000_fixed-lag_*.nc"))
     with xr.open_dataset(path, engine="h5netcdf") as ds:
-        assert ds.attrs["Conventions"].startswith("CF-")
-        for name, var in ds.variables.items():
-            assert var.attrs.get("units") and var.attrs.get("long_name"), name
         assert ds["pos_m"].attrs["units"] == "m" and ds["nis_gravity"].attrs["units"] == "1"
 
 
@@ -188,9 +218,9 @@ def test_two_runs_never_make_a_significant_verdict(study):
 
 def test_killed_study_resumes_with_only_the_missing_runs(tmp_path):
     out = tmp_path / "killed"
-    args = dict(estimators="ekf", scenario=PAPER, runs=4, seed=5, duration_s=300.0)
+    args = dict(estimators="ekf", scenario=PAPER, runs=4, seed=5, duration_s=300.0, bounds=False)
     cmd = [sys.executable, "-m", "gravnav_fg.cli", "compare", str(PAPER), "--runs", "4", "--estimators", "ekf",
-           "--seed", "5", "--duration", "300", "--workers", "1", "--quiet", "--out", str(out)]
+           "--seed", "5", "--duration", "300", "--workers", "1", "--quiet", "--no-bounds", "--out", str(out)]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     results = out / "results"
     deadline = time.monotonic() + 120

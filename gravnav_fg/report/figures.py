@@ -140,6 +140,41 @@ def plot_consistency(series, band, path, title, ylabel):
     return _finish(fig, ax, path, title, ylabel)
 
 
+def plot_rms_with_bounds(curves, bounds, path, title, ylabel):
+    """Estimators' RMS over runs versus time (solid) over lower bounds (dashed, grey shades).
+
+    Parameters
+    ----------
+    curves, bounds : dict
+        label -> (t (K,) s, value (K,)), e.g. the horizontal position RMS over runs and the
+        filtering, fixed-lag and smoothing bounds' DRMS.
+    path : path-like
+        PNG file to write.
+    title, ylabel : str
+
+    Returns
+    -------
+    path-like
+        ``path``; logarithmic y axis where the values span more than two decades.
+    """
+    fig, axes = _subplots(figsize=(9.5, 3.6))
+    ax = axes[0, 0]
+    everything = list(curves.values()) + list(bounds.values())
+    div, t_unit = _time_unit(np.concatenate([np.zeros(0)] + [np.asarray(t, float) for t, _ in everything]))
+    for i, (label, (t, value)) in enumerate(curves.items()):
+        ax.plot(np.asarray(t) / div, value, color=f"C{i}", lw=0.9, label=label)
+    for shade, (label, (t, value)) in zip(("0.0", "0.35", "0.6"), bounds.items()):
+        ax.plot(np.asarray(t) / div, value, color=shade, lw=1.4, ls="--", label=f"bound: {label}")
+    v = np.concatenate([np.asarray(value, float) for _, value in everything])
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size and v.max() > 100 * v.min():
+        ax.set_yscale("log")
+    ax.set_xlabel(f"time [{t_unit}]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(**OUTSIDE)
+    return _finish(fig, ax, path, title, ylabel)
+
+
 def plot_boxes(values, path, title, ylabel):
     """Box plot of per-run values: ``values`` is label -> 1-D array; returns ``path``."""
     fig, axes = _subplots(figsize=(7, 3.6))
