@@ -246,7 +246,7 @@ def smoothing_covariances(rec, lag_epochs=None):
     def step(m, ps_next):
         c = gains[m]
         d = ps_next - rec.p_prior[m + 1]
-        return rec.p_post[m] + np.einsum("...ij,...jk,...lk->...il", c, d, c)
+        return rec.p_post[m] + c @ d @ np.swapaxes(c, -1, -2)
 
     if lag_epochs is None:
         out = np.empty_like(rec.p_post)
@@ -270,7 +270,7 @@ def smoothing_covariances(rec, lag_epochs=None):
 def _series(rec, cov):
     jpos = np.stack([position_jacobian_m(la, hh) for la, hh in zip(rec.lat, rec.h)])
     return BoundSeries(t=rec.t, att_cov_rad2=cov[:, PHI, PHI], vel_cov_m2_s2=cov[:, DV, DV],
-                       pos_cov_m2=np.einsum("kij,kjl,kml->kim", jpos, cov[:, POS, POS], jpos))
+                       pos_cov_m2=jpos @ cov[:, POS, POS] @ np.swapaxes(jpos, 1, 2))
 
 
 def posterior_bounds(stream, map_db, lag_s=60.0, expected=False):
