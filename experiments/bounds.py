@@ -34,8 +34,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gravnav_fg.bounds import KINDS, posterior_bounds  # noqa: E402
-from gravnav_fg.compare import (QUICK_DURATION_S, figure_key, print_study, publish_report, run_study,  # noqa: E402
-                                study_stream)
+from gravnav_fg.compare import (QUICK_DURATION_S, print_bounds, print_study, publish_report,  # noqa: E402
+                                run_study, study_stream)
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 RESULTS = ROOT / "experiments" / "results" / "bounds"
@@ -69,19 +69,11 @@ def main(argv=None):
     publish_report(study_dir, out)
     ok, complete = print_study(study, runs)
     ok = ok and set(study.bounds) == set(KINDS) and all(b["runs"] >= runs for b in study.bounds.values())
-    for kind, b in study.bounds.items():
-        ok &= figure(f"bound_{figure_key(kind)}_pos_rms_m", b["pos_rms_m"], "m")
+    ok &= print_bounds(study)
     expected = posterior_bounds(*study_stream(study.spec, 0), args.lag, expected=True)["filter"].pos_rms_m
     conditional = study.bounds["filter"]["per_run"][0] if "filter" in study.bounds else float("nan")
     ok &= figure("bound_filter_expected_pos_rms_m", expected, "m")
     ok &= figure("bound_expected_vs_conditional_pct", 100.0 * (expected / conditional - 1.0), "%")
-    for name, agg in complete.items():
-        if "efficiency" not in agg:
-            continue
-        for suffix in ("", "_ci_low", "_ci_high"):
-            ok &= figure(f"{figure_key(name)}_efficiency{suffix}", agg[f"efficiency{suffix}"], "1")
-        print(f"  {name}: position RMS {agg['pos_rms_m']:.1f} m against the {agg['efficiency_bound']} bound "
-              f"{study.bounds[agg['efficiency_bound']]['pos_rms_m']:.1f} m")
     missing = [n for n in args.estimators.split(",") if n not in complete or "efficiency" not in complete[n]]
     if missing:
         print(f"no efficiency for {', '.join(missing)}", file=sys.stderr)

@@ -33,8 +33,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gravnav_fg.compare import (PAIRED_METRICS, QUICK_DURATION_S, figure_key, find_pair, print_pair,  # noqa: E402
-                                print_study, publish_report, run_study)
+from gravnav_fg.compare import (PAIRED_METRICS, QUICK_DURATION_S, figure_key, find_pair, print_bounds,  # noqa: E402
+                                print_pair, print_study, publish_report, run_study)
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 RESULTS = ROOT / "experiments" / "results" / "ekf_vs_smoother"
@@ -81,6 +81,7 @@ def main(argv=None):
                 pair = find_pair(study.paired, other, ekf, metric)
                 if pair is not None:
                     print_pair(pair, f"{figure_key(other)}_vs_{figure_key(ekf)}{suffix}_p_value")
+    ok &= print_bounds(study)
     print(f"report: {args.out / 'report.html'} (study directory {study_dir})")
     return 0 if ok else 1
 

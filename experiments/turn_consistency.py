@@ -36,7 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gravnav_fg.compare import (REFERENCE, figure_key, find_pair, print_pair, print_study,  # noqa: E402
+from gravnav_fg.compare import (REFERENCE, figure_key, find_pair, print_bounds, print_pair, print_study,  # noqa: E402
                                 publish_report, run_study)
 
 SCENARIO = ROOT / "data" / "scenarios" / "survey.toml"
@@ -85,6 +85,7 @@ def main(argv=None):
             pair = find_pair(study.paired, other, "ekf-full", metric)
             if pair is not None:
                 print_pair(pair, f"{figure_key(other)}_vs_ekffull_{metric.split('_')[0]}_p_value")
+    ok &= print_bounds(study)
     print(f"report: {out / 'report.html'} (study directory {study_dir})")
     return 0 if ok else 1
 

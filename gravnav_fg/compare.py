@@ -1069,6 +1069,27 @@ def print_study(study, runs):
     return not study.failures and len(complete) == len(study.spec.estimators), complete
 
 
+def print_bounds(study):
+    """Print a study's bounds and efficiencies as ``figure:`` lines, for experiment scripts:
+    ``bound_<kind>_pos_rms_m`` (kind filter, fixedlag, smoother) and per estimator
+    ``<name>_efficiency`` with ``_ci_low`` and ``_ci_high`` (NaN below 3 runs). Returns
+    whether every bound and efficiency was measured (False for a study without bounds)."""
+    import math
+
+    ok = bool(study.bounds)
+    for kind, b in study.bounds.items():
+        print(f"figure: bound_{figure_key(kind)}_pos_rms_m = {b['pos_rms_m']:.1f} m")
+        ok &= math.isfinite(b["pos_rms_m"])
+    for name, agg in study.aggregate.items():
+        if "efficiency" in agg:
+            for suffix in ("", "_ci_low", "_ci_high"):
+                print(f"figure: {figure_key(name)}_efficiency{suffix} = {agg[f'efficiency{suffix}']:.3f} 1")
+            print(f"  {name}: position RMS {agg['pos_rms_m']:.1f} m against the {agg['efficiency_bound']} bound "
+                  f"{study.bounds[agg['efficiency_bound']]['pos_rms_m']:.1f} m")
+            ok &= math.isfinite(agg["efficiency"])
+    return ok
+
+
 def print_pair(pair, figure_name):
     """Print a paired test's p-value as ``figure: <figure_name> = p 1`` and what it compared."""
     print(f"figure: {figure_name} = {pair['p_value']:.4g} 1")
