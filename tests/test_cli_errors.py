@@ -160,11 +160,11 @@ def test_ctrl_c_stops_a_study_quickly_and_the_rerun_resumes(files):
     assert code == 130 and "Traceback" not in err and "interrupted" in err, err
     assert stop_s < 10.0
     kept = {p.name for p in (out / "results").glob("run*.nc")}
-    assert 1 <= len(kept) < 6  # 3 runs x (free-inertial, ekf)
+    assert 1 <= len(kept) < 9  # 3 runs x (free-inertial, ekf, bounds)
     code, stdout, err = gravnav(*args, cwd=files)
     assert code == 0, err
     computed = int(re.search(r"(\d+) task\(s\) computed", stdout).group(1))
-    assert computed == 6 - len(kept)
+    assert computed == 9 - len(kept)
     assert {p.name for p in (out / "results").glob("run*.nc")} >= kept
     assert not list(out.rglob(".*.tmp"))  # what a killed worker was writing is gone, never a result
 
