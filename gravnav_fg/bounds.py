@@ -37,6 +37,7 @@ variance 4 R, whose information adds up to the cubature mean.
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.linalg import block_diag
 
 from .attitude import dcm_from_quat
 from .ekf.error_model import DV, N_STATES_ACCEL, PHI, POS, discretize, system_matrices
@@ -163,7 +164,7 @@ def filtering_recursion(stream, map_db, expected=False):
     if map_error.enabled:
         p[n_nav, n_nav] = map_error.sigma_m_s2**2
 
-    updates = [[] for _ in t]          # (H, R) per epoch
+    log_updates = [[] for _ in t]      # (H, R) of the log readings of each epoch
     r_log = np.eye(2) * tuning.log_sigma_m_s**2
     if config.use_log and len(stream.log_t):
         j_log = _epoch_of(stream.log_t, t)
@@ -174,7 +175,7 @@ def filtering_recursion(stream, map_db, expected=False):
             else:
                 _, jac_v, jac_phi = log_residual_body(truth.q_bn[i[k]], v[k], stream.log_v[j])
                 h_mat[:, DV], h_mat[:, PHI] = jac_v[:, :2], jac_phi
-            updates[k].append((h_mat, r_log))
+            log_updates[k].append((h_mat, r_log))
     r_grav = tuning.gravity_sigma_m_s2**2
 
     def gravity_update(k, p_prior):
@@ -194,19 +195,16 @@ def filtering_recursion(stream, map_db, expected=False):
             h_mat[:, n_nav] = 1.0
         return h_mat, np.eye(len(la)) * r_grav * len(la)
 
+    n_gravity = np.zeros(len(t), int)   # gravity readings per epoch (their H depends on P- if expected)
     if config.use_gravity and len(stream.grav_t):
         keep = gravity_sample_mask(stream.grav_t - t0, config.gravity_interval_s)
-        for k in _epoch_of(stream.grav_t[keep], t):
-            updates[k].append(gravity_update)
+        n_gravity = np.bincount(_epoch_of(stream.grav_t[keep], t), minlength=len(t))
 
     p_prior, p_post, phi_all = np.empty((len(t), n, n)), np.empty((len(t), n, n)), np.empty((len(t), n, n))
     for k in range(len(t)):
         p_prior[k] = p
-        for update in updates[k]:
-            update = update(k, p) if callable(update) else update
-            if update is None:
-                continue
-            h_mat, r_mat = update
+        updates = log_updates[k] + [gravity_update(k, p) for _ in range(n_gravity[k])]
+        for h_mat, r_mat in (u for u in updates if u is not None):
             ph = p @ h_mat.T
             p = p - ph @ np.linalg.solve(h_mat @ ph + r_mat, ph.T)
         p = 0.5 * (p + p.T)
@@ -220,11 +218,7 @@ def filtering_recursion(stream, map_db, expected=False):
         phi, q_d = discretize(a, g, tuning.q_psd, dt, order=TAYLOR_ORDER)
         if map_error.enabled:
             phi_m, sigma_w = map_error.transition(np.hypot(v[k, 0], v[k, 1]) * dt)
-            phi_full = np.zeros((n, n))
-            phi_full[:n_nav, :n_nav], phi_full[n_nav, n_nav] = phi, phi_m
-            q_full = np.zeros((n, n))
-            q_full[:n_nav, :n_nav], q_full[n_nav, n_nav] = q_d, sigma_w**2
-            phi, q_d = phi_full, q_full
+            phi, q_d = block_diag(phi, phi_m), block_diag(q_d, sigma_w**2)
         phi_all[k] = phi
         p = phi @ p @ phi.T + q_d
     return BoundRecursion(t=t, p_prior=p_prior, p_post=p_post, phi=phi_all, lat=lat, h=h)

@@ -312,10 +312,9 @@ def bound_task(spec, run, stream_file, sha256):
     bounds, cost = measured(lambda: posterior_bounds(stream, _map_for(spec, stream), spec.lag_s))
     summary = {"run": run, "estimator": BOUND, "stream_sha256": sha256, "code_version": spec.code_version,
                "wall_s": cost["wall_s"]}
-    data = {}
+    data = {"bound_t": (("epoch",), bounds["filter"].t)}       # every kind on the same epochs
     for kind in KINDS:
         b, key = bounds[kind], kind.replace("-", "")
-        data["bound_t"] = (("epoch",), b.t)
         for name, cov, dims in (("pos_sigma_m", b.pos_cov_m2, "axis2"), ("vel_sigma_m_s", b.vel_cov_m2_s2, "axis2"),
                                 ("att_sigma_rad", b.att_cov_rad2, "axis3")):
             data[f"{key}_{name}"] = (("epoch", dims), np.sqrt(np.diagonal(cov, axis1=1, axis2=2)))

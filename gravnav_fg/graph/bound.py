@@ -18,8 +18,8 @@ from ..errors import StreamError
 from ..metrics import match_times
 from ..scenario import parse_scenario
 from . import preintegration as pre
-from .builder import V, X, GraphBuilder, enu_covariances, graph_config_from_scenario, keyframe_values
-from .modes import isam2_params
+from .builder import V, X, GraphBuilder, enu_covariances, graph_config_from_scenario
+from .modes import isam2_params, whole_run_graph
 
 
 def smoothing_bound_from_graph(stream, map_db, stride=10, config=None):
@@ -54,22 +54,11 @@ def smoothing_bound_from_graph(stream, map_db, stride=10, config=None):
     gyro = truth.gyro_bias_rad_s[i] if truth.gyro_bias_rad_s is not None else zeros
     biases = [gtsam.imuBias.ConstantBias(a, g) for a, g in zip(accel, gyro)]
 
-    values = gtsam.Values()
-    graph = builder.priors(states[0], biases[0])
-    along = 0.0
-    last_map_kf = 0
-    for k, state in enumerate(states):
-        values.insert(keyframe_values(k, state.pose(), state.velocity(), biases[k],
-                                      np.zeros(1) if builder.map_error_kf[k] else None))
-        if k + 1 < len(states):
-            graph.add(builder.imu_factor(k, state, biases[k])[0])
-        if k > 0:
-            along += float(np.linalg.norm(state.pose().translation() - states[k - 1].pose().translation()))
-        if builder.map_error_kf[k] and k > 0:
-            graph.add(builder.map_error_link(last_map_kf, k, along))
-            last_map_kf, along = k, 0.0
-        for factor in builder.measurement_factors(k, state.pose(), state.velocity()).values():
-            graph.add(factor)
+    poses, vels = [s.pose() for s in states], [s.velocity() for s in states]
+    values, native, custom, _ = whole_run_graph(builder, poses, vels, biases, states[0], biases[0])
+    graph = gtsam.NonlinearFactorGraph(native)
+    for factor in custom:
+        graph.add(factor)
     # One ISAM2 update without relinearization: a QR Bayes tree of the graph linearized at
     # ``values`` (gtsam.Marginals would factorize by Cholesky, its only choice in Python).
     isam = gtsam.ISAM2(isam2_params())

@@ -418,16 +418,17 @@ def dead_reckoning(builder):
     return poses, vels, [bias] * builder.n_kf
 
 
-def run_batch(builder, init_track=None, progress=None):
-    """Gauss-Newton over the whole run. Returns (tracks, per-iteration times, info)."""
-    builder.counters = dict.fromkeys(builder.counters, 0)
-    poses, vels, biases = states_from_track(init_track) if init_track is not None else dead_reckoning(builder)
-    state0, bias0 = builder.initial_state()
+def whole_run_graph(builder, poses, vels, biases, prior_state, prior_bias):
+    """The batch mode's graph over every keyframe, at the keyframe states (poses, vels,
+    biases; map errors zero): priors at ``prior_state`` and ``prior_bias``, CombinedImuFactors
+    preintegrated at the given biases, map-error links over the distance along the poses (the
+    native factors), and the custom measurement factors. Returns (values, native graph, custom
+    factors, each interval's preintegration params)."""
     values = gtsam.Values()
     for k in range(builder.n_kf):
         values.insert(keyframe_values(k, poses[k], vels[k], biases[k],
                                       np.zeros(1) if builder.map_error_kf[k] else None))
-    native = builder.priors(state0, bias0)
+    native = builder.priors(prior_state, prior_bias)
     imu_params, custom = [], []
     for k in range(builder.n_kf - 1):
         factor, params, _ = builder.imu_factor(k, gtsam.NavState(poses[k], vels[k]), biases[k])
@@ -441,6 +442,14 @@ def run_batch(builder, init_track=None, progress=None):
             native.add(builder.map_error_link(j, k, along[k] - along[j]))
     for k in range(builder.n_kf):
         custom.extend(builder.measurement_factors(k, poses[k], vels[k]).values())
+    return values, native, custom, imu_params
+
+
+def run_batch(builder, init_track=None, progress=None):
+    """Gauss-Newton over the whole run. Returns (tracks, per-iteration times, info)."""
+    builder.counters = dict.fromkeys(builder.counters, 0)
+    poses, vels, biases = states_from_track(init_track) if init_track is not None else dead_reckoning(builder)
+    values, native, custom, imu_params = whole_run_graph(builder, poses, vels, biases, *builder.initial_state())
     smoothed, times = _gauss_newton(builder, native, custom, imu_params, values, builder.config.batch_iterations,
                                     progress)
     info = {"graph_factors": int(native.size() + len(custom)), "graph_variables": int(values.size()),

@@ -43,6 +43,21 @@ def _time_unit(t_s):
     return (3600.0, "h") if np.nanmax(t_s, initial=0.0) > 3 * 3600.0 else (60.0, "min")
 
 
+def _time_axis(ax, series, extra=()):
+    """Set up a one-panel time plot of ``series`` ((t s, value) pairs): time label in minutes
+    or hours, grid, and a logarithmic y axis where the values (and ``extra``) span more than
+    two decades. Returns the divisor that turns seconds into the axis unit."""
+    series = list(series)
+    div, t_unit = _time_unit(np.concatenate([np.zeros(0)] + [np.asarray(t, float) for t, _ in series]))
+    v = np.concatenate([np.asarray(extra, float)] + [np.asarray(value, float) for _, value in series])
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size and v.max() > 100 * v.min():
+        ax.set_yscale("log")
+    ax.set_xlabel(f"time [{t_unit}]")
+    ax.grid(alpha=0.3, which="both")
+    return div
+
+
 def plot_errors(series, kind, path, title=None):
     """Error components versus time as small multiples: one row per estimator, one column
     per component (axes shared within a column), so every panel shows one estimator only.
@@ -127,15 +142,9 @@ def plot_consistency(series, band, path, title, ylabel):
     fig, axes = _subplots(figsize=(9.5, 3.4))
     ax = axes[0, 0]
     ax.axhspan(band[0], band[1], color="0.5", alpha=0.25, lw=0, label="95 % chi-square band")
-    div, t_unit = _time_unit(np.concatenate([np.zeros(0)] + [np.asarray(t, float) for t, _ in series.values()]))
+    div = _time_axis(ax, series.values(), extra=band)
     for i, (label, (t, value)) in enumerate(series.items()):
         ax.plot(np.asarray(t) / div, value, color=f"C{i}", lw=0.9, label=label)
-    v = np.concatenate([np.asarray(band, float)] + [np.asarray(value, float) for _, value in series.values()])
-    v = v[np.isfinite(v) & (v > 0)]
-    if v.size and v.max() > 100 * v.min():
-        ax.set_yscale("log")
-    ax.set_xlabel(f"time [{t_unit}]")
-    ax.grid(alpha=0.3, which="both")
     ax.legend(**OUTSIDE)
     return _finish(fig, ax, path, title, ylabel)
 
@@ -159,18 +168,11 @@ def plot_rms_with_bounds(curves, bounds, path, title, ylabel):
     """
     fig, axes = _subplots(figsize=(9.5, 3.6))
     ax = axes[0, 0]
-    everything = list(curves.values()) + list(bounds.values())
-    div, t_unit = _time_unit(np.concatenate([np.zeros(0)] + [np.asarray(t, float) for t, _ in everything]))
+    div = _time_axis(ax, list(curves.values()) + list(bounds.values()))
     for i, (label, (t, value)) in enumerate(curves.items()):
         ax.plot(np.asarray(t) / div, value, color=f"C{i}", lw=0.9, label=label)
     for shade, (label, (t, value)) in zip(("0.0", "0.35", "0.6"), bounds.items()):
         ax.plot(np.asarray(t) / div, value, color=shade, lw=1.4, ls="--", label=f"bound: {label}")
-    v = np.concatenate([np.asarray(value, float) for _, value in everything])
-    v = v[np.isfinite(v) & (v > 0)]
-    if v.size and v.max() > 100 * v.min():
-        ax.set_yscale("log")
-    ax.set_xlabel(f"time [{t_unit}]")
-    ax.grid(alpha=0.3, which="both")
     ax.legend(**OUTSIDE)
     return _finish(fig, ax, path, title, ylabel)
 
