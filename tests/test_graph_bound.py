@@ -14,16 +14,16 @@ def _sigmas(cov):
 
 
 def test_gtsam_marginals_at_the_truth_agree_with_the_numpy_smoothing_bound():
-    """20-min paper-nav-grade stream (map-error state on): position 1-sigma within 1 % at every
-    strided keyframe (measured 0.02 %), attitude within 1 % (0.2 %), velocity within 2 %
-    (measured up to 1.0 %: the graph also carries the vertical channel, which the EKF model
-    takes from the depth sensor, and its velocity prior and factors are 3-D)."""
+    """20-min paper-nav-grade stream (map-error state on): position, velocity and attitude
+    1-sigma within 1 % at every strided keyframe (measured 0.05 %, 0.03 % and 0.15 %; the
+    graph's IMU factors carry the gravitation gradient, without which velocity differs by
+    1.03 %)."""
     stream, map_db = simulate(paper_scenario(1200.0), seed=1)
     numpy_route = posterior_bounds(stream, map_db)["smoother"]
     graph_route = smoothing_bound_from_graph(stream, map_db, stride=60)
     i = np.searchsorted(numpy_route.t, graph_route.t)
     np.testing.assert_allclose(numpy_route.t[i], graph_route.t)
-    for field, tolerance in (("pos_cov_m2", 0.01), ("att_cov_rad2", 0.01), ("vel_cov_m2_s2", 0.02)):
+    for field in ("pos_cov_m2", "att_cov_rad2", "vel_cov_m2_s2"):
         rel = _sigmas(getattr(graph_route, field)) / _sigmas(getattr(numpy_route, field)[i]) - 1
         print(field, "largest relative difference", np.abs(rel).max())
-        assert np.abs(rel).max() < tolerance, field
+        assert np.abs(rel).max() < 0.01, field

@@ -113,6 +113,44 @@ def test_eastward_20ms_midpoint_gravitation_and_300min_chain():
     assert free_v > 0.1 and free_v > 10 * free_h
 
 
+def test_gravitation_gradient_in_the_imu_factor_jacobian():
+    """The CustomFactor's pose Jacobians against central differences of its own error (whose
+    G^e follows the perturbed midpoint), 10-s interval running east at 20 m/s: the gradient
+    term (absent from the plain CombinedImuFactor's Jacobian) is recovered to 0.1 % (measured
+    0.008 %)."""
+    from gravnav_fg.graph.builder import B, V, X
+
+    truth, omega_b, f_b = rigid_rotation_case(20.0)
+    params, pim = constant_pim(omega_b, f_b, n=1000)
+    start, end = truth(0.0), truth(10.0)
+    values = gtsam.Values()
+    for k, state in enumerate((start, end)):
+        values.insert(X(k), state.pose())
+        values.insert(V(k), state.velocity())
+        values.insert(B(k), ZERO_BIAS)
+    plain = gtsam.CombinedImuFactor(X(0), V(0), X(1), V(1), B(0), B(1), pim)
+    factor = pre.with_gravitation_gradient(plain, params, height=H)
+    analytic = factor.linearize(values).jacobian()[0]
+    plain_jacobian = plain.linearize(values).jacobian()[0]
+    for key, first in ((X(0), 0), (X(1), 9)):
+        pose = values.atPose3(key)
+        numeric = np.empty((15, 6))
+        for d, step in enumerate(np.eye(6) * np.r_[1e-6, 1e-6, 1e-6, 0.1, 0.1, 0.1]):
+            errors = []
+            for sign in (1, -1):
+                shifted = gtsam.Values(values)
+                shifted.update(key, pose.retract(sign * step))
+                errors.append(factor.whitenedError(shifted))
+            numeric[:, d] = (errors[0] - errors[1]) / (2 * step[d])
+        gradient_term = analytic[:, first + 3:first + 6] - plain_jacobian[:, first + 3:first + 6]
+        numeric_term = numeric[:, 3:] - plain_jacobian[:, first + 3:first + 6]
+        # a metre along the chord moves the whitened error by ~24 sigma through G^e alone
+        assert np.abs(gradient_term).max() > 1.0
+        np.testing.assert_allclose(numeric_term, gradient_term, atol=1e-3 * np.abs(gradient_term).max())
+        np.testing.assert_allclose(numeric[:, :3], analytic[:, first:first + 3],
+                                   atol=1e-4 * np.abs(analytic[:, first:first + 3]).max())
+
+
 @pytest.fixture(scope="module")
 def manoeuvre():
     sc = load_scenario("data/scenarios/manoeuvre.toml")

@@ -4,10 +4,13 @@
 algebra (a covariance recursion and an RTS pass). This module gets the smoothing bound from
 the factor graph instead: the whole-run graph of the ``batch`` mode (priors, CombinedImuFactor,
 log, depth and gravity factors, map-error links; :class:`.builder.GraphBuilder`) linearized at
-the true keyframe states, whose marginal covariances (a QR-factorized Bayes tree) are the inverse of the
-graph's Fisher information there. The two routes share the measurement models and the noise
-parameters, not the algebra; they must agree where the models agree (the graph also estimates
-the height, from the depth sensor, which the EKF model takes as known).
+the true keyframe states, whose marginal covariances (a QR-factorized Bayes tree) are the inverse
+of the graph's Fisher information there. The IMU factors carry the gravitation gradient in their
+Jacobians (:func:`.preintegration.with_gravitation_gradient`): without it the linearized graph
+has no Schuler coupling and its velocity bound differs from the full model's by ~1 % over 20 min.
+The two routes share the measurement models and the noise parameters, not the algebra; they
+must agree where the models agree (the graph also estimates the height, from the depth sensor,
+which the EKF model takes as known).
 """
 
 import gtsam
@@ -55,9 +58,12 @@ def smoothing_bound_from_graph(stream, map_db, stride=10, config=None):
     biases = [gtsam.imuBias.ConstantBias(a, g) for a, g in zip(accel, gyro)]
 
     poses, vels = [s.pose() for s in states], [s.velocity() for s in states]
-    values, native, custom, _ = whole_run_graph(builder, poses, vels, biases, states[0], biases[0])
-    graph = gtsam.NonlinearFactorGraph(native)
-    for factor in custom:
+    values, native, custom, imu_params = whole_run_graph(builder, poses, vels, biases, states[0], biases[0])
+    graph, intervals = gtsam.NonlinearFactorGraph(), iter(range(builder.n_kf - 1))
+    for factor in [native.at(i) for i in range(native.size())] + custom:
+        if isinstance(factor, gtsam.CombinedImuFactor):
+            k = next(intervals)
+            factor = pre.with_gravitation_gradient(factor, imu_params[k], builder.midpoint_height(k))
         graph.add(factor)
     # One ISAM2 update without relinearization: a QR Bayes tree of the graph linearized at
     # ``values`` (gtsam.Marginals would factorize by Cholesky, its only choice in Python).

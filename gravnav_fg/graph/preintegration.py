@@ -29,6 +29,16 @@ first-order effect of the body turning during the sample, which constant-rate in
 the sample's start frame would miss). What remains is the sculling/coning content of
 non-constant rates within one 10 ms sample (second order in the sample length); the size of
 every approximation is measured in ``tests/test_graph_preintegration.py``.
+
+The gravitation gradient
+------------------------
+Holding G^e constant per factor leaves its dependence on position out of the factor's
+Jacobian: the linearized graph lacks the horizontal gradient dG^e/dr ~ -g/R that makes
+horizontal errors oscillate with the Schuler period (84 min) instead of growing without
+bound. The estimators' Gauss-Newton loops re-set G^e at every iteration, so their estimates
+converge to the right solution; :func:`with_gravitation_gradient` puts the gradient into the
+Jacobian itself, for the bound that must be the information of the full model
+(:mod:`gravnav_fg.graph.bound`; a Python callback per factor, too slow for the estimators).
 """
 
 import gtsam
@@ -129,6 +139,71 @@ def midpoint_gravitation(r_start, r_end, height=None):
     lat, lon, h = earth.ecef_to_geodetic(*(0.5 * (np.asarray(r_start, float) + np.asarray(r_end, float))))
     h = h if height is None else height
     return earth.gravitation_ecef(float(lat), float(lon), float(h))
+
+
+def gravitation_gradient(r_start, r_end, height=None, step_m=1.0):
+    """dG^e/dr^e (1/s^2) of :func:`midpoint_gravitation` with respect to each chord end.
+
+    Central differences with ``step_m``; G^e is smooth on the scale of kilometres, so the
+    truncation error is ~(step / R)^2 relative. Returns (d/dr_start, d/dr_end), each (3, 3).
+    """
+    ends = [np.asarray(r_start, float), np.asarray(r_end, float)]
+    grads = []
+    for which in range(2):
+        columns = []
+        for step in np.eye(3) * step_m:
+            up, down = list(ends), list(ends)
+            up[which], down[which] = ends[which] + step, ends[which] - step
+            columns.append((midpoint_gravitation(*up, height) - midpoint_gravitation(*down, height)) / (2 * step_m))
+        grads.append(np.column_stack(columns))
+    return tuple(grads)
+
+
+def with_gravitation_gradient(factor, params, height=None, step_m_s2=1e-4):
+    """A CombinedImuFactor whose Jacobian includes the gravitation gradient (a CustomFactor).
+
+    The error is the factor's own whitened error, with G^e at the midpoint of the current
+    positions (re-set in ``params``, the object the factor was preintegrated with). The
+    Jacobian is the factor's own plus, in the translation columns of both poses, the chain
+    d(error)/dG^e dG^e/dr^e dr^e/dt with dr^e/dt = R (Pose3 retracts the translation in body
+    axes); d(error)/dG^e by central differences of ``step_m_s2`` (the error is affine in G^e).
+
+    Parameters
+    ----------
+    factor : gtsam.CombinedImuFactor
+        Keys X(k), V(k), X(k+1), V(k+1), B(k), B(k+1).
+    params : gtsam.PreintegrationCombinedParams
+        The parameters ``factor`` shares by reference.
+    height : float, optional
+        The height G^e is evaluated at (see :func:`midpoint_gravitation`).
+    """
+    keys = factor.keys()
+    columns = np.cumsum([6, 3, 6, 3, 6])
+
+    def error(_, values, jacobians):
+        pose_i, pose_j = values.atPose3(keys[0]), values.atPose3(keys[2])
+        params.n_gravity = midpoint_gravitation(pose_i.translation(), pose_j.translation(), height)
+        whitened = factor.whitenedError(values)
+        if jacobians is None:
+            return whitened
+        blocks = np.split(factor.linearize(values).jacobian()[0], columns, axis=1)
+        g = np.array(params.n_gravity)
+        d_error_d_g = []
+        for step in np.eye(3) * step_m_s2:
+            params.n_gravity = g + step
+            up = factor.whitenedError(values)
+            params.n_gravity = g - step
+            d_error_d_g.append((up - factor.whitenedError(values)) / (2 * step_m_s2))
+        params.n_gravity = g
+        d_error_d_g = np.column_stack(d_error_d_g)
+        grads = gravitation_gradient(pose_i.translation(), pose_j.translation(), height)
+        for block, grad, pose in zip((blocks[0], blocks[2]), grads, (pose_i, pose_j)):
+            block[:, 3:6] += d_error_d_g @ grad @ pose.rotation().matrix()
+        for k, block in enumerate(blocks):
+            jacobians[k] = block
+        return whitened
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(factor.dim()), keys, error)
 
 
 def predict_interval(state, params, pim, bias=None, height=None, iterations=0):
