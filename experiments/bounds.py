@@ -1,6 +1,6 @@
 """How good can it be: every estimator against the posterior Cramer-Rao bounds (issue 16).
 
-Runs :func:`gravnav_fg.compare.run_study` on seeded 300-min ``paper-nav-grade`` streams with
+Runs :func:`gravnav_fg.study.run_study` on seeded 300-min ``paper-nav-grade`` streams with
 every estimator; the study computes each run's filtering, fixed-lag (the fixed-lag mode's lag)
 and smoothing bounds of the model ``ekf-full`` and the smoothers carry
 (:mod:`gravnav_fg.bounds`, along the true trajectory) and each estimator's efficiency, its
@@ -34,8 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gravnav_fg.bounds import KINDS, posterior_bounds  # noqa: E402
-from gravnav_fg.compare import (QUICK_DURATION_S, print_bounds, print_study, publish_report,  # noqa: E402
-                                run_study, study_stream)
+from gravnav_fg.report.console import print_bounds, print_study  # noqa: E402
+from gravnav_fg.report.study import publish_report  # noqa: E402
+from gravnav_fg.study import QUICK_DURATION_S, run_study, study_stream  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 RESULTS = ROOT / "experiments" / "results" / "bounds"

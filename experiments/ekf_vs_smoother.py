@@ -7,7 +7,7 @@ gyro and accelerometer bias random walks and the map error, 14 states), and the 
 (which carry the same biases and map-error state, ``[estimator.map_error]``), so that the
 smoothers are compared both with the paper's filter and with a filter of the same model.
 
-Runs :func:`gravnav_fg.compare.run_study` (Monte Carlo, paired tests, report) and copies the
+Runs :func:`gravnav_fg.study.run_study` (Monte Carlo, paired tests, report) and copies the
 report, summary, metrics and figures into ``experiments/results/ekf_vs_smoother/``
 (``--quick``: ``experiments/results/ekf_vs_smoother_quick/``). The study
 directory (streams, solutions; ~120 MB per 300-min run) goes to ``--study-dir``; re-running
@@ -33,8 +33,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gravnav_fg.compare import (PAIRED_METRICS, QUICK_DURATION_S, figure_key, find_pair, print_bounds,  # noqa: E402
-                                print_pair, print_study, publish_report, run_study)
+from gravnav_fg.metrics import PAIRED_METRICS  # noqa: E402
+from gravnav_fg.report.console import figure_key, print_bounds, print_pair, print_study  # noqa: E402
+from gravnav_fg.report.study import publish_report  # noqa: E402
+from gravnav_fg.study import QUICK_DURATION_S, find_pair, run_study  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 RESULTS = ROOT / "experiments" / "results" / "ekf_vs_smoother"

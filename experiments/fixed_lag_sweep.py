@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gravnav_fg.compare import run_study  # noqa: E402
+from gravnav_fg.study import run_study  # noqa: E402
 from gravnav_fg.report.html import markdown_table, write_text_atomic  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"

@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gravnav_fg import metrics  # noqa: E402
-from gravnav_fg.compare import measured, proc_status_mb  # noqa: E402
+from gravnav_fg.study.tasks import measured, proc_status_mb  # noqa: E402
 from gravnav_fg.estimators import run_estimator  # noqa: E402
 from gravnav_fg.graph import modes  # noqa: E402
 from gravnav_fg.graph.builder import GraphBuilder, graph_config_from_scenario  # noqa: E402

@@ -4,7 +4,7 @@ Each 90-degree turn of ``data/scenarios/survey.toml`` rotates the accelerometer 
 navigation frame. The paper's ``ekf`` (and ``ekf-map``) fold that bias into the level prior and
 cannot follow it; ``ekf-full`` carries the factor graph's model (gyro and accelerometer bias
 random walks, map error), the same model as ``isam2``, ``fixed-lag`` and ``batch``. This
-script runs :func:`gravnav_fg.compare.run_study` on seeded survey streams (every estimator
+script runs :func:`gravnav_fg.study.run_study` on seeded survey streams (every estimator
 reads the same stream file) and reports, per estimator, accuracy and the NEES of attitude,
 velocity, position and (where the estimator has them) the gyro and accelerometer biases: the
 fraction of epochs where the run-averaged NEES is inside the M-run 95 % chi-square band. No estimator models the gyro scale factor (100 ppm) and
@@ -36,8 +36,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gravnav_fg.compare import (REFERENCE, figure_key, find_pair, print_bounds, print_pair, print_study,  # noqa: E402
-                                publish_report, run_study)
+from gravnav_fg.estimators import REFERENCE  # noqa: E402
+from gravnav_fg.report.console import figure_key, print_bounds, print_pair, print_study  # noqa: E402
+from gravnav_fg.report.study import publish_report  # noqa: E402
+from gravnav_fg.study import find_pair, run_study  # noqa: E402
 
 SCENARIO = ROOT / "data" / "scenarios" / "survey.toml"
 RESULTS = ROOT / "experiments" / "results" / "turn_consistency"

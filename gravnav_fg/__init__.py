@@ -45,7 +45,7 @@ _API = {
     "load_scenario": "scenario", "parse_scenario": "scenario", "simulate": "simulation",
     "run_estimator": "estimators", "ESTIMATORS": "estimators", "solution_metrics": "evaluate",
     "read_stream": "stream", "write_stream": "stream", "read_solution": "solution", "write_solution": "solution",
-    "read_grid": "gravity.io", "write_grid": "gravity.io", "run_study": "compare", "InputError": "errors",
+    "read_grid": "gravity.io", "write_grid": "gravity.io", "run_study": "study", "InputError": "errors",
     "posterior_bounds": "bounds",
 }
 __all__ = sorted(_API) + ["__version__"]

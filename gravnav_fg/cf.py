@@ -62,7 +62,7 @@ VARIABLES = (
     ("*_h", {"units": "m", "long_name": "geodetic height ({0})", "standard_name": _HEIGHT}),
     ("*_v_enu", {"units": "m s-1", "long_name": "east, north, up velocity ({0})"}),
     ("*_q_bn", {"units": "1", "long_name": "attitude, scalar-first unit quaternion of C_b^n ({0})"}),
-    # per-run result files of the comparison harness (gravnav_fg.compare)
+    # per-run result files of the comparison harness (gravnav_fg.study)
     ("latency_s", {"units": "s", "long_name": "wall-clock duration of each estimator update"}),
     ("att_rad", {"units": "rad", "long_name": "attitude error about east, north, up (estimate minus truth)"}),
     ("vel_m_s", {"units": "m s-1", "long_name": "east and north velocity error (estimate minus truth)"}),

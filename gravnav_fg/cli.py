@@ -173,8 +173,9 @@ def _cmd_export(args):
 
 
 def _cmd_compare(args):
-    from .compare import QUICK_DURATION_S, run_study, summary_tables
     from .report.html import markdown_table
+    from .report.tables import summary_tables
+    from .study import QUICK_DURATION_S, run_study
 
     check_output_directory(args.out)
     check_positive_seconds(args.lag, "--lag")

@@ -205,6 +205,11 @@ def latency_stats_ms(latency_s):
     return float(p50), float(p99)
 
 
+#: Per-run metrics compared between every two estimators by :func:`paired_test`, with their
+#: units: horizontal position and velocity RMS and heading (Up-axis attitude) RMS.
+PAIRED_METRICS = {"pos_rms_m": "m", "vel_rms_m_s": "m/s", "att_rms_deg_U": "deg"}
+
+
 def paired_test(first, second, alpha=0.05):
     """Paired comparison of per-run values of two estimators (lower is better).
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gravnav_fg.cli import main
-from gravnav_fg.compare import run_study
+from gravnav_fg.study import run_study
 from gravnav_fg.scenario import with_duration
 from gravnav_fg.ekf.filter import run_ekf
 from gravnav_fg.errors import InputError

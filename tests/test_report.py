@@ -3,12 +3,12 @@ multiples, legends outside the data, NIS captions that say who has no NIS."""
 
 import base64
 import html.parser
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from gravnav_fg.compare import REFERENCE, study_figures
+from gravnav_fg.estimators import REFERENCE
+from gravnav_fg.report.study import study_figures
 from gravnav_fg.report import figures
 from gravnav_fg.report.html import format_value, markdown_table, render_html, write_html
 
@@ -171,8 +171,7 @@ def test_nis_caption_says_which_estimators_have_no_nis_and_why(tmp_path):
               for n in names}
     series["ekf"]["nis_gravity"] = (T, np.ones(T.size))
     series["batch"]["nis_gravity"] = empty
-    spec = SimpleNamespace(recorded=True, stream_paths=[str(tmp_path / "missing.nc")])
-    captions = {p.name: c for p, c in study_figures(spec, {"aggregate": aggregate, "series": series}, tmp_path)
+    captions = {p.name: c for p, c in study_figures({"aggregate": aggregate, "series": series}, tmp_path)
                 if p is not None}
     nis = captions["nis_gravity.png"]
     assert "batch: no gravity NIS (a batch smoother has no prediction step, hence no innovations)." in nis

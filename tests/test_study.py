@@ -14,8 +14,9 @@ import pytest
 import xarray as xr
 
 from gravnav_fg import metrics
-from gravnav_fg.compare import (BOUND, EFFICIENCY_TITLE, MATCHING_BOUND, REFERENCE, find_pair, result_path,
-                                run_seed, run_study, stream_path)
+from gravnav_fg.estimators import REFERENCE
+from gravnav_fg.report.tables import EFFICIENCY_TITLE
+from gravnav_fg.study import BOUND, MATCHING_BOUND, find_pair, result_path, run_seed, run_study, stream_path
 from gravnav_fg.scenario import with_duration
 from gravnav_fg.scenario import parse_scenario
 from gravnav_fg.simulation import simulate
@@ -172,7 +173,7 @@ def test_every_task_runs_in_a_new_process_after_a_warm_up(study):
 
 
 def test_the_warm_up_runs_first_on_the_head_of_the_stream(study, monkeypatch, tmp_path):
-    import gravnav_fg.compare as compare
+    from gravnav_fg.study import tasks
 
     spec = study.spec
     seen = []
@@ -181,13 +182,13 @@ def test_the_warm_up_runs_first_on_the_head_of_the_stream(study, monkeypatch, tm
         seen.append(float(stream.imu_t[-1]))
         return real(name, stream, map_db, lag_s=lag_s)
 
-    real = compare.run_estimator
-    monkeypatch.setattr(compare, "run_estimator", fake_run_estimator)
-    monkeypatch.setattr(compare, "solution_path", lambda spec, run, name: tmp_path / f"{name}.nc")
-    monkeypatch.setattr(compare, "result_path", lambda spec, run, name, sha: tmp_path / f"{name}_result.nc")
+    real = tasks.run_estimator
+    monkeypatch.setattr(tasks, "run_estimator", fake_run_estimator)
+    monkeypatch.setattr(tasks, "solution_path", lambda spec, run, name: tmp_path / f"{name}.nc")
+    monkeypatch.setattr(tasks, "result_path", lambda spec, run, name, sha: tmp_path / f"{name}_result.nc")
     path = stream_path(spec, 0)
-    summary = compare.estimate_task(spec, 0, "ekf", str(path), stream_hash(path))
-    assert seen == [pytest.approx(compare.WARMUP_S, abs=0.02), pytest.approx(STUDY_DURATION_S, abs=0.02)]
+    summary = tasks.estimate_task(spec, 0, "ekf", str(path), stream_hash(path))
+    assert seen == [pytest.approx(tasks.WARMUP_S, abs=0.02), pytest.approx(STUDY_DURATION_S, abs=0.02)]
     assert summary["wall_s"] > 0 and summary["warmup_s"] > 0
 
 
@@ -346,9 +347,9 @@ def test_bias_nees_against_a_hand_computed_value():
 
 def test_dask_executor_without_dask_names_the_extra(monkeypatch):
     """``distributed`` is an optional dependency (the ``dask`` extra), imported only here."""
-    import gravnav_fg.compare as compare
     from gravnav_fg.errors import InputError
+    from gravnav_fg.study import make_executor
 
     monkeypatch.setitem(sys.modules, "distributed", None)  # import fails as if not installed
     with pytest.raises(InputError, match=r"pip install 'gravnav_fg\[dask\]'"):
-        compare.make_executor("dask", scheduler="tcp://127.0.0.1:1")
+        make_executor("dask", scheduler="tcp://127.0.0.1:1")

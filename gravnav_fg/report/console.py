@@ -1,0 +1,55 @@
+"""A study on the console, for experiment scripts: its tables in Markdown and its headline
+results as ``figure: NAME = VALUE UNIT`` lines."""
+
+import math
+import sys
+
+from .. import metrics
+from .html import markdown_table
+from .tables import summary_tables
+
+
+def figure_key(name):
+    """An estimator's name as experiment scripts spell it in ``figure:`` names (no hyphens)."""
+    return name.replace("-", "")
+
+
+def print_study(study, runs):
+    """Print a study's summary tables (markdown) and its failed tasks, for experiment scripts.
+
+    Returns (ok, complete): ``complete`` maps each estimator that finished all ``runs`` runs to
+    its aggregate; ``ok`` is False when a task failed or an estimator is incomplete.
+    """
+    for title, header, rows in summary_tables(study.aggregate, study.bounds):
+        print(f"\n{title}\n{markdown_table(header, rows)}")
+    for f in study.failures:
+        print(f"FAILED run {f['run']} {f['estimator']}: {f['error']}", file=sys.stderr)
+    complete = {name: study.aggregate[name] for name in study.spec.estimators
+                if name in study.aggregate and study.aggregate[name]["runs"] >= runs}
+    return not study.failures and len(complete) == len(study.spec.estimators), complete
+
+
+def print_bounds(study):
+    """Print a study's bounds and efficiencies as ``figure:`` lines, for experiment scripts:
+    ``bound_<kind>_pos_rms_m`` (kind filter, fixedlag, smoother) and per estimator
+    ``<name>_efficiency`` with ``_ci_low`` and ``_ci_high`` (NaN below 3 runs). Returns
+    whether every bound and efficiency was measured (False for a study without bounds)."""
+    ok = bool(study.bounds)
+    for kind, b in study.bounds.items():
+        print(f"figure: bound_{figure_key(kind)}_pos_rms_m = {b['pos_rms_m']:.1f} m")
+        ok &= math.isfinite(b["pos_rms_m"])
+    for name, agg in study.aggregate.items():
+        if "efficiency" in agg:
+            for suffix in ("", "_ci_low", "_ci_high"):
+                print(f"figure: {figure_key(name)}_efficiency{suffix} = {agg[f'efficiency{suffix}']:.3f} 1")
+            print(f"  {name}: position RMS {agg['pos_rms_m']:.1f} m against the {agg['efficiency_bound']} bound "
+                  f"{study.bounds[agg['efficiency_bound']]['pos_rms_m']:.1f} m")
+            ok &= math.isfinite(agg["efficiency"])
+    return ok
+
+
+def print_pair(pair, figure_name):
+    """Print a paired test's p-value as ``figure: <figure_name> = p 1`` and what it compared."""
+    print(f"figure: {figure_name} = {pair['p_value']:.4g} 1")
+    print(f"  {pair['metric']}: {pair['first']} minus {pair['second']}: {pair['test']} test over {pair['n']} "
+          f"runs, median {pair['median_diff']:.4g} {metrics.PAIRED_METRICS[pair['metric']]} -> {pair['verdict']}")
