@@ -166,6 +166,20 @@ def test_bicubic_gradient_lookup_is_smooth_and_deterministic():
     assert again.identity == db.identity and len(db.identity) == 16
 
 
+def test_identity_ignores_the_last_bits_but_not_a_real_change():
+    """The same map computed on another CPU differs by ~1e-14 mGal (vectorized FFT paths):
+    the same identity; a 1e-3 mGal change in one cell or a shifted axis: another identity."""
+    db = make_map_database(synthesize_field(SyntheticFieldSpec(30, 31, 124, 125, seed=3)), MapSpec(seed=1))
+    rng = np.random.default_rng(0)
+    ulps = db.values_mgal * (1.0 + rng.choice([-4, 4], db.values_mgal.shape) * np.finfo(float).eps)
+    assert not np.array_equal(ulps, db.values_mgal)
+    assert MapDatabase(db.lat_deg, db.lon_deg, ulps).identity == db.identity
+    changed = db.values_mgal.copy()
+    changed[5, 7] += 1e-3
+    assert MapDatabase(db.lat_deg, db.lon_deg, changed).identity != db.identity
+    assert MapDatabase(db.lat_deg + 1e-6, db.lon_deg, db.values_mgal).identity != db.identity
+
+
 def linear_truth(a_lat=30.0, a_lon=-20.0):
     lat = np.arange(29.9, 31.1 + 1e-9, 0.005)
     lon = np.arange(123.9, 125.1 + 1e-9, 0.005)

@@ -58,6 +58,9 @@ EDGE_TOL = 1e-9
 SPLINE_PAD = 12
 _RAD2DEG = 180.0 / np.pi
 _LOOKUPS = ("bilinear", "bicubic")
+#: Decimals of the axes (deg) and of the values (mGal) that :attr:`MapDatabase.identity` hashes.
+IDENTITY_DECIMALS_DEG = 9
+IDENTITY_DECIMALS_MGAL = 6
 
 
 @njit(cache=True)
@@ -296,7 +299,10 @@ class MapDatabase:
     lat_deg, lon_deg, values_mgal : numpy.ndarray
         Read-only copies of the grid.
     identity : str
-        First 16 hex digits of the SHA-256 of the axes and values (float64, little endian).
+        First 16 hex digits of the SHA-256 of the axes and values (float64, little endian),
+        rounded to :data:`IDENTITY_DECIMALS_DEG` and :data:`IDENTITY_DECIMALS_MGAL` decimals:
+        the same map computed on another CPU differs in the last bits (the FFT's and BLAS's
+        vectorized code paths), 1e-14 mGal, far below any map's accuracy.
     metadata : dict
 
     Notes
@@ -319,9 +325,10 @@ class MapDatabase:
         self.full_plane_half_width = int(full_plane_half_width)
         self.source = str(source)
         digest = hashlib.sha256()
-        for arr in (self.lat_deg, self.lon_deg, self.values_mgal):
+        for arr, decimals in ((self.lat_deg, IDENTITY_DECIMALS_DEG), (self.lon_deg, IDENTITY_DECIMALS_DEG),
+                              (self.values_mgal, IDENTITY_DECIMALS_MGAL)):
             digest.update(np.asarray(arr.shape, dtype="<i8").tobytes())
-            digest.update(np.ascontiguousarray(arr, dtype="<f8").tobytes())
+            digest.update(np.ascontiguousarray(np.round(arr, decimals) + 0.0, dtype="<f8").tobytes())
         self.identity = digest.hexdigest()[:16]
         self._gradient_grids = {}
 
