@@ -12,29 +12,17 @@ Prints
 Exit status 1 if a measurement is not finite or a query inside the map returned NaN.
 """
 
-import argparse
 import sys
-import time
 
 import numpy as np
+from _common import argument_parser, best_time, print_figure
 
 from gravnav_fg.gravity.field import SyntheticFieldSpec, synthesize_field
 from gravnav_fg.gravity.mapdb import MapSpec, make_map_database
 
 
-def best_time(fn, repeats):
-    """Shortest wall time of ``repeats`` calls (s)."""
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="1e5 points, fewer repeats")
+    parser = argument_parser(__doc__, "1e5 points, fewer repeats")
     parser.add_argument("--points", type=int, default=None, help="override the point count")
     args = parser.parse_args(argv)
     n = args.points or (100_000 if args.quick else 1_000_000)
@@ -60,7 +48,7 @@ def main(argv=None):
         if not (np.all(inside) and np.all(np.isfinite(value + d_lat + d_lon))):
             print(f"error: {name}: NaN for points inside the map", file=sys.stderr)
             ok = False
-        rates[name] = n / best_time(lambda: query(lookup, method), repeats)
+        rates[name] = n / best_time(lambda: query(lookup, method), repeats)[0]
 
     latency = {}
     p_lat, p_lon = float(lat[0]), float(lon[0])
@@ -68,16 +56,14 @@ def main(argv=None):
                                  ("map_scalar_query_bicubic_us", "bicubic", "nine-point")):
         db.evaluate(p_lat, p_lon, lookup, method)
         calls = 2000 if args.quick else 20000
-        t = best_time(lambda: [db.evaluate(p_lat, p_lon, lookup, method) for _ in range(calls)], 3)
+        t = best_time(lambda: [db.evaluate(p_lat, p_lon, lookup, method) for _ in range(calls)], 3)[0]
         latency[name] = t / calls * 1e6
 
     print(f"points: {n}, map {db.values_mgal.shape[0]}x{db.values_mgal.shape[1]} nodes")
     for name, rate in rates.items():
-        print(f"figure: {name} = {rate:.4g} points/s")
-        ok &= bool(np.isfinite(rate) and rate > 0)
+        ok &= print_figure(name, rate, "points/s") and rate > 0
     for name, us in latency.items():
-        print(f"figure: {name} = {us:.3g} us")
-        ok &= bool(np.isfinite(us) and us > 0)
+        ok &= print_figure(name, us, "us", ".3g") and us > 0
     if rates["map_query_rate"] < 1e6:
         print("note: map_query_rate below the 1e6 points/s target", file=sys.stderr)
     return 0 if ok else 1

@@ -13,20 +13,13 @@ chained keyframe to keyframe (open loop, gravitation at the depth sensor's heigh
 Figures: ``figure: NAME = VALUE UNIT`` lines; exit status 1 if a mode could not be measured.
 """
 
-import argparse
 import multiprocessing as mp
 import resource
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def figure(name, value, unit=""):
-    print(f"figure: {name} = {value:.6g} {unit}".rstrip(), flush=True)
+from _common import PAPER_SCENARIO, SCENARIOS, argument_parser, print_figure
 
 
 def horizontal_rms(track, truth):
@@ -36,11 +29,9 @@ def horizontal_rms(track, truth):
 
 
 def make_stream(duration_s, seed):
-    from gravnav_fg.scenario import parse_scenario
+    from gravnav_fg.scenario import load_scenario
     from gravnav_fg.simulation import simulate
-    text = (ROOT / "data/scenarios/paper-nav-grade.toml").read_text(encoding="utf-8")
-    text = text.replace("duration_s = 18000.0\n\n[initial]", f"duration_s = {duration_s}\n\n[initial]", 1)
-    return simulate(parse_scenario(text, "paper-nav-grade.toml"), seed=seed)
+    return simulate(load_scenario(PAPER_SCENARIO, duration_s=duration_s), seed=seed)
 
 
 def _run_mode(args):
@@ -75,7 +66,7 @@ def proof():
     from gravnav_fg.graph import preintegration as pre
     from gravnav_fg.scenario import load_scenario
     from gravnav_fg.trajectory import generate_truth
-    sc = load_scenario(ROOT / "data/scenarios/manoeuvre.toml")
+    sc = load_scenario(SCENARIOS / "manoeuvre.toml")
     tr = generate_truth(sc)
     imu = noise.imu_noise(sc.imu)
     dt, step = 1.0 / tr.imu_rate_hz, int(round(tr.imu_rate_hz))
@@ -97,26 +88,23 @@ def proof():
 
     worst60 = max(chain(int(t0 * tr.imu_rate_hz), 60, depth=False)[-1]
                   for t0 in (0.0, 740.0, 830.0, 2894.0, 13970.0, 14100.0))
-    figure("preint_60s_worst_window_error_m", worst60, "m")
+    ok = print_figure("preint_60s_worst_window_error_m", worst60, "m")
     tick = time.perf_counter()
     errors = chain(0, int(tr.t[-1]), depth=True)
-    figure("preint_chain_300min_error_m", errors[-1], "m")
-    figure("preint_chain_300min_max_error_m", max(errors), "m")
-    figure("preint_chain_wall_s", time.perf_counter() - tick, "s")
+    ok &= print_figure("preint_chain_300min_error_m", errors[-1], "m")
+    ok &= print_figure("preint_chain_300min_max_error_m", max(errors), "m")
+    ok &= print_figure("preint_chain_wall_s", time.perf_counter() - tick, "s")
+    return ok
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="30-min stream instead of 300 min")
+    ap = argument_parser(__doc__, "30-min stream instead of 300 min", seed=1)
     ap.add_argument("--lag", type=float, default=60.0, help="fixed-lag window (s)")
-    ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--modes", default="fixed-lag,isam2,batch,ekf")
     ap.add_argument("--proof", action="store_true", help="also run the preintegration proof")
     args = ap.parse_args(argv)
     duration = 1800.0 if args.quick else 18000.0
-    ok = True
-    if args.proof:
-        proof()
+    ok = proof() if args.proof else True
     ctx = mp.get_context("spawn")
     for mode in args.modes.split(","):
         with ctx.Pool(1) as pool:
@@ -132,13 +120,11 @@ def main(argv=None):
               f" p99 {r['p99_ms']:.2f} ms, peak RSS {r['peak_mb']:.0f} MB (stream loaded: {r['stream_mb']:.0f} MB),"
               f" graph {r['meta'].get('graph_variables', '-')} variables / {r['meta'].get('graph_factors', '-')}"
               f" factors, horizontal RMS {', '.join(f'{k} {v:.1f} m' for k, v in r['rms'].items())}", flush=True)
-        figure(f"{key}_realtime_ratio", ratio, "x")
-        figure(f"{key}_wall_s", r["wall_s"], "s")
-        figure(f"{key}_median_ms", r["median_ms"], "ms")
-        figure(f"{key}_p99_ms", r["p99_ms"], "ms")
-        figure(f"{key}_peak_rss_mb", r["peak_mb"], "MB")
-        for name, v in r["rms"].items():
-            figure(f"{key}_{name}_horizontal_rms_m", v, "m")
+        for name, value, unit in ((f"{key}_realtime_ratio", ratio, "x"), (f"{key}_wall_s", r["wall_s"], "s"),
+                                  (f"{key}_median_ms", r["median_ms"], "ms"), (f"{key}_p99_ms", r["p99_ms"], "ms"),
+                                  (f"{key}_peak_rss_mb", r["peak_mb"], "MB"),
+                                  *((f"{key}_{n}_horizontal_rms_m", v, "m") for n, v in r["rms"].items())):
+            ok &= print_figure(name, value, unit)
     return 0 if ok else 1
 
 

@@ -24,61 +24,36 @@ bound's horizontal DRMS), ``bound_filter_expected_pos_rms_m`` and
 ekffull, isam2, fixedlag, batch). Exits 1 when an estimator or a bound could not be measured.
 """
 
-import argparse
-import math
 import sys
-import tempfile
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from _common import (PAPER_SCENARIO, RESULTS, add_study_options, argument_parser, parse, print_figure, report_line,
+                     study_script)
 
-from gravnav_fg.bounds import KINDS, posterior_bounds  # noqa: E402
-from gravnav_fg.report.console import print_bounds, print_study  # noqa: E402
-from gravnav_fg.report.study import publish_report  # noqa: E402
-from gravnav_fg.study import QUICK_DURATION_S, run_study, study_stream  # noqa: E402
+from gravnav_fg.bounds import KINDS, posterior_bounds
+from gravnav_fg.estimators import AIDED
+from gravnav_fg.report.console import print_bounds
+from gravnav_fg.study import study_stream
 
-SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
-RESULTS = ROOT / "experiments" / "results" / "bounds"
-RESULTS_QUICK = ROOT / "experiments" / "results" / "quick" / "bounds"
-ESTIMATORS = "ekf,ekf-map,ekf-full,isam2,fixed-lag,batch"
-
-
-def figure(name, value, unit):
-    """Print one ``figure:`` line; returns whether the value is finite."""
-    print(f"figure: {name} = {value:.4g} {unit}")
-    return math.isfinite(value)
+OUT = RESULTS / "bounds"
+OUT_QUICK = RESULTS / "quick" / "bounds"
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=10)
-    parser.add_argument("--seed", type=int, default=2026)
-    parser.add_argument("--estimators", default=ESTIMATORS)
-    parser.add_argument("--lag", type=float, default=60.0)
-    parser.add_argument("--quick", action="store_true", help="3 runs of 10 min")
-    parser.add_argument("--workers", type=int)
-    parser.add_argument("--study-dir", type=Path, default=Path(tempfile.gettempdir()) / "gravnav_bounds")
-    parser.add_argument("--out", type=Path, help=f"report directory (default {RESULTS.relative_to(ROOT)}, "
-                                                 f"with --quick {RESULTS_QUICK.relative_to(ROOT)})")
-    args = parser.parse_args(argv)
-    out = args.out or (RESULTS_QUICK if args.quick else RESULTS)
-    runs = 3 if args.quick else args.runs
-    study_dir = args.study_dir / ("quick" if args.quick else "full")
-    study = run_study(study_dir, args.estimators, scenario=SCENARIO, runs=runs, seed=args.seed, lag_s=args.lag,
-                      duration_s=QUICK_DURATION_S if args.quick else None, workers=args.workers)
-    publish_report(study_dir, out)
-    ok, complete = print_study(study, runs)
+    parser = argument_parser(__doc__, "3 runs of 10 min", seed=2026)
+    add_study_options(parser, "bounds", runs=10, estimators=",".join(AIDED), lag=True, out=OUT, out_quick=OUT_QUICK)
+    args = parse(parser, argv, OUT, OUT_QUICK)
+    study, ok, complete = study_script(args, PAPER_SCENARIO)
+    runs = study.spec.n_runs
     ok = ok and set(study.bounds) == set(KINDS) and all(b["runs"] >= runs for b in study.bounds.values())
     ok &= print_bounds(study)
     expected = posterior_bounds(*study_stream(study.spec, 0), args.lag, expected=True)["filter"].pos_rms_m
     conditional = study.bounds["filter"]["per_run"][0] if "filter" in study.bounds else float("nan")
-    ok &= figure("bound_filter_expected_pos_rms_m", expected, "m")
-    ok &= figure("bound_expected_vs_conditional_pct", 100.0 * (expected / conditional - 1.0), "%")
+    ok &= print_figure("bound_filter_expected_pos_rms_m", expected, "m")
+    ok &= print_figure("bound_expected_vs_conditional_pct", 100.0 * (expected / conditional - 1.0), "%")
     missing = [n for n in args.estimators.split(",") if n not in complete or "efficiency" not in complete[n]]
     if missing:
         print(f"no efficiency for {', '.join(missing)}", file=sys.stderr)
-    print(f"report: {out / 'report.html'} (study directory {study_dir})")
+    report_line(study, args.out)
     return 0 if ok and not missing else 1
 
 

@@ -24,46 +24,28 @@ fractions of each state group (biases where the estimator has them) and the cost
 estimator could not be measured.
 """
 
-import argparse
 import math
 import sys
-import tempfile
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from _common import (PAPER_SCENARIO, RESULTS, add_study_options, argument_parser, parse, print_figure, report_line,
+                     study_script)
 
-from gravnav_fg.metrics import PAIRED_METRICS  # noqa: E402
-from gravnav_fg.report.console import figure_key, print_bounds, print_pair, print_study  # noqa: E402
-from gravnav_fg.report.study import publish_report  # noqa: E402
-from gravnav_fg.study import QUICK_DURATION_S, find_pair, run_study  # noqa: E402
+from gravnav_fg.estimators import AIDED
+from gravnav_fg.metrics import PAIRED_METRICS
+from gravnav_fg.report.console import figure_key, print_bounds, print_pair
+from gravnav_fg.study import find_pair
 
-SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
-RESULTS = ROOT / "experiments" / "results" / "ekf_vs_smoother"
+OUT = RESULTS / "ekf_vs_smoother"
 #: Where ``--quick`` writes (so that it leaves the full study's report alone).
-RESULTS_QUICK = ROOT / "experiments" / "results" / "ekf_vs_smoother_quick"
+OUT_QUICK = RESULTS / "ekf_vs_smoother_quick"
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=2026)
-    parser.add_argument("--estimators", default="ekf,ekf-map,ekf-full,isam2,fixed-lag,batch")
-    parser.add_argument("--lag", type=float, default=60.0)
-    parser.add_argument("--quick", action="store_true", help="3 runs of 10 min")
-    parser.add_argument("--workers", type=int)
-    parser.add_argument("--study-dir", type=Path, default=Path(tempfile.gettempdir()) / "gravnav_ekf_vs_smoother")
-    parser.add_argument("--out", type=Path, help=f"report directory (default {RESULTS.relative_to(ROOT)}, "
-                                                 f"with --quick {RESULTS_QUICK.relative_to(ROOT)})")
-    args = parser.parse_args(argv)
-    args.out = args.out or (RESULTS_QUICK if args.quick else RESULTS)
-    estimators = args.estimators
-    runs = 3 if args.quick else args.runs
-    study_dir = args.study_dir / ("quick" if args.quick else "full")
-    study = run_study(study_dir, estimators, scenario=SCENARIO, runs=runs, seed=args.seed, lag_s=args.lag,
-                      duration_s=QUICK_DURATION_S if args.quick else None, workers=args.workers)
-    publish_report(study_dir, args.out)
-    ok, complete = print_study(study, runs)
+    parser = argument_parser(__doc__, "3 runs of 10 min", seed=2026)
+    add_study_options(parser, "ekf_vs_smoother", runs=20, estimators=",".join(AIDED), lag=True, out=OUT,
+                      out_quick=OUT_QUICK)
+    args = parse(parser, argv, OUT, OUT_QUICK)
+    study, ok, complete = study_script(args, PAPER_SCENARIO)
     for name, agg in complete.items():
         for metric, unit, fmt in (("pos_rms_m", "m", ".1f"), ("pos_cep95_m", "m", ".1f"),
                                   ("vel_rms_m_s", "m/s", ".4f"), ("att_rms_deg_U", "deg", ".4f"),
@@ -75,7 +57,7 @@ def main(argv=None):
                                   ("wall_s", "s", ".2f"), ("peak_increase_mb", "MB", ".0f"),
                                   ("latency_p99_ms", "ms", ".2f")):
             if math.isfinite(agg[metric]):  # the free-inertial reference has no NEES or latency, ekf no accel bias
-                print(f"figure: {figure_key(name)}_{metric} = {agg[metric]:{fmt}} {unit}")
+                print_figure(f"{figure_key(name)}_{metric}", agg[metric], unit, fmt)
     for metric in PAIRED_METRICS:
         suffix = "" if metric == "pos_rms_m" else f"_{metric.split('_')[0]}"   # pos (as before), vel, att
         for ekf in ("ekf", "ekf-map", "ekf-full"):
@@ -84,7 +66,7 @@ def main(argv=None):
                 if pair is not None:
                     print_pair(pair, f"{figure_key(other)}_vs_{figure_key(ekf)}{suffix}_p_value")
     ok &= print_bounds(study)
-    print(f"report: {args.out / 'report.html'} (study directory {study_dir})")
+    report_line(study, args.out)
     return 0 if ok else 1
 
 

@@ -28,7 +28,6 @@ Writes ``experiments/results/fault_table.md`` (``--quick``: ``experiments/result
 lines (and ``ekf_pos_rms_baseline_m``). Exits 1 if an EKF run could not be measured.
 """
 
-import argparse
 import dataclasses
 import json
 import multiprocessing
@@ -38,18 +37,13 @@ import traceback
 from pathlib import Path
 
 import numpy as np
+from _common import PAPER_SCENARIO, RESULTS, argument_parser, print_figure
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from gravnav_fg import metrics  # noqa: E402
-from gravnav_fg.estimators import AIDED, run_estimator  # noqa: E402
-from gravnav_fg.scenario import parse_scenario, with_duration  # noqa: E402
-from gravnav_fg.simulation import build_field_and_map, simulate  # noqa: E402
-from gravnav_fg.trajectory import generate_truth  # noqa: E402
-
-SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
-RESULTS = ROOT / "experiments" / "results"
+from gravnav_fg import metrics
+from gravnav_fg.estimators import AIDED, run_estimator
+from gravnav_fg.scenario import parse_scenario, with_duration
+from gravnav_fg.simulation import build_field_and_map, simulate
+from gravnav_fg.trajectory import generate_truth
 #: The smoother modes again with the Cauchy kernel on gravity and log factors (default: none).
 ROBUST = ("isam2+cauchy", "fixed-lag+cauchy", "batch+cauchy")
 #: Counters shown in the table (those that count rejected or skipped data).
@@ -58,7 +52,7 @@ SHOWN = ("rejected", "outside", "gap", "solver")
 
 def straight_text(duration_s):
     """The paper-nav-grade scenario shortened to ``duration_s``."""
-    return with_duration(SCENARIO.read_text(), duration_s, str(SCENARIO))
+    return with_duration(PAPER_SCENARIO.read_text(), duration_s, str(PAPER_SCENARIO))
 
 
 def out_and_back_text(duration_s):
@@ -172,9 +166,7 @@ def _counters(result):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="20-min runs (default 60 min)")
-    parser.add_argument("--seed", type=int, default=1)
+    parser = argument_parser(__doc__, "20-min runs (default 60 min)", seed=1)
     parser.add_argument("--estimators", default=",".join(AIDED + ROBUST),
                         help=f"comma-separated subset of {', '.join(AIDED)}, a graph mode with '+huber' or"
                              " '+cauchy' for its robust kernel (default: all, and the smoothers with Cauchy)")
@@ -250,11 +242,11 @@ def main(argv=None):
     if "ekf" in names:
         base = baselines.get("straight", {}).get("ekf")
         if base and base.get("finished"):
-            print(f"figure: ekf_pos_rms_baseline_m = {base['rms_m']:.1f} m")
+            print_figure("ekf_pos_rms_baseline_m", base["rms_m"], "m", ".1f")
         for fault, _, results in rows:
             r = results["ekf"]
             if r.get("finished"):
-                print(f"figure: ekf_pos_rms_{fault}_m = {r['rms_m']:.1f} m")
+                print_figure(f"ekf_pos_rms_{fault}_m", r["rms_m"], "m", ".1f")
             else:
                 print(f"could not measure ekf under {fault}: {r.get('error')}", file=sys.stderr)
                 status = 1

@@ -11,42 +11,30 @@ Usage::
     python experiments/fixed_lag_sweep.py --quick    # lags 10, 30, 60 s, 2 runs of 5 min
 """
 
-import argparse
 import sys
-import tempfile
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+from _common import PAPER_SCENARIO, RESULTS, add_study_options, argument_parser, print_figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from gravnav_fg.study import run_study  # noqa: E402
-from gravnav_fg.report.html import markdown_table, write_text_atomic  # noqa: E402
-
-SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
-RESULTS = ROOT / "experiments" / "results"
+from gravnav_fg.report.html import markdown_table, write_text_atomic
+from gravnav_fg.study import run_study
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argument_parser(__doc__, "2 runs of 300 s, lags 10, 30 and 60 s", seed=77)
+    add_study_options(parser, "fixed_lag_sweep", runs=5)
     parser.add_argument("--lags", type=float, nargs="+")
-    parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--duration", type=float, default=3600.0)
-    parser.add_argument("--seed", type=int, default=77)
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--workers", type=int)
-    parser.add_argument("--study-dir", type=Path, default=Path(tempfile.gettempdir()) / "gravnav_fixed_lag_sweep")
+    parser.add_argument("--out", type=Path, help="directory of fixed_lag_sweep.md and .png (default experiments/results, "
+                                                 "with --quick experiments/results/quick)")
     args = parser.parse_args(argv)
     lags = args.lags or ([10.0, 30.0, 60.0] if args.quick else [10.0, 30.0, 60.0, 120.0, 300.0, 600.0])
     runs, duration = (2, 300.0) if args.quick else (args.runs, args.duration)
     rows, ok = [], True
     ekf = None
     for lag in lags:
-        study = run_study(args.study_dir, "ekf,fixed-lag" if ekf is None else "fixed-lag", scenario=SCENARIO,
+        study = run_study(args.study_dir, "ekf,fixed-lag" if ekf is None else "fixed-lag", scenario=PAPER_SCENARIO,
                           runs=runs, seed=args.seed, lag_s=lag, duration_s=duration, reference=False,
                           workers=args.workers, progress=False)
         if study.failures or "fixed-lag" not in study.aggregate:
@@ -57,20 +45,20 @@ def main(argv=None):
         rows.append([lag, a["pos_rms_m"], a.get("causal_pos_rms_m", float("nan")), a["nees_pos_inside"],
                      a["latency_p50_ms"], a["latency_p99_ms"], a["realtime_ratio"], a["peak_increase_mb"]])
         key = f"fixedlag_lag{lag:g}s"
-        print(f"figure: {key}_pos_rms_m = {a['pos_rms_m']:.1f} m")
-        print(f"figure: {key}_causal_pos_rms_m = {a.get('causal_pos_rms_m', float('nan')):.1f} m")
-        print(f"figure: {key}_latency_p99_ms = {a['latency_p99_ms']:.2f} ms")
-        print(f"figure: {key}_realtime_ratio = {a['realtime_ratio']:.1f} x")
+        ok &= print_figure(f"{key}_pos_rms_m", a["pos_rms_m"], "m", ".1f")
+        ok &= print_figure(f"{key}_causal_pos_rms_m", a.get("causal_pos_rms_m", float("nan")), "m", ".1f")
+        ok &= print_figure(f"{key}_latency_p99_ms", a["latency_p99_ms"], "ms", ".2f")
+        ok &= print_figure(f"{key}_realtime_ratio", a["realtime_ratio"], "x", ".1f")
     if not rows or ekf is None:
         print("could not measure the fixed-lag smoother", file=sys.stderr)
         return 1
-    print(f"figure: ekf_pos_rms_m = {ekf['pos_rms_m']:.1f} m")
+    ok &= print_figure("ekf_pos_rms_m", ekf["pos_rms_m"], "m", ".1f")
     header = ["lag [s]", "pos RMS at lag [m]", "causal pos RMS [m]", "pos NEES inside", "latency p50 [ms]",
               "latency p99 [ms]", "x real time", "peak increase [MB]"]
     table = markdown_table(header, rows)
     text = (f"# Fixed-lag sweep\n\n{runs} runs of {duration:g} s of paper-nav-grade, seed {args.seed}; EKF on the "
             f"same streams: position RMS {ekf['pos_rms_m']:.1f} m.\n\n{table}\n")
-    out = RESULTS / "quick" if args.quick else RESULTS  # --quick leaves the committed results alone
+    out = args.out or (RESULTS / "quick" if args.quick else RESULTS)  # --quick leaves the committed results alone
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(text, out / "fixed_lag_sweep.md")
     print(text)

@@ -19,29 +19,19 @@ Figures: ``fixedlag_memory_2h_mb``, ``fixedlag_memory_end_mb``, ``fixedlag_memor
 figure could not be measured.
 """
 
-import argparse
 import sys
 import time
-from pathlib import Path
 
-import numpy as np
+from _common import PAPER_SCENARIO, argument_parser, print_figure
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from gravnav_fg import metrics
+from gravnav_fg.estimators import run_estimator
+from gravnav_fg.graph import modes
+from gravnav_fg.graph.builder import GraphBuilder, graph_config_from_scenario
+from gravnav_fg.scenario import parse_scenario, with_duration
+from gravnav_fg.simulation import simulate
+from gravnav_fg.study.tasks import measured, proc_status_mb
 
-from gravnav_fg import metrics  # noqa: E402
-from gravnav_fg.study.tasks import measured, proc_status_mb  # noqa: E402
-from gravnav_fg.estimators import run_estimator  # noqa: E402
-from gravnav_fg.graph import modes  # noqa: E402
-from gravnav_fg.graph.builder import GraphBuilder, graph_config_from_scenario  # noqa: E402
-from gravnav_fg.scenario import parse_scenario, with_duration  # noqa: E402
-from gravnav_fg.simulation import simulate  # noqa: E402
-
-PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
-
-
-def figure(name, value, unit=""):
-    print(f"figure: {name} = {value:.6g} {unit}".rstrip(), flush=True)
 
 
 class KeepLast:
@@ -72,31 +62,26 @@ def smoother_memory(stream, map_db, lag_s, probe_kf):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="6 h instead of 24 h")
+    ap = argument_parser(__doc__, "6 h instead of 24 h", seed=1)
     ap.add_argument("--hours", type=float, help="run length in hours (> 2; overrides --quick)")
     ap.add_argument("--lag", type=float, default=60.0, help="fixed-lag window (s)")
-    ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
     hours = args.hours or (6.0 if args.quick else 24.0)
     if hours <= 2.0:
         ap.error("--hours must exceed 2 (the first memory probe is at 2 h)")
     duration = hours * 3600.0
     tick = time.perf_counter()
-    text = with_duration(PAPER.read_text(encoding="utf-8"), duration, str(PAPER))
+    text = with_duration(PAPER_SCENARIO.read_text(encoding="utf-8"), duration, str(PAPER_SCENARIO))
     stream, map_db = simulate(parse_scenario(text, f"paper-nav-grade-{hours:g}h.toml"), args.seed)
     print(f"simulated {hours:g} h in {time.perf_counter() - tick:.0f} s; RSS {proc_status_mb('VmRSS'):.0f} MB",
           flush=True)
-    ok = True
     m2, m_end, n_end = smoother_memory(stream, map_db, args.lag, probe_kf=7200)
     print(f"fixed-lag smoother memory (RSS above the loaded stream): 2 h {m2:.1f} MB,"
           f" {hours:g} h {m_end:.1f} MB ({n_end} variables in the window at the end)", flush=True)
-    figure("fixedlag_memory_2h_mb", m2, "MB")
-    figure("fixedlag_memory_end_mb", m_end, "MB")
-    growth = 100.0 * (m_end - m2) / m2 if m2 > 0 else float("nan")
-    figure("fixedlag_memory_growth_pct", growth, "%")
-    figure("fixedlag_graph_variables_end", n_end)
-    ok &= bool(np.isfinite(growth))
+    ok = print_figure("fixedlag_memory_2h_mb", m2, "MB")
+    ok &= print_figure("fixedlag_memory_end_mb", m_end, "MB")
+    ok &= print_figure("fixedlag_memory_growth_pct", 100.0 * (m_end - m2) / m2 if m2 > 0 else float("nan"), "%")
+    ok &= print_figure("fixedlag_graph_variables_end", n_end, "")
     for name in ("ekf", "fixed-lag"):
         sol, cost = measured(lambda: run_estimator(name, stream, map_db, lag_s=args.lag))
         horizontal = metrics.track_errors(sol.tracks[sol.primary], stream.truth).horizontal_m
@@ -105,10 +90,9 @@ def main(argv=None):
         print(f"{name}: {hours:g} h in {cost['wall_s']:.0f} s, {duration / cost['wall_s']:.0f}x real time,"
               f" peak RSS {cost['peak_rss_mb']:.0f} MB, horizontal RMS {rms:.1f} m, final {horizontal[-1]:.1f} m,"
               f" {len(sol.tracks[sol.primary].t)} epochs", flush=True)
-        figure(f"{key}_24h_realtime_ratio", duration / cost["wall_s"], "x")
-        figure(f"{key}_24h_pos_rms_m", rms, "m")
-        figure(f"{key}_24h_peak_rss_mb", cost["peak_rss_mb"], "MB")
-        ok &= bool(np.isfinite(rms))
+        ok &= print_figure(f"{key}_24h_realtime_ratio", duration / cost["wall_s"], "x")
+        ok &= print_figure(f"{key}_24h_pos_rms_m", rms, "m")
+        ok &= print_figure(f"{key}_24h_peak_rss_mb", cost["peak_rss_mb"], "MB")
     if hours != 24.0:
         print(f"({hours:g} h instead of 24 h: the '24h' figure names hold {hours:g}-h values)")
     return 0 if ok else 1

@@ -15,22 +15,17 @@ check that it is small next to sigma). ``--quick`` uses one realization and 60 m
 Exits 1 if the error could not be measured (track off the map, non-finite values).
 """
 
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
+from _common import PAPER_SCENARIO, argument_parser, print_figure
 from scipy import signal
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from gravnav_fg import earth  # noqa: E402
-from gravnav_fg.scenario import parse_scenario, with_duration, with_value  # noqa: E402
-from gravnav_fg.simulation import build_field_and_map  # noqa: E402
-from gravnav_fg.trajectory import generate_truth  # noqa: E402
-
-PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
+from gravnav_fg import earth
+from gravnav_fg.scenario import parse_scenario, with_duration, with_value
+from gravnav_fg.simulation import build_field_and_map
+from gravnav_fg.trajectory import generate_truth
 
 
 def along_track_error(scenario):
@@ -60,11 +55,10 @@ def gauss_markov_fit(distance_m, error_mgal):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", type=Path, default=PAPER)
+    parser = argument_parser(__doc__, "one realization, 60 min of track")
+    parser.add_argument("--scenario", type=Path, default=PAPER_SCENARIO)
     parser.add_argument("--field-seeds", type=int, nargs="+", default=[0, 1, 2, 3],
                         help="0 = the scenario's own field and map; others set both seeds")
-    parser.add_argument("--quick", action="store_true", help="one realization, 60 min of track")
     args = parser.parse_args(argv)
     text = args.scenario.read_text()
     seeds = args.field_seeds[:1] if args.quick else args.field_seeds
@@ -87,10 +81,10 @@ def main(argv=None):
         print("could not measure: the autocorrelation never drops below 1/e", file=sys.stderr)
         return 1
     print(f"{len(seeds)} realization(s), {args.scenario.name}" + (" (--quick: 60 min)" if args.quick else ""))
-    print(f"figure: map_error_sigma_mgal = {np.mean(sigmas):.2f} mGal")
-    print(f"figure: map_error_length_km = {np.mean(lengths) / 1e3:.2f} km")
-    print(f"figure: map_error_mean_mgal = {np.mean(means):.2f} mGal")
-    return 0
+    ok = print_figure("map_error_sigma_mgal", np.mean(sigmas), "mGal", ".2f")
+    ok &= print_figure("map_error_length_km", np.mean(lengths) / 1e3, "km", ".2f")
+    ok &= print_figure("map_error_mean_mgal", np.mean(means), "mGal", ".2f")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

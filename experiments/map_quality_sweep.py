@@ -11,25 +11,15 @@ Usage::
     python experiments/map_quality_sweep.py --quick    # 2 runs of 5 min, fewer settings
 """
 
-import argparse
 import sys
-import tempfile
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+from _common import PAPER_SCENARIO, RESULTS, add_study_options, argument_parser, print_figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from gravnav_fg.study import run_study  # noqa: E402
-from gravnav_fg.scenario import with_duration, with_value  # noqa: E402
-from gravnav_fg.report.html import markdown_table, write_text_atomic  # noqa: E402
-
-SCENARIO = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
-RESULTS = ROOT / "experiments" / "results"
+from gravnav_fg.report.html import markdown_table, write_text_atomic
+from gravnav_fg.scenario import with_duration, with_value
+from gravnav_fg.study import run_study
 #: factor -> (TOML table, key, unit, full settings, quick settings)
 FACTORS = {
     "map_resolution": ("map", "resolution_deg", "deg", [0.02, 0.05, 0.1, 0.2], [0.05, 0.1]),
@@ -40,22 +30,20 @@ ESTIMATORS = ("ekf", "batch")
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=5)
+    parser = argument_parser(__doc__, "2 runs of 300 s, two values per factor", seed=99)
+    add_study_options(parser, "map_quality", runs=5)
     parser.add_argument("--duration", type=float, default=3600.0)
-    parser.add_argument("--seed", type=int, default=99)
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--workers", type=int)
-    parser.add_argument("--study-dir", type=Path, default=Path(tempfile.gettempdir()) / "gravnav_map_quality")
+    parser.add_argument("--out", type=Path, help="directory of map_quality_sweep.md and .png (default experiments/results, "
+                                                 "with --quick experiments/results/quick)")
     args = parser.parse_args(argv)
     runs, duration = (2, 300.0) if args.quick else (args.runs, args.duration)
-    base = with_duration(SCENARIO.read_text(), duration, str(SCENARIO))
+    base = with_duration(PAPER_SCENARIO.read_text(), duration, str(PAPER_SCENARIO))
     args.study_dir.mkdir(parents=True, exist_ok=True)
     rows, curves, ok = [], {}, True
     for factor, (table, key, unit, full, quick) in FACTORS.items():
         for value in quick if args.quick else full:
             path = args.study_dir / f"{factor}_{value:g}.toml"
-            path.write_text(with_value(base, table, key, value, str(SCENARIO)))
+            path.write_text(with_value(base, table, key, value, str(PAPER_SCENARIO)))
             study = run_study(args.study_dir / f"{factor}_{value:g}", ESTIMATORS, scenario=path, runs=runs,
                               seed=args.seed, reference=False, workers=args.workers, progress=False)
             if study.failures:
@@ -67,7 +55,7 @@ def main(argv=None):
                     continue
                 rows.append([factor, f"{value:g} {unit}", name, a["pos_rms_m"], a["pos_rms_cells"], a["nees_pos_inside"]])
                 curves.setdefault((factor, name), []).append((value, a["pos_rms_m"]))
-                print(f"figure: {name}_{factor}_{value:g}_pos_rms_m = {a['pos_rms_m']:.1f} m")
+                ok &= print_figure(f"{name}_{factor}_{value:g}_pos_rms_m", a["pos_rms_m"], "m", ".1f")
     if not rows:
         print("nothing could be measured", file=sys.stderr)
         return 1
@@ -75,7 +63,7 @@ def main(argv=None):
             f"{args.seed}); one factor changed at a time from the scenario's values.\n\n"
             + markdown_table(["factor", "value", "estimator", "pos RMS [m]", "pos RMS [cells]", "pos NEES inside"], rows)
             + "\n")
-    out = RESULTS / "quick" if args.quick else RESULTS  # --quick leaves the committed results alone
+    out = args.out or (RESULTS / "quick" if args.quick else RESULTS)  # --quick leaves the committed results alone
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(text, out / "map_quality_sweep.md")
     print(text)

@@ -18,27 +18,22 @@ Usage::
 Every headline figure is printed as ``figure: NAME = VALUE UNIT``.
 """
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from _common import RESULTS, SCENARIOS, argument_parser, print_figure
 from tqdm import tqdm
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from gravnav_fg import metrics  # noqa: E402
-from gravnav_fg.ekf.filter import run_ekf  # noqa: E402
-from gravnav_fg.free_inertial import run_free_inertial  # noqa: E402
-from gravnav_fg.gravity.plots import plot_map  # noqa: E402
-from gravnav_fg.report.figures import plot_errors  # noqa: E402
-from gravnav_fg.scenario import load_scenario  # noqa: E402
-from gravnav_fg.simulation import build_field_and_map, simulate  # noqa: E402
-from gravnav_fg.trajectory import generate_truth  # noqa: E402
-
-SCENARIOS = ROOT / "data" / "scenarios"
+from gravnav_fg import metrics
+from gravnav_fg.ekf.filter import run_ekf
+from gravnav_fg.free_inertial import run_free_inertial
+from gravnav_fg.gravity.plots import plot_map
+from gravnav_fg.report.figures import plot_errors
+from gravnav_fg.scenario import load_scenario
+from gravnav_fg.simulation import build_field_and_map, simulate
+from gravnav_fg.trajectory import generate_truth
 DEG = 180.0 / np.pi
 #: Time after which the paper quotes its longitude/latitude error percentages (50 min).
 T_PERCENT_S = 50 * 60.0
@@ -155,14 +150,13 @@ def markdown(table, runs):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argument_parser(__doc__, "one run of paper-nav-grade only")
     parser.add_argument("--runs", type=int, default=10, help="Monte Carlo runs per scenario (default 10)")
     parser.add_argument("--seed", type=int, default=1000, help="first run seed")
-    parser.add_argument("--quick", action="store_true", help="one run of paper-nav-grade only")
     parser.add_argument("--out", type=Path, help="output directory (default experiments/results, with --quick "
                                                  "experiments/results/quick: the committed figures stay)")
     args = parser.parse_args(argv)
-    args.out = args.out or ROOT / "experiments" / "results" / ("quick" if args.quick else "")
+    args.out = args.out or RESULTS / ("quick" if args.quick else "")
     args.out.mkdir(parents=True, exist_ok=True)
     names = ["paper-nav-grade"] if args.quick else ["paper-nav-grade", "paper-as-printed"]
     runs = 1 if args.quick else args.runs
@@ -170,25 +164,25 @@ def main(argv=None):
     table = {}
     for name in names:
         table[name] = claims(name, *run_scenario(name, runs, args.seed, args.out))
-    report = markdown(table, runs)
+    report, ok = markdown(table, runs), True
     (args.out / "paper_reproduction.md").write_text(report)
     print(report)
     for name, c in table.items():
         key = name.replace("paper-", "").replace("-", "_")
-        for axis, v in zip("ENU", c["att_1sigma_deg"]):
-            print(f"figure: {key}_att_{axis}_1sigma = {v:.4f} deg")
-        for axis, v in zip("EN", c["vel_1sigma_m_s"]):
-            print(f"figure: {key}_vel_{axis}_1sigma = {v:.4f} m/s")
-        print(f"figure: {key}_pos_rms = {c['pos_rms_m']:.1f} m")
-        print(f"figure: {key}_max_pos_error_cells = {c['max_pos_cells'].max():.3f} cells")
-        print(f"figure: {key}_lon_pct_after_50min = {c['pct_of_free_inertial'][0]:.2f} %")
-        print(f"figure: {key}_lat_pct_after_50min = {c['pct_of_free_inertial'][1]:.2f} %")
-        print(f"figure: {key}_ekf_realtime_ratio = {c['ekf_realtime']:.0f} x")
-        print(f"figure: {key}_nees_inside_fraction = {c['nees_inside']:.3f}")
-        print(f"figure: {key}_nis_gravity_inside_fraction = {c['nis_gravity_inside']:.3f}")
-        print(f"figure: {key}_nis_log_inside_fraction = {c['nis_log_inside']:.3f}")
+        figures = [(f"{key}_att_{axis}_1sigma", v, "deg", ".4f") for axis, v in zip("ENU", c["att_1sigma_deg"])]
+        figures += [(f"{key}_vel_{axis}_1sigma", v, "m/s", ".4f") for axis, v in zip("EN", c["vel_1sigma_m_s"])]
+        figures += [(f"{key}_pos_rms", c["pos_rms_m"], "m", ".1f"),
+                    (f"{key}_max_pos_error_cells", c["max_pos_cells"].max(), "cells", ".3f"),
+                    (f"{key}_lon_pct_after_50min", c["pct_of_free_inertial"][0], "%", ".2f"),
+                    (f"{key}_lat_pct_after_50min", c["pct_of_free_inertial"][1], "%", ".2f"),
+                    (f"{key}_ekf_realtime_ratio", c["ekf_realtime"], "x", ".0f"),
+                    (f"{key}_nees_inside_fraction", c["nees_inside"], "", ".3f"),
+                    (f"{key}_nis_gravity_inside_fraction", c["nis_gravity_inside"], "", ".3f"),
+                    (f"{key}_nis_log_inside_fraction", c["nis_log_inside"], "", ".3f")]
+        for figure in figures:
+            ok &= print_figure(*figure)
     print(f"figures and table in {args.out} ({time.perf_counter() - started:.0f} s)")
-    return 0
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

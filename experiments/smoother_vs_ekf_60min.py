@@ -23,29 +23,23 @@ smoother is at least as accurate as the paper's EKF) and the same against ``ekf-
 could not be measured (non-finite result).
 """
 
-import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
+from _common import PAPER_SCENARIO, argument_parser, print_figure
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from gravnav_fg import metrics  # noqa: E402
-from gravnav_fg.estimators import run_estimator  # noqa: E402
-from gravnav_fg.scenario import parse_scenario, with_duration, with_value  # noqa: E402
-from gravnav_fg.simulation import simulate  # noqa: E402
-
-PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
+from gravnav_fg import metrics
+from gravnav_fg.estimators import run_estimator
+from gravnav_fg.report.console import figure_key
+from gravnav_fg.scenario import parse_scenario, with_duration, with_value
+from gravnav_fg.simulation import simulate
 ESTIMATORS = ("ekf", "ekf-map", "fixed-lag", "batch")
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argument_parser(__doc__, "one seed, 20 min")
     parser.add_argument("--seeds", type=int, nargs="+", default=[2024, 2025, 2026])
     parser.add_argument("--vary-map", action="store_true", help="a new true field and map per seed")
-    parser.add_argument("--quick", action="store_true", help="one seed, 20 min")
     parser.add_argument("--exact-map", action="store_true", help="map as fine as the field, no map error")
     parser.add_argument("--gravimeter-mgal", type=float, help="gravimeter white noise (paper: 5 mGal)")
     parser.add_argument("--white", action="store_true", help="no map-error model (the paper's white V_g)")
@@ -53,7 +47,7 @@ def main(argv=None):
     estimators = tuple(n for n in ESTIMATORS if not (args.white and n == "ekf-map"))
     duration = 1200.0 if args.quick else 3600.0
     seeds = args.seeds[:1] if args.quick else args.seeds
-    base = with_duration(PAPER.read_text(), duration)
+    base = with_duration(PAPER_SCENARIO.read_text(), duration)
     if args.exact_map:
         base = with_value(with_value(base, "map", "resolution_deg", 0.005), "map", "white_error_mgal", 0.0)
     if args.gravimeter_mgal is not None:
@@ -83,13 +77,14 @@ def main(argv=None):
           + (", exact map" if args.exact_map else "")
           + (f", gravimeter {args.gravimeter_mgal} mGal" if args.gravimeter_mgal is not None else "")
           + (", white V_g (no map-error model)" if args.white else ""))
+    ok = True
     for name in estimators:
-        print(f"figure: {name.replace('-', '')}_60min_pos_rms_m = {np.mean(rms[name]):.1f} m")
+        ok &= print_figure(f"{figure_key(name)}_60min_pos_rms_m", np.mean(rms[name]), "m", ".1f")
     for name in ("batch", "fixed-lag"):
         for ekf in (n for n in ("ekf", "ekf-map") if n in estimators):
             frac = float(np.mean(np.array(rms[name]) <= np.array(rms[ekf])))
-            print(f"figure: {name.replace('-', '')}_le_{ekf.replace('-', '')}_fraction = {frac:.2f}")
-    return 0
+            ok &= print_figure(f"{figure_key(name)}_le_{figure_key(ekf)}_fraction", frac, "", ".2f")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

@@ -27,24 +27,18 @@ against each smoother on velocity and heading RMS. Exits 1 when an estimator cou
 measured.
 """
 
-import argparse
 import math
 import sys
-import tempfile
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from _common import (RESULTS, SCENARIOS, add_study_options, argument_parser, parse, print_figure, report_line,
+                     study_script)
 
-from gravnav_fg.estimators import REFERENCE  # noqa: E402
-from gravnav_fg.report.console import figure_key, print_bounds, print_pair, print_study  # noqa: E402
-from gravnav_fg.report.study import publish_report  # noqa: E402
-from gravnav_fg.study import find_pair, run_study  # noqa: E402
+from gravnav_fg.estimators import AIDED, REFERENCE
+from gravnav_fg.report.console import figure_key, print_bounds, print_pair
+from gravnav_fg.study import find_pair
 
-SCENARIO = ROOT / "data" / "scenarios" / "survey.toml"
-RESULTS = ROOT / "experiments" / "results" / "turn_consistency"
-RESULTS_QUICK = ROOT / "experiments" / "results" / "quick" / "turn_consistency"
-ESTIMATORS = "ekf,ekf-map,ekf-full,isam2,fixed-lag,batch"
+OUT = RESULTS / "turn_consistency"
+OUT_QUICK = RESULTS / "quick" / "turn_consistency"
 #: (aggregate key, figure suffix, unit, format) printed for every estimator.
 FIGURES = (("nees_vel_inside", "vel_nees_inside", "fraction", ".3f"),
            ("nees_att_inside", "att_nees_inside", "fraction", ".3f"),
@@ -58,37 +52,23 @@ STATE_FIGURES = ("nees_gyro_bias_inside", "nees_accel_bias_inside")
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=10)
-    parser.add_argument("--seed", type=int, default=2027)
-    parser.add_argument("--estimators", default=ESTIMATORS)
-    parser.add_argument("--quick", action="store_true", help="3 runs of 45 min")
-    parser.add_argument("--workers", type=int)
-    parser.add_argument("--study-dir", type=Path, default=Path(tempfile.gettempdir()) / "gravnav_turn_consistency")
-    parser.add_argument("--out", type=Path, help=f"report directory (default {RESULTS.relative_to(ROOT)}, "
-                                                 f"with --quick {RESULTS_QUICK.relative_to(ROOT)})")
-    args = parser.parse_args(argv)
-    out = args.out or (RESULTS_QUICK if args.quick else RESULTS)
-    runs = 3 if args.quick else args.runs
-    study_dir = args.study_dir / ("quick" if args.quick else "full")
-    study = run_study(study_dir, args.estimators, scenario=SCENARIO, runs=runs, seed=args.seed,
-                      duration_s=2700.0 if args.quick else None, workers=args.workers)
-    publish_report(study_dir, out)
-    ok, complete = print_study(study, runs)
+    parser = argument_parser(__doc__, "3 runs of 45 min", seed=2027)
+    add_study_options(parser, "turn_consistency", runs=10, estimators=",".join(AIDED), out=OUT, out_quick=OUT_QUICK)
+    args = parse(parser, argv, OUT, OUT_QUICK)
+    study, ok, complete = study_script(args, SCENARIOS / "survey.toml", quick_duration_s=2700.0)
     for name, agg in complete.items():
         for key, suffix, unit, fmt in FIGURES:
             value = agg.get(key, float("nan"))
             if not math.isfinite(value) and (name == REFERENCE or key in STATE_FIGURES):   # no covariance or state
                 continue
-            ok = ok and math.isfinite(value)
-            print(f"figure: {figure_key(name)}_{suffix} = {value:{fmt}} {unit}")
+            ok &= print_figure(f"{figure_key(name)}_{suffix}", value, unit, fmt)
     for metric in ("vel_rms_m_s", "att_rms_deg_U"):
         for other in ("isam2", "fixed-lag", "batch"):
             pair = find_pair(study.paired, other, "ekf-full", metric)
             if pair is not None:
                 print_pair(pair, f"{figure_key(other)}_vs_ekffull_{metric.split('_')[0]}_p_value")
     ok &= print_bounds(study)
-    print(f"report: {out / 'report.html'} (study directory {study_dir})")
+    report_line(study, args.out)
     return 0 if ok else 1
 
 

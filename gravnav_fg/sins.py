@@ -45,7 +45,7 @@ With it the error equations have Qin's form dphi/dt = phi x omega_in^n + domega_
 and d(dv)/dt = f^n x phi + ... (eps^n: gyro error, measured minus true, in n axes) (a stationary level IMU: d(dv_E)/dt = -g phi_N, d(dv_N)/dt = g phi_E).
 For a small heading error, phi_U = computed heading - true heading (heading clockwise from
 north). Velocity and position errors are computed minus true, so corrections subtract.
-tests/test_sins.py checks these signs against the mechanization itself.
+tests/unit/test_sins.py checks these signs against the mechanization itself.
 
 Accuracy. Driven by exact increments the algorithm reproduces a stationary IMU to round-off
 (its third-order truncation, ~ (W dt)^2 g / 4, is 6e-13 m/s^2 at 100 Hz) and the 300-min

@@ -24,7 +24,7 @@ point, and the Pose3 tangent's translation is in the body frame, which turns wit
 attitude correction; after ISAM2 moves the pose's linearization point, a frozen depth factor
 (0.1 m) then reads horizontal position corrections as height changes (measured on a 180-s
 noisy stream without gravity: the causal track drifts 10-14 m from the EKF's; without
-relinearization the two agree to 0.7 m, ``tests/test_graph_modes.py``).
+relinearization the two agree to 0.7 m, ``tests/unit/test_graph_modes.py``).
 The IMU factors are nearly linear over the corrections of an online run (their residual is
 linear in position, velocity and bias for a fixed attitude; attitude corrections are < 1e-3
 rad).

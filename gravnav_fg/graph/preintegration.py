@@ -28,7 +28,7 @@ dv'/dt with the rotation-compensated velocity increment dv' = dv + 1/2 dtheta x 
 first-order effect of the body turning during the sample, which constant-rate integration in
 the sample's start frame would miss). What remains is the sculling/coning content of
 non-constant rates within one 10 ms sample (second order in the sample length); the size of
-every approximation is measured in ``tests/test_graph_preintegration.py``.
+every approximation is measured in ``tests/unit/test_graph_preintegration.py``.
 
 The gravitation gradient
 ------------------------

@@ -9,6 +9,13 @@ from .html import markdown_table
 from .tables import summary_tables
 
 
+def print_figure(name, value, unit, fmt=".4g"):
+    """Print ``figure: NAME = VALUE UNIT`` (``fmt`` formats the value); returns whether the
+    value is finite, i.e. whether the figure was measured."""
+    print(f"figure: {name} = {value:{fmt}} {unit}".rstrip(), flush=True)
+    return math.isfinite(value)
+
+
 def figure_key(name):
     """An estimator's name as experiment scripts spell it in ``figure:`` names (no hyphens)."""
     return name.replace("-", "")
@@ -36,20 +43,19 @@ def print_bounds(study):
     whether every bound and efficiency was measured (False for a study without bounds)."""
     ok = bool(study.bounds)
     for kind, b in study.bounds.items():
-        print(f"figure: bound_{figure_key(kind)}_pos_rms_m = {b['pos_rms_m']:.1f} m")
-        ok &= math.isfinite(b["pos_rms_m"])
+        ok &= print_figure(f"bound_{figure_key(kind)}_pos_rms_m", b["pos_rms_m"], "m", ".1f")
     for name, agg in study.aggregate.items():
         if "efficiency" in agg:
-            for suffix in ("", "_ci_low", "_ci_high"):
-                print(f"figure: {figure_key(name)}_efficiency{suffix} = {agg[f'efficiency{suffix}']:.3f} 1")
+            ok &= print_figure(f"{figure_key(name)}_efficiency", agg["efficiency"], "1", ".3f")
+            for suffix in ("_ci_low", "_ci_high"):     # NaN below 3 runs: not a failure
+                print_figure(f"{figure_key(name)}_efficiency{suffix}", agg[f"efficiency{suffix}"], "1", ".3f")
             print(f"  {name}: position RMS {agg['pos_rms_m']:.1f} m against the {agg['efficiency_bound']} bound "
                   f"{study.bounds[agg['efficiency_bound']]['pos_rms_m']:.1f} m")
-            ok &= math.isfinite(agg["efficiency"])
     return ok
 
 
 def print_pair(pair, figure_name):
     """Print a paired test's p-value as ``figure: <figure_name> = p 1`` and what it compared."""
-    print(f"figure: {figure_name} = {pair['p_value']:.4g} 1")
+    print_figure(figure_name, pair["p_value"], "1")
     print(f"  {pair['metric']}: {pair['first']} minus {pair['second']}: {pair['test']} test over {pair['n']} "
           f"runs, median {pair['median_diff']:.4g} {metrics.PAIRED_METRICS[pair['metric']]} -> {pair['verdict']}")

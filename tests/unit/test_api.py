@@ -8,12 +8,12 @@ from pathlib import Path
 
 import gravnav_fg
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def readme_python_example():
     text = (ROOT / "README.md").read_text()
-    match = re.search(r"<!-- tests/test_api.py runs this block -->\n```python\n(.*?)```", text, re.S)
+    match = re.search(r"<!-- tests/unit/test_api.py runs this block -->\n```python\n(.*?)```", text, re.S)
     assert match, "README.md has no marked Python example"
     return match.group(1)
 

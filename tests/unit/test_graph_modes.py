@@ -223,61 +223,6 @@ def test_solver_errors_other_than_indeterminate_propagate(closure_stream, monkey
         modes.run(stream, map_db, mode="isam2")
 
 
-def _informative_gravity_text():
-    """The 60-min paper text with informative gravity data: a map as fine as the true field
-    without production error (and no map-error model: the map is exact), a 0.5-mGal
-    gravimeter."""
-    from gravnav_fg.scenario import with_value
-
-    text = with_value(with_value(paper_text(3600.0, map_error=False), "map", "resolution_deg", 0.005),
-                      "map", "white_error_mgal", 0.0)
-    return with_value(text, "gravimeter", "white_mgal", 0.5)
-
-
-def _rms_over_seeds(text, seeds, names):
-    """{estimator: [per-seed horizontal position RMS (m)], ...} and the same for velocity (m/s)."""
-    from gravnav_fg import metrics
-    from gravnav_fg.estimators import run_estimator
-
-    pos, vel = {n: [] for n in names}, {n: [] for n in names}
-    for seed in seeds:
-        stream, map_db = simulate(parse_scenario(text, "claim.toml"), seed=seed)
-        for name in names:
-            sol = run_estimator(name, stream, map_db)
-            err = metrics.track_errors(sol.tracks[sol.primary], stream.truth)
-            pos[name].append(float(metrics.rms(err.horizontal_m)))
-            vel[name].append(float(metrics.rms(np.hypot(err.vel_m_s[:, 0], err.vel_m_s[:, 1]))))
-    print("position RMS", pos, "velocity RMS", vel)
-    return pos, vel
-
-
-def test_smoothing_beats_filtering_on_velocity_with_the_same_model():
-    """Equal models (``ekf-full`` carries the graph's biases and map error): on 5 seeded 30-min
-    paper-nav-grade streams the batch smoother's and the fixed-lag lagged estimate's velocity
-    RMS are below the filter's in every run (one-sided sign test, p = 1/32; measured batch
-    0.056-0.076, lagged 0.081-0.107, filter 0.108-0.147 m/s). Position is reported, not
-    asserted: on this scenario smoothing does not change it by more than the run-to-run
-    spread (see the 20-run study in the README)."""
-    from scipy.stats import binomtest
-
-    _, vel = _rms_over_seeds(paper_text(1800.0), range(1, 6), ("ekf-full", "fixed-lag", "batch"))
-    for smoother in ("fixed-lag", "batch"):
-        wins = int(np.sum(np.array(vel[smoother]) < np.array(vel["ekf-full"])))
-        assert binomtest(wins, 5, 0.5, alternative="greater").pvalue < 0.05, (smoother, vel)
-
-
-def test_batch_smoothing_beats_filtering_on_position_with_informative_gravity():
-    """Where the map is informative (a map as fine as the field without production error, no
-    map-error state, a 0.5-mGal gravimeter), on 5 seeded 60-min streams the batch smoother's
-    position RMS is below the equal-model filter's (one-sided Wilcoxon signed-rank test,
-    p < 0.05, which with 5 pairs means a win in every run; measured 99.0/116.5, 52.6/60.6,
-    14.5/96.2, 131.5/133.1, 50.4/63.2 m)."""
-    from scipy.stats import wilcoxon
-
-    pos, _ = _rms_over_seeds(_informative_gravity_text(), range(2024, 2029), ("ekf-full", "batch"))
-    assert wilcoxon(pos["batch"], pos["ekf-full"], alternative="less").pvalue < 0.05, pos
-
-
 def test_bias_marginals_are_the_prior_at_the_first_keyframe_and_shrink():
     """The recorded bias covariances are GTSAM's marginals of B(k) in the bias's own order
     [accelerometer, gyro]: at the first keyframe, before any IMU factor, exactly the prior

@@ -7,7 +7,7 @@ import pytest
 from gravnav_fg.errors import ScenarioError
 from gravnav_fg.scenario import load_scenario, parse_scenario
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "data" / "scenarios"
+SCENARIOS = Path(__file__).resolve().parents[2] / "data" / "scenarios"
 
 MINIMAL = """
 [scenario]

@@ -12,7 +12,7 @@ from gravnav_fg import __version__
 from gravnav_fg.cli import build_parser, main
 from gravnav_fg.stream import read_stream
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 
 

@@ -1,5 +1,6 @@
 """Earth model against independent sources, textbook values and finite differences."""
 
+import boule
 import numpy as np
 import pytest
 
@@ -10,7 +11,6 @@ LAT_PAPER = np.deg2rad(30.7)
 
 @pytest.mark.parametrize("lat_deg,h", [(0.0, 0.0), (30.7, 0.0), (45.0, 10.0), (60.0, 2000.0), (89.9, 0.0)])
 def test_normal_gravity_matches_boule(lat_deg, h):
-    boule = pytest.importorskip("boule")
     expected = boule.WGS84.normal_gravity((0.0, lat_deg, h), si_units=True)
     assert earth.normal_gravity(np.deg2rad(lat_deg), h) == pytest.approx(expected, abs=1e-6)
 

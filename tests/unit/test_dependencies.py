@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def deptry(*args):
@@ -29,7 +29,7 @@ def test_package_and_experiments_import_only_declared_dependencies():
 
 def test_tests_import_only_declared_dependencies():
     # the tests may use the test extra (DEP004 off) and need not use every dependency (DEP002 off)
-    local = [f"--known-first-party={p.stem}" for p in (ROOT / "tests").glob("*.py")] + ["--known-first-party=gravnav_fg"]
+    local = [f"--known-first-party={p.stem}" for p in (ROOT / "tests").rglob("*.py")] + ["--known-first-party=gravnav_fg"]
     code, report = deptry("tests", "--exclude", r"\.venv", "--ignore", "DEP002,DEP004", *local)
     assert code == 0, f"tests import undeclared or transitive dependencies:\n{report}"
 

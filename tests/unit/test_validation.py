@@ -22,7 +22,7 @@ from gravnav_fg.stream import write_stream
 
 from _paper import paper_text
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SHORT = paper_text(60.0)
 
 

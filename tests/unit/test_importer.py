@@ -19,7 +19,7 @@ from gravnav_fg.scenario import parse_scenario
 from gravnav_fg.simulation import simulate
 from gravnav_fg.stream import read_stream, write_stream
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 
 

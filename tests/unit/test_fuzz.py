@@ -20,7 +20,7 @@ from gravnav_fg.gravity.mapdb import MapDatabase
 from gravnav_fg.scenario import Scenario, parse_scenario
 from gravnav_fg.stream import NavInit, Stream, read_stream, write_stream
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = [p.read_text() for p in sorted((ROOT / "data" / "scenarios").glob("*.toml"))]
 FAULTS = """
 [[faults.log_dropout]]

@@ -98,7 +98,7 @@ def test_map_scenario_writes_the_map_a_scenario_builds(tmp_path):
     from gravnav_fg.scenario import load_scenario
     from gravnav_fg.simulation import build_field_and_map, simulate
 
-    scenario_file = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "paper-nav-grade.toml"
+    scenario_file = Path(__file__).resolve().parents[2] / "data" / "scenarios" / "paper-nav-grade.toml"
     out = tmp_path / "short_map.nc"
     assert run(["map", "scenario", str(scenario_file), "--duration", "120", "--out", str(out)]) == 0
     stream, _ = simulate(load_scenario(scenario_file, 120.0), 1)

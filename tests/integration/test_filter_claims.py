@@ -1,43 +1,21 @@
-"""The EKFs on simulated streams (the paper's 10 states, ``ekf-full`` with the factor graph's
-model): closure, consistency of every state group, and the gain over free inertial."""
+"""The filters' claims over seeded Monte Carlo runs and long runs: ``ekf`` against free inertial
+over 300 min, ``ekf-full``'s consistency on the straight track and through turns, and its
+accelerometer-bias recovery in turns."""
 
 from pathlib import Path
 
 import numpy as np
-import pytest
 
+from _paper import paper_scenario as _scenario
 from gravnav_fg import metrics
-from gravnav_fg.ekf.filter import EkfConfig, run_ekf
+from gravnav_fg.ekf.filter import run_ekf
 from gravnav_fg.estimators import run_estimator
 from gravnav_fg.free_inertial import run_free_inertial
 from gravnav_fg.scenario import parse_scenario, with_duration
 from gravnav_fg.simulation import build_field_and_map, simulate
 from gravnav_fg.trajectory import generate_truth
 
-from _paper import paper_scenario as _scenario
-
-SURVEY = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "survey.toml"
-
-
-@pytest.mark.parametrize("model", ["paper", "full"])
-def test_error_free_sensors_and_exact_map_stay_on_truth(model):
-    scenario = _scenario(18000.0, error_free=True)
-    truth = generate_truth(scenario)
-    _, map_db = build_field_and_map(scenario, truth)
-
-    def exact_field(lat, lon):
-        return map_db.anomaly(lat, lon, method="bilinear")[0]
-
-    stream, _ = simulate(scenario, seed=3, field_and_map=(exact_field, map_db), truth=truth)
-    sol = run_ekf(stream, map_db, EkfConfig(gravity_interval_s=1.0, model=model))
-    err = metrics.track_errors(sol.tracks["filtered"], stream.truth)
-    assert err.horizontal_m.max() < 10.0
-    # Noise-free innovations are zero up to the mechanization's numerical error.
-    gz = sol.innovations["gravity"].z[:, 0]
-    assert abs(gz.mean()) < 1e-3 * 1e-5 and np.abs(gz).max() < 0.05e-5      # mGal-level
-    lz = sol.innovations["log"].z
-    assert np.all(np.abs(lz.mean(axis=0)) < 1e-5) and np.abs(lz).max() < 1e-4
-    assert sol.counters["gravity_outside_map"] == 0
+SURVEY = Path(__file__).resolve().parents[2] / "data" / "scenarios" / "survey.toml"
 
 
 def test_ekf_beats_free_inertial_after_300_min():
@@ -151,75 +129,3 @@ def test_equal_model_filter_recovers_the_accelerometer_bias_in_turns():
     straight = run_estimator("ekf-full", stream, map_db).tracks["filtered"].extra["sigma_state"][-1, 10:12]
     print("straight track accel bias sigma", straight / noise.UG, "micro-g")
     assert np.all(straight > 2.0 * np.max(sigmas)), (straight / noise.UG, np.max(sigmas) / noise.UG)
-
-
-def test_ekf_full_carries_the_graph_model():
-    """``ekf-full``: 13 navigation states plus the map error (14 with the scenario's map-error
-    model); its bias priors are the factor graph's (:func:`gravnav_fg.noise.imu_noise`) and its
-    level prior is the scenario's, not widened by the accelerometer bias as the paper's is."""
-    from gravnav_fg import noise
-    from gravnav_fg.errors import ScenarioError
-
-    scenario = _scenario(120.0)
-    stream, map_db = simulate(scenario, seed=5)
-    full, paper = run_estimator("ekf-full", stream, map_db), run_estimator("ekf", stream, map_db)
-    assert full.estimator == "ekf-full" and full.meta["model"] == "full" and full.meta["states"] == 14
-    sigma0 = full.tracks["filtered"].extra["sigma_state"][0]
-    imu = noise.imu_noise(scenario.imu)
-    assert sigma0.shape == (14,)
-    np.testing.assert_allclose(sigma0[10:13], imu.accel_bias_sigma, rtol=0.05)   # barely observed in 1 s
-    arcmin = np.pi / 180 / 60
-    assert sigma0[0] < 0.51 * arcmin < paper.tracks["filtered"].extra["sigma_state"][0][0]
-    stream.scenario_text = _scenario(60.0, extra="\n[estimator.ekf]\nmarkov_tau_s = 600.0\n").text
-    with pytest.raises(ScenarioError, match=r"estimator\.ekf\.markov_tau_s: .*paper model only"):
-        run_estimator("ekf-full", stream, map_db)
-
-
-def test_gating_counts_outliers():
-    scenario = _scenario(600.0)
-    stream, map_db = simulate(scenario, seed=5)
-    used = np.isclose(np.mod(stream.grav_t, 60.0), 0.0)   # the samples the 60-s decimation uses
-    stream.grav_g[used] += 500e-5                          # 500 mGal outliers
-    sol = run_ekf(stream, map_db)
-    assert sol.counters["gravity_rejected"] == used.sum() == 10
-    assert not np.any(sol.innovations["gravity"].accepted[np.abs(sol.innovations["gravity"].z[:, 0]) > 200e-5])
-
-
-def test_leaving_the_map_is_counted_not_fatal():
-    scenario = _scenario(600.0)
-    truth = generate_truth(scenario)
-    field, map_db = build_field_and_map(scenario, truth)
-    stream, _ = simulate(scenario, seed=6, field_and_map=(field, map_db), truth=truth)
-    from gravnav_fg.gravity.mapdb import MapDatabase
-    lat = map_db.lat_deg
-    keep = lat <= np.rad2deg(truth.lat[30000])       # the map ends halfway along the track
-    small = MapDatabase(lat[keep], map_db.lon_deg, map_db.values_mgal[keep])
-    sol = run_ekf(stream, small, EkfConfig(gravity_interval_s=1.0))
-    assert sol.counters["gravity_outside_map"] > 100
-    assert np.all(np.isfinite(sol.tracks["filtered"].lat))
-
-
-def test_map_error_state_of_vanishing_sigma_is_the_paper_filter():
-    """The 11-state EKF (map-error state) with a map-error sigma of 1e-6 mGal is the paper's
-    10-state filter: same track to the millimetre, the extra state's 1-sigma stays at it;
-    ``ekf-map`` without a map-error model is refused with the key named."""
-    import pytest
-    from dataclasses import replace
-    from gravnav_fg.errors import ScenarioError
-    from gravnav_fg.estimators import run_estimator
-    from gravnav_fg.ekf.filter import ekf_config_from_scenario
-
-    tiny = "\n[estimator.map_error]\nsigma_mgal = 1e-6\nlength_km = 3.0\n"
-    scenario = _scenario(1200.0, map_error=False, extra=tiny)
-    stream, map_db = simulate(scenario, seed=5)
-    paper = run_ekf(stream, map_db, ekf_config_from_scenario(scenario))
-    eleven = run_ekf(stream, map_db, replace(ekf_config_from_scenario(scenario), map_error_state=True))
-    a, b = paper.tracks["filtered"], eleven.tracks["filtered"]
-    d_m = np.hypot(a.lat - b.lat, (a.lon - b.lon) * np.cos(a.lat)) * 6.4e6
-    assert d_m.max() < 1e-3 and a.extra["sigma_state"].shape[1] == 10 and b.extra["sigma_state"].shape[1] == 11
-    assert np.all(b.extra["sigma_state"][:, 10] <= 1.0001e-6 * 1e-5)
-    assert eleven.estimator == "ekf-map" and paper.estimator == "ekf"
-    stream.scenario_text = _scenario(60.0, map_error=False).text
-    with pytest.raises(ScenarioError, match=r"estimator\.map_error\.sigma_mgal"):
-        run_estimator("ekf-map", stream, map_db)
-

@@ -196,7 +196,7 @@ def test_shipped_map_is_the_map_the_paper_scenarios_build():
     from gravnav_fg.scenario import load_scenario
     from gravnav_fg.simulation import build_field_and_map
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     path = root / "data" / "maps" / "paper_region_synthetic_0.05deg.nc"
     assert path.stat().st_size < 1_000_000
     db = read_grid(path)

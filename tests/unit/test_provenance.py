@@ -5,7 +5,7 @@ from pathlib import Path
 
 from gravnav_fg.provenance import code_version, command_line, git_commit, portable_path, provenance
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_portable_path_is_relative_to_the_first_base_that_holds_it(tmp_path):

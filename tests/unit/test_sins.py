@@ -1,12 +1,15 @@
 """Tests of the strapdown mechanization: closure on exact increments, error periods
 (Schuler, Foucault, Earth rate), coning, restartability and the correction sign convention."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.optimize import minimize, minimize_scalar
 
-from gravnav_fg import earth, sins
+from gravnav_fg import earth, sins, trajectory
 from gravnav_fg.attitude import dcm_from_euler, dcm_from_quat, quat_from_dcm
+from gravnav_fg.scenario import load_scenario
 
 LAT = np.radians(30.7)
 LON = np.radians(124.2)
@@ -282,11 +285,7 @@ def test_phi_convention_matches_velocity_error_equation():
 
 
 def test_manoeuvre_closure_300min():
-    trajectory = pytest.importorskip("gravnav_fg.trajectory")
-    from gravnav_fg.scenario import load_scenario
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "manoeuvre.toml"
+    path = Path(__file__).resolve().parents[2] / "data" / "scenarios" / "manoeuvre.toml"
     truth = trajectory.generate_truth(load_scenario(path))
     dt = 1.0 / truth.imu_rate_hz
     state0 = sins.SinsState(q_bn=truth.q_bn[0].copy(), v_enu=truth.v_enu[0].copy(),

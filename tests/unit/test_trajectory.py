@@ -17,7 +17,7 @@ from gravnav_fg.trajectory import (PITCH_RATE, generate_truth, isometric_latitud
                                    latitude_from_isometric, plan_motion, rhumb_line,
                                    truth_from_plan)
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "data" / "scenarios"
+SCENARIOS = Path(__file__).resolve().parents[2] / "data" / "scenarios"
 
 
 def make_truth(initial, segments, duration_s, rate_hz=100.0):

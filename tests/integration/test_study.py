@@ -22,7 +22,7 @@ from gravnav_fg.scenario import parse_scenario
 from gravnav_fg.simulation import simulate
 from gravnav_fg.stream import read_stream, stream_hash, write_stream
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 #: Estimators of the full study test: every aided estimator.
 STUDY_ESTIMATORS = ("ekf", "ekf-full", "isam2", "fixed-lag", "batch")

@@ -1,0 +1,105 @@
+"""What every experiment script shares: the checkout on ``sys.path``, its paths, the common
+command-line options, best-of timing and ``figure:`` lines.
+
+Import it before the package: ``from _common import ROOT, argument_parser, ...`` (the
+script's own directory is on ``sys.path``), so that a script runs from a checkout whether or
+not the package is installed.
+"""
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from gravnav_fg.report.console import print_figure, print_study  # noqa: E402
+from gravnav_fg.report.study import publish_report  # noqa: E402
+from gravnav_fg.study import QUICK_DURATION_S, run_study  # noqa: E402
+
+#: The shipped scenarios.
+SCENARIOS = ROOT / "data" / "scenarios"
+#: The paper scenario with navigation-grade sensors, the scripts' default.
+PAPER_SCENARIO = SCENARIOS / "paper-nav-grade.toml"
+#: Where the scripts' committed results live.
+RESULTS = ROOT / "experiments" / "results"
+
+__all__ = ["PAPER_SCENARIO", "RESULTS", "ROOT", "SCENARIOS", "add_study_options", "argument_parser", "best_time",
+           "parse", "print_figure", "report_line", "study_script"]
+
+
+def argument_parser(doc, quick_help, seed=None):
+    """A script's parser: its docstring's first line as description, ``--quick`` (help
+    ``quick_help``) and, with ``seed``, ``--seed`` defaulting to it."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help=quick_help)
+    if seed is not None:
+        parser.add_argument("--seed", type=int, default=seed)
+    return parser
+
+
+def add_study_options(parser, name, runs, estimators=None, lag=False, out=None, out_quick=None):
+    """The options of a Monte Carlo study script: ``--runs`` (default ``runs``), ``--workers``,
+    ``--study-dir`` (default ``<tmp>/gravnav_<name>``), and where given ``--estimators``
+    (default ``estimators``), ``--lag`` (s) and ``--out`` (default ``out``, with ``--quick``
+    ``out_quick``; the parsed ``out`` is resolved to one of them when not given)."""
+    parser.add_argument("--runs", type=int, default=runs)
+    parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    parser.add_argument("--study-dir", type=Path, default=Path(tempfile.gettempdir()) / f"gravnav_{name}",
+                        help="where the study's streams and results are kept (a rerun resumes there)")
+    if estimators is not None:
+        parser.add_argument("--estimators", default=estimators)
+    if lag:
+        parser.add_argument("--lag", type=float, default=60.0, help="fixed-lag window (s)")
+    if out is not None:
+        parser.add_argument("--out", type=Path, help=f"report directory (default {out.relative_to(ROOT)}, "
+                                                     f"with --quick {out_quick.relative_to(ROOT)})")
+    return parser
+
+
+def parse(parser, argv, out=None, out_quick=None):
+    """Parse ``argv``; with ``out``, an unset ``--out`` becomes ``out`` (``out_quick`` with ``--quick``)."""
+    args = parser.parse_args(argv)
+    if out is not None and args.out is None:
+        args.out = out_quick if args.quick else out
+    return args
+
+
+def best_time(fn, repeat):
+    """(shortest wall time in s of ``repeat`` calls of ``fn``, the last call's result)."""
+    times, result = [], None
+    for _ in range(repeat):
+        started = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - started)
+    return min(times), result
+
+
+def study_script(args, scenario, quick_runs=3, quick_duration_s=QUICK_DURATION_S, **options):
+    """A Monte Carlo script's study: run (or resume) it in ``args.study_dir`` / ``quick`` or
+    ``full`` (``args.runs`` runs of ``scenario``, seed ``args.seed``; with ``--quick``
+    ``quick_runs`` of ``quick_duration_s``), publish its report to ``args.out`` and print its
+    tables. ``options`` go to :func:`gravnav_fg.study.run_study` (``estimators`` defaults
+    to ``args.estimators``, ``lag_s`` to ``args.lag`` where the script has them).
+
+    Returns (study, ok, complete) as :func:`gravnav_fg.report.console.print_study`; print
+    :func:`report_line` last.
+    """
+    runs = quick_runs if args.quick else args.runs
+    study_dir = args.study_dir / ("quick" if args.quick else "full")
+    for option, name in (("estimators", "estimators"), ("lag_s", "lag")):
+        if hasattr(args, name):
+            options.setdefault(option, getattr(args, name))
+    study = run_study(study_dir, scenario=scenario, runs=runs, seed=args.seed,
+                      duration_s=quick_duration_s if args.quick else None, workers=args.workers, **options)
+    publish_report(study_dir, args.out)
+    ok, complete = print_study(study, runs)
+    return study, ok, complete
+
+
+def report_line(study, out):
+    """The line naming the report a study script wrote (CI reads it) and its study directory."""
+    print(f"report: {out / 'report.html'} (study directory {study.spec.out})")

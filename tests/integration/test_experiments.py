@@ -1,0 +1,48 @@
+"""Every experiment script runs with ``--quick`` and prints its ``figure:`` lines, so that none
+of them rots. Where ``--quick`` alone would take minutes, the options below shorten it further
+(fewer estimators, one fault, a 2.2-h long run); outputs go to the test's directory."""
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPTS = sorted(p.name for p in (ROOT / "experiments").glob("[!_]*.py"))
+
+#: Options added to ``--quick``, per script ({tmp} is the test's directory).
+SHORTER = {
+    "bench_ekf.py": ["--repeat", "1"],
+    "bench_sim.py": ["--repeat", "1"],
+    "bench_smoother.py": ["--modes", "fixed-lag,batch"],
+    "bounds.py": ["--estimators", "ekf-full,batch", "--study-dir", "{tmp}/study", "--out", "{tmp}/report"],
+    "ekf_vs_smoother.py": ["--estimators", "ekf,fixed-lag", "--study-dir", "{tmp}/study", "--out", "{tmp}/report"],
+    "fault_table.py": ["--only", "gravimeter_outlier", "--estimators", "ekf,fixed-lag", "--out", "{tmp}/fault_table.md"],
+    "fixed_lag_sweep.py": ["--lags", "30", "--study-dir", "{tmp}/study", "--out", "{tmp}"],
+    "long_run_memory.py": ["--hours", "2.2"],
+    "map_quality_sweep.py": ["--study-dir", "{tmp}/study", "--out", "{tmp}"],
+    "reproduce_paper.py": ["--out", "{tmp}"],
+    "smoother_vs_ekf_60min.py": [],
+    "turn_consistency.py": ["--estimators", "ekf-full,fixed-lag", "--study-dir", "{tmp}/study", "--out",
+                            "{tmp}/report"],
+}
+
+
+def test_every_script_has_its_shortening_entry():
+    assert sorted(SHORTER) == SCRIPTS
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_experiment_script_runs_quick_and_prints_its_figures(script, tmp_path):
+    args = [a.format(tmp=tmp_path) for a in SHORTER.get(script, [])]
+    env = dict(os.environ, MPLBACKEND="Agg", TMPDIR=str(tmp_path))
+    done = subprocess.run([sys.executable, str(ROOT / "experiments" / script), "--quick", *args], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=1200, env=env)
+    assert done.returncode == 0, f"{script} exited {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+    figures = re.findall(r"^figure: (\w+) = (\S+)( \S+)?$", done.stdout, re.M)
+    assert figures, f"{script} printed no figure line:\n{done.stdout[-2000:]}"
+    unmeasured = [name for name, value, _ in figures if value.lower() == "nan"]
+    assert not unmeasured, f"{script}: figures not measured: {unmeasured}"
