@@ -17,9 +17,10 @@ import numpy as np
 from _common import PAPER_SCENARIO, argument_parser, best_time, print_figure
 
 from gravnav_fg import metrics, sins
-from gravnav_fg.free_inertial import initial_sins_state, run_free_inertial, stream_timeline
+from gravnav_fg.free_inertial import run_free_inertial
 from gravnav_fg.scenario import load_scenario, parse_scenario, with_duration
 from gravnav_fg.simulation import simulate
+from gravnav_fg.start import initial_sins_state, stream_timeline
 
 
 def main(argv=None):

@@ -47,7 +47,7 @@ from .errors import StreamError
 from .measurements import (GravityModel, gravity_residual, gravity_sample_mask, log_residual_body,
                            map_error_model_from_scenario)
 from .metrics import match_times
-from .scenario import parse_scenario
+from .start import estimator_scenario
 
 #: The kinds of bound, in the order filtering >= fixed-lag >= smoothing.
 KINDS = ("filter", "fixed-lag", "smoother")
@@ -121,7 +121,7 @@ def _cubature_positions(p_latlon):
     return np.concatenate([offsets, -offsets])
 
 
-def filtering_recursion(stream, map_db, expected=False):
+def filtering_recursion(stream, map_db, expected=False, scenario=None):
     """Run the covariance recursion of the module docstring along the stream's truth.
 
     Parameters
@@ -135,6 +135,8 @@ def filtering_recursion(stream, map_db, expected=False):
     expected : bool
         Average the gravity information over the prior position uncertainty (module
         docstring) instead of taking it at the true position.
+    scenario : gravnav_fg.scenario.Scenario, optional
+        The model's scenario; default the stream's (:func:`gravnav_fg.start.estimator_scenario`).
 
     Returns
     -------
@@ -143,7 +145,7 @@ def filtering_recursion(stream, map_db, expected=False):
     if stream.truth is None:
         raise StreamError(stream.source, "truth", "the bounds are evaluated along the true trajectory; "
                                                   "this stream has none (recorded data)")
-    scenario = parse_scenario(stream.scenario_text, source=stream.source)
+    scenario = scenario or estimator_scenario(stream)
     map_error = map_error_model_from_scenario(scenario)
     config = replace(ekf_config_from_scenario(scenario), model="full", map_error_state=map_error.enabled)
     tuning = tuning_from_scenario(scenario, config)
@@ -267,16 +269,17 @@ def _series(rec, cov):
                        pos_cov_m2=jpos @ cov[:, POS, POS] @ np.swapaxes(jpos, 1, 2))
 
 
-def posterior_bounds(stream, map_db, lag_s=60.0, expected=False):
+def posterior_bounds(stream, map_db, lag_s=60.0, expected=False, scenario=None):
     """Filtering, fixed-lag (lag ``lag_s``) and smoothing PCRLB of a stream (``expected``:
-    the expected-information variant, see the module docstring).
+    the expected-information variant, see the module docstring; ``scenario``: the model's,
+    as in :func:`filtering_recursion`).
 
     Returns
     -------
     dict
         :data:`KINDS` -> :class:`BoundSeries` on the EKF's propagation epochs.
     """
-    rec = filtering_recursion(stream, map_db, expected)
+    rec = filtering_recursion(stream, map_db, expected, scenario)
     interval = float(rec.t[1] - rec.t[0]) if len(rec.t) > 1 else 1.0
     lag_epochs = int(round(lag_s / interval))
     return {"filter": _series(rec, rec.p_post),

@@ -76,17 +76,20 @@ def load_map_for_stream(stream, map_path=None):
 def _cmd_run(args):
     from .estimators import run_estimator
     from .solution import write_solution
+    from .start import read_estimator_config
     from .stream import read_stream, stream_hash
 
     check_output_file(args.out)
-    check_positive_seconds(args.lag, "--lag")
+    if args.lag is not None:
+        check_positive_seconds(args.lag, "--lag")
+    config = read_estimator_config(args.config) if args.config else None
     stream = read_stream(args.stream)
     map_db = load_map_for_stream(stream, args.map)
     if args.duration is not None:
         from .stream import stream_head
         check_positive_seconds(args.duration, "--duration")
         stream = stream_head(stream, args.duration)
-    solution = run_estimator(args.estimator, stream, map_db, lag_s=args.lag, progress=not args.quiet)
+    solution = run_estimator(args.estimator, stream, map_db, lag_s=args.lag, progress=not args.quiet, config=config)
     solution.stream_hash = stream_hash(args.stream)
     write_solution(solution, args.out)
     print(f"wrote {args.out}: {args.estimator}, {solution.wall_time_s:.1f} s wall, counters {solution.counters}")
@@ -189,7 +192,8 @@ def _cmd_compare(args):
     study = run_study(args.out, args.estimators, scenario=None if streams else inputs[0], runs=args.runs,
                       seed=args.seed, streams=streams, map_path=args.map, lag_s=args.lag, duration_s=duration,
                       reference=not args.no_reference, executor=args.executor, workers=args.workers,
-                      scheduler=args.scheduler, progress=not args.quiet, bounds=not args.no_bounds)
+                      scheduler=args.scheduler, progress=not args.quiet, bounds=not args.no_bounds,
+                      config=args.config)
     for title, header, rows in summary_tables(study.aggregate, study.bounds):
         print(f"\n{title}\n{markdown_table(header, rows)}")
     for p in study.paired:
@@ -243,7 +247,10 @@ def build_parser():
     p.add_argument("stream", type=Path, help="stream file")
     p.add_argument("--estimator", required=True, choices=ESTIMATORS, metavar="NAME",
                    help=f"one of {', '.join(ESTIMATORS)}. {ESTIMATOR_HELP}")
-    p.add_argument("--lag", type=float, default=60.0, help="fixed-lag window, s (default 60)")
+    p.add_argument("--lag", type=float, help="fixed-lag window, s (default: the configuration's, else 60)")
+    p.add_argument("--config", type=Path, help="estimator configuration: a TOML file of [estimator.ekf], "
+                                               "[estimator.graph] and [estimator.map_error] tables whose keys "
+                                               "override the stream's scenario (recorded in the solution)")
     p.add_argument("--map", type=Path, help="map database file (default: rebuilt from the stream's scenario)")
     p.add_argument("--duration", type=float, help="use only the stream's first this many seconds")
     p.add_argument("--out", type=Path, required=True, help="solution file to write")
@@ -284,7 +291,9 @@ def build_parser():
                         f"{ESTIMATOR_HELP}")
     p.add_argument("--seed", type=int, default=0, help="study seed (run seeds derive from it)")
     p.add_argument("--out", type=Path, required=True, help="study directory")
-    p.add_argument("--lag", type=float, default=60.0, help="fixed-lag window, s (default 60)")
+    p.add_argument("--lag", type=float, default=60.0, help="fixed-lag window, s (default 60; also the fixed-lag "
+                                                           "bound's)")
+    p.add_argument("--config", type=Path, help="estimator configuration (as for 'run'), for every run and bound")
     p.add_argument("--map", type=Path, help="map database for stream inputs (default: from their scenario)")
     p.add_argument("--duration", type=float, help="cut the scenario to this many seconds")
     p.add_argument("--quick", action="store_true", help="cut the scenario to 600 s")

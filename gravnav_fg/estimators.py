@@ -1,5 +1,7 @@
 """One entry point for every estimator: ``run_estimator(name, stream, map_db) -> Solution``."""
 
+import json
+
 #: The unaided reference (free-inertial SINS, height from depth).
 REFERENCE = "free-inertial"
 #: The aided estimators: the paper's EKF, the EKF with the map-error state of
@@ -9,15 +11,39 @@ AIDED = ("ekf", "ekf-map", "ekf-full", "isam2", "fixed-lag", "batch")
 ESTIMATORS = (REFERENCE, *AIDED)
 
 
-def run_estimator(name, stream, map_db, lag_s=60.0, progress=False):
-    """Run estimator ``name`` (one of :data:`ESTIMATORS`) on a stream with a map database."""
+def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None):
+    """Run estimator ``name`` (one of :data:`ESTIMATORS`) on a stream with a map database.
+
+    Parameters
+    ----------
+    name : str
+    stream : gravnav_fg.stream.Stream
+    map_db : gravnav_fg.gravity.mapdb.MapDatabase
+    lag_s : float, optional
+        Fixed-lag window (s) of the smoother modes; default the ``[estimator.graph]`` table's.
+    progress : bool
+        Show a progress bar.
+    config : dict, optional
+        ``[estimator.*]`` tables laid over the stream's (:func:`gravnav_fg.start.read_estimator_config`).
+
+    Returns
+    -------
+    gravnav_fg.solution.Solution
+        Its ``meta["estimator_config"]`` holds the effective ``[estimator.*]`` tables (JSON).
+    """
+    from .start import estimator_scenario
+
+    if name not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {name!r} (expected one of {', '.join(ESTIMATORS)})")
+    scenario = estimator_scenario(stream, config)
     if name == REFERENCE:
         from .free_inertial import run_free_inertial
-        return run_free_inertial(stream)
-    if name in ("ekf", "ekf-map", "ekf-full"):
+        solution = run_free_inertial(stream)
+    elif name in ("ekf", "ekf-map", "ekf-full"):
         from .ekf.filter import run_ekf_named
-        return run_ekf_named(name, stream, map_db, progress=progress)
-    if name in AIDED:
+        solution = run_ekf_named(name, stream, map_db, scenario, progress=progress)
+    else:
         from .graph.modes import run_graph
-        return run_graph(name, stream, map_db, lag_s=lag_s, progress=progress)
-    raise ValueError(f"unknown estimator {name!r} (expected one of {', '.join(ESTIMATORS)})")
+        solution = run_graph(name, stream, map_db, scenario, lag_s=lag_s, progress=progress)
+    solution.meta["estimator_config"] = json.dumps(scenario.estimator, sort_keys=True)
+    return solution

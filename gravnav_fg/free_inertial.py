@@ -8,23 +8,9 @@ import time
 
 import numpy as np
 
-from .imu_timeline import ImuTimeline
-from .sins import SinsState, mechanize
+from .sins import mechanize
 from .solution import Solution, Track
-
-
-def stream_timeline(stream):
-    """The stream's IMU timeline and the depth-sensor heights at its grid times (n+1,)."""
-    timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz,
-                           source=stream.source)
-    return timeline, np.interp(timeline.times, stream.depth_t, stream.depth_h)
-
-
-def initial_sins_state(stream, height):
-    """The SINS state the estimators start from (the stream's ``nav_init``)."""
-    init = stream.nav_init
-    return SinsState(q_bn=np.array(init.q_bn, float), v_enu=np.array(init.v_enu, float), lat=float(init.lat),
-                     lon=float(init.lon), h=float(height), t=float(init.t0))
+from .start import initial_sins_state, stream_timeline
 
 
 def run_free_inertial(stream, record_interval_s=1.0):

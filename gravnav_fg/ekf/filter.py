@@ -58,10 +58,10 @@ from ..errors import ScenarioError
 from ..attitude import dcm_from_quat_single
 from ..measurements import (GRAVITY_INTERVAL_S, GravityModel, gravity_residual, gravity_sample_mask,
                             log_residual_body, log_residual_enu, MapErrorModel, map_error_model_from_scenario)
-from ..scenario import build_dataclass, parse_scenario
-from ..free_inertial import initial_sins_state, stream_timeline
+from ..scenario import build_dataclass
 from ..sins import apply_correction, mechanize
 from ..solution import Innovations, Solution, Track
+from ..start import estimator_scenario, initial_sins_state, stream_timeline
 from .error_model import DV, EPS, N_STATES, N_STATES_ACCEL, NABLA, PHI, POS, discretize, system_matrices
 
 
@@ -215,19 +215,22 @@ def _event_indices(stream):
     return idx_log, idx_grav
 
 
-def run_ekf(stream, map_db, config=None, progress=False):
+def run_ekf(stream, map_db, config=None, progress=False, scenario=None):
     """Run the closed-loop EKF over a stream.
 
     Parameters
     ----------
     stream : gravnav_fg.stream.Stream
-        Sensor data (its scenario text supplies the sensor specifications).
+        Sensor data.
     map_db : gravnav_fg.gravity.mapdb.MapDatabase
         The on-board gravity map database.
     config : EkfConfig, optional
         Defaults to the scenario's ``[estimator.ekf]`` table.
     progress : bool
         Show a progress bar.
+    scenario : gravnav_fg.scenario.Scenario, optional
+        Sensor specifications, initial uncertainty and ``[estimator.*]`` tables; default the
+        stream's own (:func:`gravnav_fg.start.estimator_scenario`).
 
     Returns
     -------
@@ -246,7 +249,7 @@ def run_ekf(stream, map_db, config=None, progress=False):
     fed back (into the estimate ``m_hat`` the gravity residual is corrected by) and reset; it
     is propagated over the distance travelled, phi = exp(-|v_h| dt / L).
     """
-    scenario = parse_scenario(stream.scenario_text, source=stream.source)
+    scenario = scenario or estimator_scenario(stream)
     config = config or ekf_config_from_scenario(scenario)
     tuning = tuning_from_scenario(scenario, config)
     map_error = map_error_model_from_scenario(scenario) if config.map_error_state else MapErrorModel()
@@ -406,12 +409,11 @@ def run_ekf(stream, map_db, config=None, progress=False):
                           "states": n_states})
 
 
-def run_ekf_named(name, stream, map_db, progress=False):
+def run_ekf_named(name, stream, map_db, scenario, progress=False):
     """Entry point of :func:`gravnav_fg.estimators.run_estimator`: ``"ekf"`` is the scenario's
     ``[estimator.ekf]`` configuration, ``"ekf-map"`` the same with ``map_error_state`` on,
     ``"ekf-full"`` the same with the full model and the map-error state whenever the scenario
     defines one (the factor graph's model)."""
-    scenario = parse_scenario(stream.scenario_text, source=stream.source)
     config = ekf_config_from_scenario(scenario)
     if name == "ekf-full":
         config = replace(config, model="full", map_error_state=map_error_model_from_scenario(scenario).enabled)
@@ -420,4 +422,4 @@ def run_ekf_named(name, stream, map_db, progress=False):
             raise ScenarioError(scenario.source, "estimator.map_error.sigma_mgal",
                                 "the 'ekf-map' estimator needs a map-error model (sigma_mgal > 0)")
         config = replace(config, map_error_state=True)
-    return run_ekf(stream, map_db, config, progress=progress)
+    return run_ekf(stream, map_db, config, progress=progress, scenario=scenario)

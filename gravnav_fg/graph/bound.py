@@ -19,13 +19,13 @@ import numpy as np
 from ..bounds import BoundSeries
 from ..errors import StreamError
 from ..metrics import match_times
-from ..scenario import parse_scenario
+from ..start import estimator_scenario
 from . import preintegration as pre
 from .builder import V, X, GraphBuilder, enu_covariances, graph_config_from_scenario
 from .modes import isam2_params, whole_run_graph
 
 
-def smoothing_bound_from_graph(stream, map_db, stride=10, config=None):
+def smoothing_bound_from_graph(stream, map_db, stride=10, config=None, scenario=None):
     """Smoothing bound at every ``stride``-th keyframe (and the last) from GTSAM's marginals.
 
     Parameters
@@ -38,6 +38,8 @@ def smoothing_bound_from_graph(stream, map_db, stride=10, config=None):
         Keyframes between marginals (each costs a back-substitution on the whole graph).
     config : gravnav_fg.graph.builder.GraphConfig, optional
         Defaults to the scenario's ``[estimator.graph]`` table.
+    scenario : gravnav_fg.scenario.Scenario, optional
+        The model's scenario; default the stream's (:func:`gravnav_fg.start.estimator_scenario`).
 
     Returns
     -------
@@ -46,7 +48,7 @@ def smoothing_bound_from_graph(stream, map_db, stride=10, config=None):
     if stream.truth is None:
         raise StreamError(stream.source, "truth", "the bounds are evaluated along the true trajectory; "
                                                   "this stream has none (recorded data)")
-    scenario = parse_scenario(stream.scenario_text, source=stream.source)
+    scenario = scenario or estimator_scenario(stream)
     builder = GraphBuilder(stream, map_db, scenario, config or graph_config_from_scenario(scenario))
     truth, kf = stream.truth, builder.kf
     i = match_times(truth.t, kf.t)

@@ -43,7 +43,7 @@ import time
 import gtsam
 import numpy as np
 
-from ..scenario import parse_scenario
+from ..start import estimator_scenario
 from ..solution import Innovations, Solution
 from . import factors
 from .builder import (B, GraphBuilder, M, TrackRecorder, V, X, graph_config_from_scenario, keyframe_values,
@@ -457,13 +457,13 @@ def run_batch(builder, init_track=None, progress=None):
     return {"smoothed": smoothed}, times, info
 
 
-def run(stream, map_db, config=None, mode="isam2", progress=False):
+def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None):
     """Run one smoother mode on a stream.
 
     Parameters
     ----------
     stream : gravnav_fg.stream.Stream
-        Sensor data; its scenario text supplies the sensor specifications and uncertainty.
+        Sensor data.
     map_db : gravnav_fg.gravity.mapdb.MapDatabase
     config : GraphConfig, optional
         Defaults to the scenario's ``[estimator.graph]`` table.
@@ -471,6 +471,9 @@ def run(stream, map_db, config=None, mode="isam2", progress=False):
         ``"isam2"``, ``"fixed-lag"`` or ``"batch"``.
     progress : bool
         Show a progress bar.
+    scenario : gravnav_fg.scenario.Scenario, optional
+        Sensor specifications, initial uncertainty and ``[estimator.*]`` tables; default the
+        stream's own (:func:`gravnav_fg.start.estimator_scenario`).
 
     Returns
     -------
@@ -478,7 +481,7 @@ def run(stream, map_db, config=None, mode="isam2", progress=False):
     """
     if mode not in MODES:
         raise ValueError(f"unknown smoother mode {mode!r} (expected one of {', '.join(MODES)})")
-    scenario = parse_scenario(stream.scenario_text, source=stream.source)
+    scenario = scenario or estimator_scenario(stream)
     config = config or graph_config_from_scenario(scenario)
     builder = GraphBuilder(stream, map_db, scenario, config)
     started = time.perf_counter()
@@ -513,7 +516,8 @@ def run(stream, map_db, config=None, mode="isam2", progress=False):
                     update_latency_s=latency, meta=meta)
 
 
-def run_graph(name, stream, map_db, lag_s=60.0, progress=False):
-    """Entry point of :func:`gravnav_fg.estimators.run_estimator` for the smoother modes."""
-    scenario = parse_scenario(stream.scenario_text, source=stream.source)
-    return run(stream, map_db, graph_config_from_scenario(scenario, lag_s=lag_s), mode=name, progress=progress)
+def run_graph(name, stream, map_db, scenario, lag_s=None, progress=False):
+    """Entry point of :func:`gravnav_fg.estimators.run_estimator` for the smoother modes
+    (``lag_s``, if given, overrides the ``[estimator.graph]`` table's)."""
+    return run(stream, map_db, graph_config_from_scenario(scenario, lag_s=lag_s), mode=name, progress=progress,
+               scenario=scenario)

@@ -70,7 +70,7 @@ def _prepare(spec):
 
 def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(), map_path=None, lag_s=60.0,
               duration_s=None, reference=True, executor="local", workers=None, scheduler=None, progress=True,
-              bounds=True):
+              bounds=True, config=None):
     """Run (or resume) a comparison study and write its report.
 
     Parameters
@@ -87,7 +87,8 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
     map_path : path-like, optional
         Map database file for ``streams`` (default: rebuilt from each stream's scenario).
     lag_s : float
-        Fixed-lag window, s.
+        Fixed-lag window, s (of the fixed-lag smoother and its bound; it overrides a ``lag_s``
+        in ``config``).
     duration_s : float, optional
         Cut the scenario to this duration (e.g. :data:`QUICK_DURATION_S`).
     reference : bool
@@ -102,6 +103,9 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
     bounds : bool
         Compute each run's posterior Cramer-Rao bounds and the estimators' efficiencies
         (simulated studies only).
+    config : path-like, optional
+        Estimator configuration file (``[estimator.*]`` tables laid over every stream's, see
+        :mod:`gravnav_fg.start`), for the estimators and the bounds alike.
 
     Returns
     -------
@@ -118,7 +122,8 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
     """
     from tqdm import tqdm
 
-    spec = make_spec(out, estimators, scenario, runs, seed, streams, map_path, lag_s, duration_s, reference, bounds)
+    spec = make_spec(out, estimators, scenario, runs, seed, streams, map_path, lag_s, duration_s, reference, bounds,
+                     config)
     _prepare(spec)
     executed, failures, done = [], [], {}
     with make_executor(executor, workers, scheduler) as pool, \

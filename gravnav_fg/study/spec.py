@@ -11,6 +11,7 @@ from ..errors import InputError
 from ..estimators import ESTIMATORS, REFERENCE
 from ..provenance import code_version, portable_path, provenance
 from ..scenario import parse_scenario, with_duration
+from ..start import read_estimator_config
 
 #: Duration of the scenario in ``--quick`` studies, s.
 QUICK_DURATION_S = 600.0
@@ -38,6 +39,12 @@ class StudySpec:
     code_version: str = ""
     provenance: tuple = ()
     bounds: bool = False
+    estimator_config: str = ""
+
+    @property
+    def estimator_tables(self):
+        """The estimator configuration's ``[estimator.*]`` tables (dict; empty without one)."""
+        return json.loads(self.estimator_config) if self.estimator_config else {}
 
     @property
     def recorded(self):
@@ -73,8 +80,8 @@ def solution_path(spec, run, estimator):
 
 def result_path(spec, run, estimator, stream_sha256):
     """Result file of (run, estimator) computed from the stream with that SHA-256."""
-    key = file_key({"stream": stream_sha256, "estimator": estimator, "lag_s": spec.lag_s,
-                "map": spec.map_path, "code": spec.code_version})
+    key = file_key({"stream": stream_sha256, "estimator": estimator, "lag_s": spec.lag_s, "map": spec.map_path,
+                    "estimator_config": spec.estimator_config, "code": spec.code_version})
     return Path(spec.out) / "results" / f"run{run:04d}_{estimator}_{key}.nc"
 
 
@@ -91,14 +98,15 @@ def _parse_estimators(estimators, reference):
 
 
 def make_spec(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(), map_path=None,
-              lag_s=60.0, duration_s=None, reference=True, bounds=True):
+              lag_s=60.0, duration_s=None, reference=True, bounds=True, config=None):
     """Build a :class:`StudySpec` from user arguments (see :func:`run_study`; bounds only for
     simulated studies, whose streams carry the truth)."""
     names = _parse_estimators(estimators, reference)
+    tables = json.dumps(read_estimator_config(config), sort_keys=True) if config else ""
     if streams:
         return StudySpec(out=str(out), estimators=names, stream_paths=tuple(str(Path(s).resolve()) for s in streams),
                          map_path=str(Path(map_path).resolve()) if map_path else "", lag_s=float(lag_s),
-                         code_version=code_version(), provenance=tuple(provenance().items()))
+                         code_version=code_version(), provenance=tuple(provenance().items()), estimator_config=tables)
     if scenario is None:
         raise ValueError("give a scenario or stream files")
     if not (isinstance(runs, int) and runs >= 1):
@@ -112,4 +120,4 @@ def make_spec(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
     parse_scenario(text, source)
     return StudySpec(out=str(out), estimators=names, scenario_text=text, scenario_source=source, runs=runs,
                      seed=seed, lag_s=float(lag_s), code_version=code_version(),
-                     provenance=tuple(provenance().items()), bounds=bool(bounds))
+                     provenance=tuple(provenance().items()), bounds=bool(bounds), estimator_config=tables)

@@ -29,6 +29,7 @@ from ..evaluate import solution_metrics
 from ..provenance import portable_path
 from ..scenario import parse_scenario
 from ..solution import write_solution
+from ..start import estimator_scenario
 from ..stream import read_stream, stream_hash, stream_head, write_dataset_atomic, write_stream
 from .spec import BOUND, result_path, run_seed, solution_path, stream_path
 
@@ -165,9 +166,10 @@ def estimate_task(spec, run, estimator, stream_file, sha256):
         raise RuntimeError(f"{stream_file}: content changed during the study (SHA-256 mismatch)")
     map_db = _map_for(spec, stream)
     started = time.perf_counter()
-    run_estimator(estimator, stream_head(stream, WARMUP_S), map_db, lag_s=spec.lag_s)
+    config = spec.estimator_tables
+    run_estimator(estimator, stream_head(stream, WARMUP_S), map_db, lag_s=spec.lag_s, config=config)
     warmup_s = time.perf_counter() - started
-    solution, cost = measured(lambda: run_estimator(estimator, stream, map_db, lag_s=spec.lag_s))
+    solution, cost = measured(lambda: run_estimator(estimator, stream, map_db, lag_s=spec.lag_s, config=config))
     cost["warmup_s"] = warmup_s
     solution.stream_hash = sha256
     write_solution(solution, solution_path(spec, run, estimator))
@@ -189,7 +191,8 @@ def bound_task(spec, run, stream_file, sha256):
     stream = read_stream(stream_file)
     if stream_hash(stream_file) != sha256:
         raise RuntimeError(f"{stream_file}: content changed during the study (SHA-256 mismatch)")
-    bounds, cost = measured(lambda: posterior_bounds(stream, _map_for(spec, stream), spec.lag_s))
+    scenario = estimator_scenario(stream, spec.estimator_tables)
+    bounds, cost = measured(lambda: posterior_bounds(stream, _map_for(spec, stream), spec.lag_s, scenario=scenario))
     summary = {"run": run, "estimator": BOUND, "stream_sha256": sha256, "code_version": spec.code_version,
                "wall_s": cost["wall_s"]}
     data = {"bound_t": (("epoch",), bounds["filter"].t)}       # every kind on the same epochs

@@ -56,6 +56,23 @@ def test_duration_cuts_simulate_and_run(tmp_path, capsys):
     assert "--duration: -5" in capsys.readouterr().err
 
 
+def test_run_with_an_estimator_config_records_it(tmp_path):
+    """``--config`` sets the fixed-lag window of a saved stream's smoother (no re-simulation);
+    an explicit ``--lag`` still wins; both are in the solution."""
+    import json
+
+    from gravnav_fg.solution import read_solution
+
+    assert main(["simulate", str(PAPER), "--seed", "1", "--duration", "60", "--quiet", "--out", str(tmp_path / "s.nc")]) == 0
+    (tmp_path / "lag.toml").write_text("[estimator.graph]\nlag_s = 15.0\n")
+    for extra, lag in (([], 15.0), (["--lag", "25"], 25.0)):
+        assert main(["run", str(tmp_path / "s.nc"), "--estimator", "fixed-lag", "--config", str(tmp_path / "lag.toml"),
+                     "--quiet", "--out", str(tmp_path / "f.nc"), *extra]) == 0
+        solution = read_solution(tmp_path / "f.nc")
+        assert solution.meta["lag_s"] == lag
+        assert json.loads(solution.meta["estimator_config"])["graph"]["lag_s"] == 15.0
+
+
 def test_package_readme_and_data_cite_nothing_outside_the_repository():
     files = [*ROOT.joinpath("gravnav_fg").rglob("*.py"), ROOT / "README.md", *ROOT.joinpath("data").rglob("*.toml"),
              *ROOT.joinpath("data").rglob("*.md")]

@@ -54,6 +54,7 @@ def files(tmp_path_factory):
     bad.attrs = {}
     bad[[var]].to_netcdf(d / "mislabelled.nc", engine="h5netcdf")
     (d / "a_directory").mkdir()
+    (d / "bad_config.toml").write_text("[estimator.graph]\nrobust = \"tukey\"\n")
     return d
 
 
@@ -81,6 +82,10 @@ BAD_INPUTS = {
     "map of another identity": (["run", "s.nc", "--estimator", "ekf", "--map", "other_map.nc", "--out", "y.nc"],
                                 "s.nc: map_identity"),
     "negative lag": (["run", "s.nc", "--estimator", "fixed-lag", "--lag", "-10", "--out", "y.nc"], "--lag: -10"),
+    "bad estimator config": (["run", "s.nc", "--estimator", "fixed-lag", "--config", "bad_config.toml", "--out",
+                              "y.nc"], "bad_config.toml: estimator.graph.robust: 'tukey'"),
+    "bad config in a study": (["compare", "short.toml", "--config", "bad_config.toml", "--out", "st_config"],
+                              "bad_config.toml: estimator.graph.robust: 'tukey'"),
     "map units wrong": (["map", "inspect", "mislabelled.nc"], "mislabelled.nc"),
     "corrupt stream in a study": (["compare", "corrupt.nc", "--estimators", "ekf", "--out", "st_corrupt",
                                    "--workers", "1"], "corrupt.nc: <file>: cannot be read"),

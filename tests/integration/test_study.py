@@ -178,9 +178,9 @@ def test_the_warm_up_runs_first_on_the_head_of_the_stream(study, monkeypatch, tm
     spec = study.spec
     seen = []
 
-    def fake_run_estimator(name, stream, map_db, lag_s):
+    def fake_run_estimator(name, stream, map_db, lag_s, config):
         seen.append(float(stream.imu_t[-1]))
-        return real(name, stream, map_db, lag_s=lag_s)
+        return real(name, stream, map_db, lag_s=lag_s, config=config)
 
     real = tasks.run_estimator
     monkeypatch.setattr(tasks, "run_estimator", fake_run_estimator)
