@@ -17,8 +17,8 @@ import sys
 import numpy as np
 from _common import argument_parser, best_time, print_figure
 
-from gravnav_fg.gravity.field import SyntheticFieldSpec, synthesize_field
-from gravnav_fg.gravity.mapdb import MapSpec, make_map_database
+from gravnav_fg.gravity.field import FieldSpec, Region, synthesize_field
+from gravnav_fg.gravity.production import MapSpec, make_map_database
 
 
 def main(argv=None):
@@ -28,8 +28,7 @@ def main(argv=None):
     n = args.points or (100_000 if args.quick else 1_000_000)
     repeats = 2 if args.quick else 5
 
-    field = synthesize_field(SyntheticFieldSpec(29.5, 34.0, 123.0, 128.0, resolution_deg=0.01,
-                                                seed=1))
+    field = synthesize_field(FieldSpec(resolution_deg=0.01, seed=1), Region(29.5, 34.0, 123.0, 128.0))
     db = make_map_database(field, MapSpec(resolution_deg=0.05, white_error_mgal=1.0, seed=1))
     rng = np.random.default_rng(0)
     lat = np.deg2rad(rng.uniform(db.lat_deg[3], db.lat_deg[-4], n))

@@ -2,7 +2,8 @@
 
 Radii of curvature, Somigliana normal gravity with a second-order height term, Earth and
 transport rates in the ENU frame, the Eotvos effect with its partial derivatives (the paper's
-Eq. (4)-(5) need them), and geodetic/ECEF/ENU conversions.
+Eq. (4)-(5) need them), geodetic/ECEF/ENU conversions, and rhumb lines on the ellipsoid
+(isometric latitude, bearing and length).
 
 The scalar formulas are numba-jitted so that the SINS kernels can call them; called from
 Python they accept floats or numpy arrays (elementwise).
@@ -223,3 +224,50 @@ def gravitation_ecef(lat, lon, h):
     x, y, _ = geodetic_to_ecef(lat, lon, h)
     centrifugal = OMEGA_IE**2 * np.stack([x, y, np.zeros_like(np.asarray(x, float))], -1)
     return gravity - centrifugal
+
+
+# Rhumb lines on the ellipsoid (the trajectory generator's waypoint legs)
+
+def isometric_latitude(lat):
+    """Isometric latitude q(phi) = atanh(sin phi) - e atanh(e sin phi) on WGS-84 (Karney 2024)."""
+    e = np.sqrt(E2)
+    s = np.sin(lat)
+    return np.arctanh(s) - e * np.arctanh(e * s)
+
+
+def latitude_from_isometric(q):
+    """Inverse of :func:`isometric_latitude` (Newton iteration, converged to 1e-15 rad)."""
+    q = np.asarray(q, float)
+    lat = np.arctan(np.sinh(q))
+    for _ in range(6):
+        s = np.sin(lat)
+        lat = lat - (isometric_latitude(lat) - q) * (1.0 - E2 * s * s) * np.cos(lat) / (1.0 - E2)
+    return lat
+
+
+def wrap_pi(angle):
+    """Angle (rad) wrapped to [-pi, pi)."""
+    return np.mod(angle + np.pi, 2.0 * np.pi) - np.pi
+
+
+_GL16 = np.polynomial.legendre.leggauss(16)
+
+
+def rhumb_line(lat1, lon1, lat2, lon2, h=0.0):
+    """Bearing (rad, clockwise from north) and length (m) of the rhumb line 1 -> 2.
+
+    The rhumb line (loxodrome) is straight in (isometric latitude, longitude): bearing
+    atan2(dlon, dq) with dlon wrapped to [-pi, pi). Its length is integrated by 16-node
+    Gauss-Legendre quadrature of ds/du = cos(phi) sqrt((R_N (R_M+h)/R_M dq)^2 + ((R_N+h) dlon)^2)
+    along q = q1 + u dq, lon = lon1 + u dlon, which is exact to rounding on the ellipsoid (h = 0)
+    and describes a constant-heading track at height h to a relative 1e-7.
+    """
+    q1, q2 = isometric_latitude(lat1), isometric_latitude(lat2)
+    dq = q2 - q1
+    dlon = wrap_pi(lon2 - lon1)
+    bearing = np.arctan2(dlon, dq)
+    u = 0.5 * (_GL16[0] + 1.0)
+    lat = latitude_from_isometric(q1 + u * dq)
+    r_m, r_n = radii(lat)
+    ds_du = np.cos(lat) * np.hypot(r_n * (r_m + h) / r_m * dq, (r_n + h) * dlon)
+    return float(bearing), float(0.5 * np.dot(_GL16[1], ds_du))

@@ -19,7 +19,7 @@ import numpy as np
 
 from . import earth
 from .attitude import dcm_from_quat, skew
-from .scenario import build_dataclass
+from .schema import build_dataclass
 
 
 #: Default spacing (s) of the gravimeter samples the estimators use: the map's representation

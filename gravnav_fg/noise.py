@@ -84,7 +84,7 @@ def gravity_sigma(grav_spec, map_config):
     """1-sigma of the gravity measurement residual Z_g, paper Eq. (2)-(3) (m/s^2).
 
     V_g combines the gravimeter's white noise and the map's production error (white and
-    correlated parts of a ``MapConfig``): sqrt(white^2 + map_white^2 + map_correlated^2).
+    correlated parts of a :class:`gravnav_fg.gravity.production.MapSpec`): sqrt(white^2 + map_white^2 + map_correlated^2).
     """
     return math.hypot(grav_spec.white_mgal, map_config.white_error_mgal,
                       map_config.correlated_error_mgal) * MGAL

@@ -42,17 +42,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import ScenarioError
-
-NONNEG = {"min": 0.0}
-POSITIVE = {"min": 0.0, "exclusive": True}
-LATITUDE = {"min": -90.0, "max": 90.0}
-LONGITUDE = {"min": -180.0, "max": 360.0}
-
-#: Words that may end a key as its unit (``speed_m_s`` -> ``m``, ``s``); a key whose stem
-#: (the key without its trailing unit words) matches a known key's is a unit misspelling.
-UNIT_WORDS = frozenset({"s", "ms", "min", "h", "hz", "khz", "deg", "rad", "arcsec", "arcmin", "sqrt",
-                        "ug", "mg", "g", "ppm", "pct", "m", "km", "mm", "cm", "ft", "nm", "kn", "kt",
-                        "knots", "mps", "mgal", "gal", "gu", "um", "s2", "ms2", "mrad", "urad"})
+from .gravity.field import FieldSpec
+from .gravity.production import MapSpec
+from .schema import LATITUDE, LONGITUDE, NONNEG, POSITIVE, build_dataclass, unknown_key_error
 
 
 @dataclass(frozen=True)
@@ -175,43 +167,6 @@ class DepthSpec:
 
 
 @dataclass(frozen=True)
-class FieldConfig:
-    """The true gravity field the gravimeter senses.
-
-    ``kind``: ``"synthetic"`` (seeded FFT random field over the track's region plus
-    ``margin_deg``; spectrum as in :mod:`gravnav_fg.gravity.field`), ``"zero"``,
-    ``"analytic"`` (smooth sinusoids of amplitude ``std_mgal`` and wavelength
-    ``corner_wavelength_km``) or ``"grid"`` (a NetCDF grid file at ``path``, relative to the
-    scenario file).
-    """
-
-    kind: str = field(default="synthetic", metadata={"choices": ("synthetic", "zero", "analytic", "grid")})
-    seed: int = 0
-    std_mgal: float = field(default=20.0, metadata=NONNEG)
-    resolution_deg: float = field(default=0.005, metadata=POSITIVE)
-    margin_deg: float = field(default=0.5, metadata=NONNEG)
-    spectral_slope: float = field(default=3.0, metadata=POSITIVE)
-    corner_wavelength_km: float = field(default=50.0, metadata=POSITIVE)
-    cutoff_wavelength_km: float = field(default=2.0, metadata=POSITIVE)
-    path: str = ""
-
-
-@dataclass(frozen=True)
-class MapConfig:
-    """The on-board map database made from the true field (or read from ``path``)."""
-
-    resolution_deg: float = field(default=0.05, metadata=POSITIVE)
-    white_error_mgal: float = field(default=0.0, metadata=NONNEG)
-    correlated_error_mgal: float = field(default=0.0, metadata=NONNEG)
-    correlated_error_length_km: float = field(default=20.0, metadata=POSITIVE)
-    offset_mgal: float = 0.0
-    shift_north_m: float = 0.0
-    shift_east_m: float = 0.0
-    seed: int = 0
-    path: str = ""
-
-
-@dataclass(frozen=True)
 class InitialUncertainty:
     """1-sigma initial navigation errors: the simulator draws the SINS's initial error from
     them and every estimator starts with this covariance."""
@@ -309,88 +264,14 @@ class Scenario:
     log: LogSpec
     gravimeter: GravimeterSpec
     depth: DepthSpec
-    field: FieldConfig
-    map: MapConfig
+    field: FieldSpec
+    map: MapSpec
     uncertainty: InitialUncertainty
     estimator: dict
     text: str
     source: str
     description: str = ""
     faults: Faults = field(default_factory=Faults)
-
-
-def _check_value(source, key, value, f):
-    """Type- and range-check one value against a dataclass field's annotation and metadata."""
-    meta = f.metadata
-    if f.type in (str,) or f.type == "str":
-        if not isinstance(value, str):
-            raise ScenarioError(source, key, f"expected a string, got {value!r}")
-        if "choices" in meta and value not in meta["choices"]:
-            raise ScenarioError(source, key, f"{value!r} is not one of {', '.join(meta['choices'])}")
-        return value
-    if f.type in (bool, "bool"):
-        if not isinstance(value, bool):
-            raise ScenarioError(source, key, f"expected true or false, got {value!r}")
-        return value
-    if f.type in (int, "int", int | None):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(source, key, f"expected an integer, got {value!r}")
-        if "min" in meta and value < meta["min"]:
-            raise ScenarioError(source, key, f"value {value!r} must be >= {meta['min']}")
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(source, key, f"expected a number, got {value!r}")
-    value = float(value)
-    if value != value or value in (float("inf"), float("-inf")):
-        raise ScenarioError(source, key, f"expected a finite number, got {value!r}")
-    lo = meta.get("min")
-    if lo is not None and (value < lo or (meta.get("exclusive") and value == lo)):
-        rel = ">" if meta.get("exclusive") else ">="
-        raise ScenarioError(source, key, f"value {value!r} must be {rel} {lo}")
-    hi = meta.get("max")
-    if hi is not None and value > hi:
-        raise ScenarioError(source, key, f"value {value!r} must be <= {hi}")
-    return value
-
-
-def _stem(key):
-    """A key without its trailing unit words (:data:`UNIT_WORDS`)."""
-    words = key.lower().split("_")
-    while len(words) > 1 and words[-1] in UNIT_WORDS:
-        words.pop()
-    return "_".join(words)
-
-
-def unknown_key_error(source, path, key, known):
-    """The ScenarioError for an unknown ``key``: a unit misspelling when a known key has the
-    same stem (``bias_deg_s`` -> ``bias_deg_h``), else the list of known keys."""
-    same = [k for k in known if k != key and _stem(k) == _stem(key) and _stem(k) != k]
-    if same:
-        return ScenarioError(source, path, f"unknown key: unit suffix missing or not understood; this quantity "
-                                           f"is given as {' or '.join(same)}")
-    return ScenarioError(source, path, f"unknown key (expected one of {', '.join(known)})")
-
-
-def build_dataclass(cls, table, source, prefix):
-    """Build dataclass ``cls`` from a TOML table, refusing unknown keys and bad values."""
-    if not isinstance(table, dict):
-        raise ScenarioError(source, prefix, f"expected a table, got {table!r}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    kwargs = {}
-    for key, value in table.items():
-        path = f"{prefix}.{key}" if prefix else key
-        if key not in fields:
-            raise unknown_key_error(source, path, key, list(fields))
-        f = fields[key]
-        if dataclasses.is_dataclass(f.default_factory if f.default_factory is not dataclasses.MISSING else None):
-            kwargs[key] = build_dataclass(f.default_factory, value, source, path)
-        else:
-            kwargs[key] = _check_value(source, path, value, f)
-    missing = [n for n, f in fields.items() if n not in kwargs
-               and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
-    if missing:
-        raise ScenarioError(source, f"{prefix}.{missing[0]}" if prefix else missing[0], "required key is missing")
-    return cls(**kwargs)
 
 
 def _build_segment(table, source, index):
@@ -530,8 +411,8 @@ def parse_scenario(text, source="<string>"):
         log=build_dataclass(LogSpec, doc.get("log", {}), source, "log"),
         gravimeter=build_dataclass(GravimeterSpec, doc.get("gravimeter", {}), source, "gravimeter"),
         depth=build_dataclass(DepthSpec, doc.get("depth", {}), source, "depth"),
-        field=build_dataclass(FieldConfig, doc.get("field", {}), source, "field"),
-        map=build_dataclass(MapConfig, doc.get("map", {}), source, "map"),
+        field=build_dataclass(FieldSpec, doc.get("field", {}), source, "field"),
+        map=build_dataclass(MapSpec, doc.get("map", {}), source, "map"),
         uncertainty=build_dataclass(InitialUncertainty, doc.get("uncertainty", {}), source, "uncertainty"),
         estimator=estimator,
         faults=_build_faults(doc.get("faults", {}), source, float(duration)),

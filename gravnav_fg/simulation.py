@@ -18,7 +18,7 @@ naming the key that supplied it (``field.path``, ``field.margin_deg``, ``map.pat
 """
 
 import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +26,9 @@ import numpy as np
 from . import earth, faults as fault_models
 from .attitude import dcm_from_quat, quat_from_dcm, rotvec_to_dcm
 from .errors import InputError, ScenarioError, StreamError
-from .gravity.field import AnalyticField, GridField, SyntheticFieldSpec, ZeroField, field_axes, synthesize_field
+from .gravity.field import AnalyticField, GridField, Region, ZeroField, field_axes, synthesize_field
 from .gravity.io import read_grid
-from .gravity.mapdb import MapSpec, make_map_database
+from .gravity.production import make_map_database
 from .sensors.depth import simulate_depth
 from .sensors.gravimeter import simulate_gravimeter
 from .sensors.imu import corrupt_imu, equivalent_bias
@@ -40,16 +40,6 @@ from .trajectory import generate_truth
 SENSOR_STREAMS = ("imu", "log", "gravimeter", "depth", "initial_error", "faults")
 
 
-@dataclass(frozen=True)
-class Region:
-    """A lat/lon box in degrees."""
-
-    lat_min_deg: float
-    lat_max_deg: float
-    lon_min_deg: float
-    lon_max_deg: float
-
-
 def track_region(truth, margin_deg):
     """Bounding box of a track (rad arrays) widened by ``margin_deg`` on each side."""
     lat, lon = np.rad2deg(truth.lat), np.rad2deg(truth.lon)
@@ -58,9 +48,7 @@ def track_region(truth, margin_deg):
 
 def _sampled(field_fn, region, resolution_deg, metadata):
     """A GridField sampling an analytic field on the synthetic-field node layout."""
-    spec = SyntheticFieldSpec(region.lat_min_deg, region.lat_max_deg, region.lon_min_deg,
-                              region.lon_max_deg, resolution_deg=resolution_deg)
-    lat_deg, lon_deg = field_axes(spec)
+    lat_deg, lon_deg = field_axes(region, resolution_deg)
     lat, lon = np.meshgrid(np.deg2rad(lat_deg), np.deg2rad(lon_deg), indexing="ij")
     return GridField(lat_deg, lon_deg, field_fn(lat, lon) / earth.MGAL, metadata)
 
@@ -69,11 +57,7 @@ def build_true_field(scenario, region):
     """The true field of a scenario's ``[field]`` over ``region`` (a :class:`GridField`)."""
     cfg = scenario.field
     if cfg.kind == "synthetic":
-        return synthesize_field(SyntheticFieldSpec(
-            region.lat_min_deg, region.lat_max_deg, region.lon_min_deg, region.lon_max_deg,
-            resolution_deg=cfg.resolution_deg, std_mgal=cfg.std_mgal, spectral_slope=cfg.spectral_slope,
-            corner_wavelength_km=cfg.corner_wavelength_km, cutoff_wavelength_km=cfg.cutoff_wavelength_km,
-            seed=cfg.seed))
+        return synthesize_field(cfg, region)
     if cfg.kind == "zero":
         return _sampled(ZeroField(), region, cfg.resolution_deg, {"field": "zero"})
     if cfg.kind == "analytic":
@@ -99,10 +83,7 @@ def build_map(scenario, true_field):
     if cfg.path:
         map_db = read_grid(_relative(scenario, cfg.path, "map.path"))
     else:
-        map_db = make_map_database(true_field, MapSpec(
-            resolution_deg=cfg.resolution_deg, white_error_mgal=cfg.white_error_mgal,
-            correlated_error_mgal=cfg.correlated_error_mgal, correlated_error_length_km=cfg.correlated_error_length_km,
-            offset_mgal=cfg.offset_mgal, shift_north_m=cfg.shift_north_m, shift_east_m=cfg.shift_east_m, seed=cfg.seed))
+        map_db = make_map_database(true_field, cfg)
     if scenario.faults.map_crop is not None:
         map_db = fault_models.crop_map(map_db, scenario.faults.map_crop, scenario.source)
     return map_db

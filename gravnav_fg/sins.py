@@ -70,6 +70,7 @@ from numba import njit
 from .attitude import (dcm_from_quat, dcm_from_quat_single, quat_from_dcm,
                        quat_from_rotvec_single, quat_multiply_single)
 from .earth import earth_rate_enu, radii, transport_rate_enu
+from .states import NavStates
 
 
 def _zeros3():
@@ -114,27 +115,20 @@ class SinsState:
     t: float = 0.0
 
 
-@dataclass
-class SinsHistory:
+@dataclass(frozen=True, kw_only=True)
+class SinsHistory(NavStates):
     """Navigation states recorded by :func:`mechanize`.
 
     Attributes
     ----------
+    t, lat, lon, h, v_enu, q_bn
+        As in :class:`gravnav_fg.states.NavStates` (M rows).
     index : ndarray (M,) of int
         Sample index after which each row was recorded, counted from the block start
         (1..N; row j is the state at ``t0 + index[j] * dt``).
-    t, lat, lon, h : ndarray (M,)
-    v_enu : ndarray (M, 3)
-    q_bn : ndarray (M, 4)
     """
 
     index: np.ndarray
-    t: np.ndarray
-    lat: np.ndarray
-    lon: np.ndarray
-    h: np.ndarray
-    v_enu: np.ndarray
-    q_bn: np.ndarray
 
 
 # Layout of the packed state vector handed to the kernel.

@@ -19,6 +19,7 @@ import xarray as xr
 
 from .cf import with_cf_attributes
 from .errors import StreamError
+from .states import NavStates
 from .stream import read_dataset, write_dataset_atomic
 
 TRACK_FIELDS = {
@@ -49,20 +50,14 @@ UNCERTAINTY_FIELDS = ("att_cov_rad2", "vel_cov_m2_s2", "pos_cov_m2", "gyro_bias_
 OLDER_UNCERTAINTY_FIELDS = ("sigma_att_rad", "sigma_vel_m_s")
 
 
-@dataclass
-class Track:
+@dataclass(frozen=True)
+class Track(NavStates):
     """Estimated navigation states at epochs ``t``.
 
     Attributes
     ----------
-    t : ndarray (K,)
-        Epoch times, s.
-    lat, lon, h : ndarray (K,)
-        Position, rad, rad, m.
-    v_enu : ndarray (K, 3)
-        Velocity, m/s.
-    q_bn : ndarray (K, 4)
-        Attitude quaternion of C_b^n.
+    t, lat, lon, h, v_enu, q_bn
+        As in :class:`gravnav_fg.states.NavStates` (K epochs).
     att_cov_rad2 : ndarray (K, 3, 3)
         Attitude (platform error angle about East, North, Up) error covariance, rad^2.
     vel_cov_m2_s2 : ndarray (K, 2, 2)
@@ -83,12 +78,6 @@ class Track:
     :attr:`sigma_att_rad` and :attr:`sigma_vel_m_s` are their diagonals' square roots.
     """
 
-    t: np.ndarray
-    lat: np.ndarray
-    lon: np.ndarray
-    h: np.ndarray
-    v_enu: np.ndarray
-    q_bn: np.ndarray
     att_cov_rad2: np.ndarray
     vel_cov_m2_s2: np.ndarray
     pos_cov_m2: np.ndarray

@@ -29,7 +29,8 @@ import numpy as np
 
 from .errors import ScenarioError
 from .imu_timeline import ImuTimeline
-from .scenario import build_dataclass, parse_scenario
+from .scenario import parse_scenario
+from .schema import build_dataclass
 from .sins import SinsState
 
 #: The ``[estimator.*]`` tables a configuration file may hold.

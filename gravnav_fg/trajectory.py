@@ -67,6 +67,7 @@ from scipy.optimize import brentq
 from . import earth
 from .attitude import dcm_from_quat, euler_from_dcm
 from .errors import ScenarioError
+from .states import NavStates
 
 #: Pitch rate (rad/s) of the ramps into and out of a ``depth`` manoeuvre.
 PITCH_RATE = np.deg2rad(0.5)
@@ -93,31 +94,20 @@ _N, _PSI, _PSI_RATE, _THETA, _THETA_RATE, _SPEED, _ACCEL = range(7)
 
 
 @dataclass(frozen=True)
-class TruthSamples:
+class TruthSamples(NavStates):
     """True navigation states at sample times (no IMU increments).
 
     Attributes
     ----------
-    t : ndarray, shape (M,)
-        Time (s) from the scenario start.
-    lat, lon, h : ndarray, shape (M,)
-        Geodetic latitude, longitude (rad) and height (m).
-    v_enu : ndarray, shape (M, 3)
-        Ground velocity in ENU (m/s).
-    q_bn : ndarray, shape (M, 4)
-        Scalar-first unit quaternion of C_b^n (w >= 0).
+    t, lat, lon, h, v_enu, q_bn
+        As in :class:`gravnav_fg.states.NavStates` (M samples; ``v_enu`` the ground velocity,
+        ``q_bn`` with w >= 0).
     gyro_bias_rad_s, accel_bias_m_s2 : ndarray, shape (M, 3), or None
         Equivalent body-frame IMU biases of a simulated run over the increment that starts at
         each sample (:func:`gravnav_fg.sensors.imu.equivalent_bias`); None for the trajectory
         alone and for recorded data.
     """
 
-    t: np.ndarray
-    lat: np.ndarray
-    lon: np.ndarray
-    h: np.ndarray
-    v_enu: np.ndarray
-    q_bn: np.ndarray
     gyro_bias_rad_s: np.ndarray | None = None
     accel_bias_m_s2: np.ndarray | None = None
 
@@ -347,55 +337,6 @@ def _imu_and_attitude(pieces, starts, dt, roll, lat, h, v_enu, q_bn, dtheta, dv)
 
 
 # --------------------------------------------------------------------------------------------
-# Rhumb lines on the ellipsoid
-
-
-def isometric_latitude(lat):
-    """Isometric latitude q(phi) = atanh(sin phi) - e atanh(e sin phi) on WGS-84 (Karney 2024)."""
-    e = np.sqrt(earth.E2)
-    s = np.sin(lat)
-    return np.arctanh(s) - e * np.arctanh(e * s)
-
-
-def latitude_from_isometric(q):
-    """Inverse of :func:`isometric_latitude` (Newton iteration, converged to 1e-15 rad)."""
-    q = np.asarray(q, float)
-    lat = np.arctan(np.sinh(q))
-    for _ in range(6):
-        s = np.sin(lat)
-        lat = lat - (isometric_latitude(lat) - q) * (1.0 - earth.E2 * s * s) * np.cos(lat) / (1.0 - earth.E2)
-    return lat
-
-
-def _wrap(angle):
-    """Angle wrapped to [-pi, pi)."""
-    return np.mod(angle + np.pi, 2.0 * np.pi) - np.pi
-
-
-_GL16 = np.polynomial.legendre.leggauss(16)
-
-
-def rhumb_line(lat1, lon1, lat2, lon2, h=0.0):
-    """Bearing (rad, clockwise from north) and length (m) of the rhumb line 1 -> 2.
-
-    The rhumb line (loxodrome) is straight in (isometric latitude, longitude): bearing
-    atan2(dlon, dq) with dlon wrapped to [-pi, pi). Its length is integrated by 16-node
-    Gauss-Legendre quadrature of ds/du = cos(phi) sqrt((R_N (R_M+h)/R_M dq)^2 + ((R_N+h) dlon)^2)
-    along q = q1 + u dq, lon = lon1 + u dlon, which is exact to rounding on the ellipsoid (h = 0)
-    and describes a constant-heading track at height h to a relative 1e-7.
-    """
-    q1, q2 = isometric_latitude(lat1), isometric_latitude(lat2)
-    dq = q2 - q1
-    dlon = _wrap(lon2 - lon1)
-    bearing = np.arctan2(dlon, dq)
-    u = 0.5 * (_GL16[0] + 1.0)
-    lat = latitude_from_isometric(q1 + u * dq)
-    r_m, r_n = earth.radii(lat)
-    ds_du = np.cos(lat) * np.hypot(r_n * (r_m + h) / r_m * dq, (r_n + h) * dlon)
-    return float(bearing), float(0.5 * np.dot(_GL16[1], ds_du))
-
-
-# --------------------------------------------------------------------------------------------
 # Planning: segments -> pieces
 
 
@@ -474,20 +415,20 @@ def _waypoint_pieces(seg, psi, theta, speed, position, dt, source, key):
     if not ground_speed > 0.0:
         raise ScenarioError(source, key, "a waypoint leg needs a positive horizontal speed at its start")
     rate = np.deg2rad(seg.turn_rate_deg_s if seg.turn_rate_deg_s is not None else WAYPOINT_TURN_RATE_DEG_S)
-    bearing, distance = rhumb_line(lat, lon, *target, h)
+    bearing, distance = earth.rhumb_line(lat, lon, *target, h)
     if distance < ground_speed * dt:
         return []
     first_bearing = bearing
-    first_turn = _wrap(bearing - psi)  # the short way; kept through the iteration
+    first_turn = earth.wrap_pi(bearing - psi)  # the short way; kept through the iteration
     pieces = []
     for iteration in range(30):
-        turn = first_turn + _wrap(bearing - first_bearing)
+        turn = first_turn + earth.wrap_pi(bearing - first_bearing)
         if iteration < 10:  # then freeze the duration, so that rounding cannot oscillate
             n_turn = int(round(abs(turn) / rate / dt))
         pieces = [_piece(n_turn, psi, turn / (n_turn * dt), theta, 0.0, speed, 0.0)] if n_turn else []
         end = _propagate(pieces, dt, lat, lon, h)
-        new_bearing, distance = rhumb_line(end[0], end[1], *target, end[2])
-        converged = abs(_wrap(new_bearing - bearing)) < 1e-13
+        new_bearing, distance = earth.rhumb_line(end[0], end[1], *target, end[2])
+        converged = abs(earth.wrap_pi(new_bearing - bearing)) < 1e-13
         bearing = new_bearing
         if converged:
             break

@@ -58,7 +58,7 @@ from ..errors import ScenarioError
 from ..attitude import dcm_from_quat_single
 from ..measurements import (GRAVITY_INTERVAL_S, GravityModel, gravity_residual, gravity_sample_mask,
                             log_residual_body, log_residual_enu, MapErrorModel, map_error_model_from_scenario)
-from ..scenario import build_dataclass
+from ..schema import build_dataclass
 from ..sins import apply_correction, mechanize
 from ..solution import Innovations, Solution, Track
 from ..start import estimator_scenario, initial_sins_state, stream_timeline

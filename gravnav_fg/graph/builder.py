@@ -30,7 +30,7 @@ from .. import earth, measurements, noise
 from ..imu_timeline import ImuTimeline
 from ..attitude import dcm_from_quat
 from ..measurements import GravityModel
-from ..scenario import build_dataclass
+from ..schema import build_dataclass
 from ..solution import Track
 from . import factors, preintegration as pre
 

@@ -2,18 +2,18 @@
 
 - :mod:`.field`: true fields, callables ``field(lat_rad, lon_rad) -> anomaly (m/s^2)``
   (:class:`ZeroField`, :class:`AnalyticField`, :class:`GridField`) and seeded FFT synthesis
-  (:class:`SyntheticFieldSpec`, :func:`synthesize_field`);
-- :mod:`.mapdb`: the on-board :class:`MapDatabase` (lookup, nine-point / full-plane gradients)
-  and its production from the truth (:class:`MapSpec`, :func:`make_map_database`);
+  (:class:`FieldSpec`, :class:`Region`, :func:`synthesize_field`);
+- :mod:`.mapdb`: the on-board :class:`MapDatabase` (lookup, nine-point / full-plane gradients);
+- :mod:`.production`: the map made from the truth (:class:`MapSpec`, :func:`make_map_database`);
 - :mod:`.io`: NetCDF/GMT and ASCII grids (:func:`read_grid`, :func:`write_grid`);
 - :mod:`.suitability`: std, roughness, entropy, correlation, slope; region ranking;
 - :mod:`.plots`: map/track and suitability figures; :mod:`.commands`: ``gravnav map``.
 """
 
-from gravnav_fg.gravity.field import (AnalyticField, GridField, SyntheticFieldSpec, ZeroField,
-                                      synthesize_field)
+from gravnav_fg.gravity.field import AnalyticField, FieldSpec, GridField, Region, ZeroField, synthesize_field
 from gravnav_fg.gravity.io import read_grid, write_grid
-from gravnav_fg.gravity.mapdb import MapDatabase, MapSpec, make_map_database
+from gravnav_fg.gravity.mapdb import MapDatabase
+from gravnav_fg.gravity.production import MapSpec, make_map_database
 
-__all__ = ["AnalyticField", "GridField", "MapDatabase", "MapSpec", "SyntheticFieldSpec",
-           "ZeroField", "make_map_database", "read_grid", "synthesize_field", "write_grid"]
+__all__ = ["AnalyticField", "FieldSpec", "GridField", "MapDatabase", "MapSpec", "Region", "ZeroField",
+           "make_map_database", "read_grid", "synthesize_field", "write_grid"]

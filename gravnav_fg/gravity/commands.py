@@ -106,9 +106,9 @@ def _read(args):
 
 def cmd_synthesize(args):
     """Handler of ``map synthesize``."""
-    from gravnav_fg.gravity.field import SyntheticFieldSpec, synthesize_field
+    from gravnav_fg.gravity.field import FieldSpec, Region, synthesize_field
     from gravnav_fg.gravity.io import write_grid
-    from gravnav_fg.gravity.mapdb import MapSpec, make_map_database
+    from gravnav_fg.gravity.production import MapSpec, make_map_database
 
     check_output_file(args.out)
     if args.truth_out:
@@ -125,10 +125,10 @@ def cmd_synthesize(args):
                                                         f"field's grid (--truth-resolution {args.truth_resolution:g})")
     # the truth extends one map cell beyond the region so that the map's cell centres cover it
     la0, la1, lo0, lo1 = np.array(args.region) + args.resolution * np.array([-1, 1, -1, 1])
-    field = synthesize_field(SyntheticFieldSpec(
-        float(la0), float(la1), float(lo0), float(lo1), resolution_deg=args.truth_resolution,
-        std_mgal=args.std, spectral_slope=args.slope, corner_wavelength_km=args.corner_km,
-        cutoff_wavelength_km=args.cutoff_km, seed=args.seed))
+    field = synthesize_field(FieldSpec(resolution_deg=args.truth_resolution, std_mgal=args.std,
+                                       spectral_slope=args.slope, corner_wavelength_km=args.corner_km,
+                                       cutoff_wavelength_km=args.cutoff_km, seed=args.seed),
+                             Region(float(la0), float(la1), float(lo0), float(lo1)))
     map_db = make_map_database(field, MapSpec(
         resolution_deg=args.resolution, white_error_mgal=args.white_error,
         correlated_error_mgal=args.correlated_error,

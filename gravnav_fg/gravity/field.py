@@ -24,13 +24,14 @@ attenuation factor s^(n+2) steepens it at wavelengths below some tens of km. The
 beta = 3 with features between about 5 and 50 km is a modelling choice, not a fit to a region.
 """
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from scipy import fft
 
 from gravnav_fg.earth import MGAL, radii
 from gravnav_fg.gravity.mapdb import MapDatabase, RegularGrid
+from gravnav_fg.schema import NONNEG, POSITIVE
 
 
 class ZeroField:
@@ -118,47 +119,65 @@ class GridField:
 
 
 @dataclass(frozen=True)
-class SyntheticFieldSpec:
-    """Parameters of a synthetic true field (see the module docstring for the spectrum).
+class Region:
+    """A lat/lon box (deg) a true field must cover."""
+
+    lat_min_deg: float
+    lat_max_deg: float
+    lon_min_deg: float
+    lon_max_deg: float
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """The true gravity field: a scenario's ``[field]`` table, and the parameters of
+    :func:`synthesize_field` (see the module docstring for the spectrum).
 
     Attributes
     ----------
-    lat_min_deg, lat_max_deg, lon_min_deg, lon_max_deg : float
-        Region that must be covered (the grid extends two nodes beyond it, on multiples of
-        the resolution, so the whole region is inside the bicubic valid zone).
-    resolution_deg : float
-        Node spacing (deg), much finer than the map.
+    kind : str
+        ``"synthetic"`` (:func:`synthesize_field` over the track's region widened by
+        ``margin_deg``), ``"zero"``, ``"analytic"`` (:class:`AnalyticField`: sinusoids of
+        amplitude ``std_mgal`` and wavelength ``corner_wavelength_km``) or ``"grid"`` (a
+        NetCDF grid file at ``path``, relative to the scenario file).
+    seed : int
+        Seed of ``numpy.random.default_rng``.
     std_mgal : float
         Standard deviation of the returned grid (mGal), exact.
+    resolution_deg : float
+        Node spacing (deg), much finer than the map.
+    margin_deg : float
+        How far (deg) the field extends beyond the track on each side.
     spectral_slope : float
         beta: the 2-D PSD falls as |k|^-beta between the corner and cutoff wavelengths.
     corner_wavelength_km : float
         Longest feature scale: the PSD is flat above this wavelength.
     cutoff_wavelength_km : float
         Shortest feature scale: no power below this wavelength.
-    seed : int
-        Seed of ``numpy.random.default_rng``.
+    path : str
+        The grid file of ``kind = "grid"``.
     """
 
-    lat_min_deg: float
-    lat_max_deg: float
-    lon_min_deg: float
-    lon_max_deg: float
-    resolution_deg: float = 0.005
-    std_mgal: float = 20.0
-    spectral_slope: float = 3.0
-    corner_wavelength_km: float = 50.0
-    cutoff_wavelength_km: float = 2.0
+    kind: str = field(default="synthetic", metadata={"choices": ("synthetic", "zero", "analytic", "grid")})
     seed: int = 0
+    std_mgal: float = field(default=20.0, metadata=NONNEG)
+    resolution_deg: float = field(default=0.005, metadata=POSITIVE)
+    margin_deg: float = field(default=0.5, metadata=NONNEG)
+    spectral_slope: float = field(default=3.0, metadata=POSITIVE)
+    corner_wavelength_km: float = field(default=50.0, metadata=POSITIVE)
+    cutoff_wavelength_km: float = field(default=2.0, metadata=POSITIVE)
+    path: str = ""
 
 
-def field_axes(spec):
-    """Node axes (deg) of the synthetic grid: multiples of the resolution, 2 nodes of margin."""
-    res = spec.resolution_deg
-    if not (spec.lat_max_deg > spec.lat_min_deg and spec.lon_max_deg > spec.lon_min_deg):
-        raise ValueError(f"empty region in {spec}")
+def field_axes(region, resolution_deg):
+    """Node axes (deg) of a field grid over ``region``: multiples of ``resolution_deg``, two
+    nodes beyond the region on each side (so that the whole region is inside the bicubic
+    valid zone)."""
+    res = resolution_deg
+    if not (region.lat_max_deg > region.lat_min_deg and region.lon_max_deg > region.lon_min_deg):
+        raise ValueError(f"empty region in {region}")
     axes = []
-    for lo, hi in ((spec.lat_min_deg, spec.lat_max_deg), (spec.lon_min_deg, spec.lon_max_deg)):
+    for lo, hi in ((region.lat_min_deg, region.lat_max_deg), (region.lon_min_deg, region.lon_max_deg)):
         k0 = int(np.floor(lo / res + 1e-9)) - 2
         k1 = int(np.ceil(hi / res - 1e-9)) + 2
         axes.append(np.round(np.arange(k0, k1 + 1) * res, 12))
@@ -179,8 +198,10 @@ def psd_shape(k, spec):
     return np.where(k <= k_max, np.maximum(k, k_c) ** (-spec.spectral_slope), 0.0)
 
 
-def synthesize_field(spec):
-    """Seeded FFT synthesis of a Gaussian random anomaly field (module docstring).
+def synthesize_field(spec, region):
+    """Seeded FFT synthesis of a Gaussian random anomaly field (module docstring) over
+    ``region`` (a :class:`Region`) with the spectrum, resolution and seed of ``spec`` (a
+    :class:`FieldSpec`).
 
     The field is generated on a periodic grid padded by at least one corner wavelength on each
     axis (so the periodic wrap-around does not correlate opposite edges), then cropped.
@@ -188,9 +209,9 @@ def synthesize_field(spec):
     Returns
     -------
     GridField
-        With ``metadata = {"synthetic_field_spec": asdict(spec)}``.
+        With ``metadata = {"field_spec": asdict(spec), "region": asdict(region)}``.
     """
-    lat_deg, lon_deg = field_axes(spec)
+    lat_deg, lon_deg = field_axes(region, spec.resolution_deg)
     lat_c = 0.5 * (lat_deg[0] + lat_deg[-1])
     dy, dx = node_spacing_m(lat_c, spec.resolution_deg)
     pad_y = int(np.ceil(spec.corner_wavelength_km * 1e3 / dy))
@@ -206,4 +227,4 @@ def synthesize_field(spec):
     values = fft.irfft2(spectrum * amp, s=(ny, nx))[:lat_deg.size, :lon_deg.size]
     values = values - values.mean()
     values *= spec.std_mgal / values.std()
-    return GridField(lat_deg, lon_deg, values, {"synthetic_field_spec": asdict(spec)})
+    return GridField(lat_deg, lon_deg, values, {"field_spec": asdict(spec), "region": asdict(region)})

@@ -127,3 +127,17 @@ def test_gravitation_plus_centrifugal_is_normal_gravity():
     # Gravitation is close to GM / r^2 in magnitude (J2 and beyond make the rest).
     r = np.linalg.norm(earth.geodetic_to_ecef(lat, lon, h))
     assert np.linalg.norm(g) == pytest.approx(earth.GM / r**2, rel=2e-3)
+
+
+def test_rhumb_line_along_a_parallel_and_a_meridian():
+    lat = np.deg2rad(30.0)
+    r_m, r_n = earth.radii(lat)
+    bearing, length = earth.rhumb_line(lat, 0.0, lat, np.deg2rad(1.0))
+    assert abs(bearing - np.pi / 2) < 1e-15 and abs(length - r_n * np.cos(lat) * np.deg2rad(1.0)) < 1e-6
+    # A meridian arc: compare with the fine trapezoid integral of R_M.
+    grid = np.linspace(lat, lat + np.deg2rad(2.0), 200001)
+    arc = np.trapezoid(earth.radii(grid)[0], grid)
+    bearing, length = earth.rhumb_line(lat, 1.0, lat + np.deg2rad(2.0), 1.0)
+    assert abs(bearing) < 1e-15 and abs(length - arc) < 1e-3
+    q = np.linspace(-2.0, 2.0, 9)
+    np.testing.assert_allclose(earth.isometric_latitude(earth.latitude_from_isometric(q)), q, atol=1e-14)

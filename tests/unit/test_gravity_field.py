@@ -1,10 +1,12 @@
 """True fields: zero and analytic fields, FFT synthesis (std, spectral slope, seeding), GridField."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from gravnav_fg.earth import MGAL
-from gravnav_fg.gravity.field import (AnalyticField, GridField, SyntheticFieldSpec, ZeroField,
+from gravnav_fg.gravity.field import (AnalyticField, FieldSpec, GridField, Region, ZeroField,
                                       node_spacing_m, synthesize_field)
 
 
@@ -23,14 +25,14 @@ def measured_slope(field, resolution_deg, shortest_km=5.0, longest_km=25.0):
     return -np.polyfit(np.log(k_mean), np.log(p_mean), 1)[0]
 
 
-SPEC = SyntheticFieldSpec(30.0, 31.5, 124.0, 125.5, resolution_deg=0.01, std_mgal=25.0, seed=7)
+REGION = Region(30.0, 31.5, 124.0, 125.5)
+SPEC = FieldSpec(resolution_deg=0.01, std_mgal=25.0, seed=7)
 
 
 @pytest.mark.parametrize("beta", [2.5, 3.0, 4.0])
 def test_synthesized_std_and_spectral_slope(beta):
-    spec = SyntheticFieldSpec(30.0, 31.5, 124.0, 125.5, resolution_deg=0.01, std_mgal=25.0,
-                              spectral_slope=beta, seed=11)
-    field = synthesize_field(spec)
+    spec = FieldSpec(resolution_deg=0.01, std_mgal=25.0, spectral_slope=beta, seed=11)
+    field = synthesize_field(spec, REGION)
     assert abs(field.values_mgal.std() / 25.0 - 1) < 0.1
     # std of the interpolated field at random points inside the region
     rng = np.random.default_rng(0)
@@ -41,7 +43,7 @@ def test_synthesized_std_and_spectral_slope(beta):
 
 
 def test_grid_covers_region_and_features_are_5_to_50_km():
-    field = synthesize_field(SPEC)
+    field = synthesize_field(SPEC, REGION)
     assert field.lat_deg[0] < 30.0 and field.lat_deg[-1] > 31.5
     assert field.lon_deg[0] < 124.0 and field.lon_deg[-1] > 125.5
     assert np.all(np.isfinite(field(np.deg2rad([30.0, 31.5]), np.deg2rad([124.0, 125.5]))))
@@ -52,15 +54,15 @@ def test_grid_covers_region_and_features_are_5_to_50_km():
 
 
 def test_same_seed_same_field_different_seed_differs():
-    a = synthesize_field(SPEC).values_mgal
-    b = synthesize_field(SPEC).values_mgal
-    c = synthesize_field(SyntheticFieldSpec(**{**SPEC.__dict__, "seed": 8})).values_mgal
+    a = synthesize_field(SPEC, REGION).values_mgal
+    b = synthesize_field(SPEC, REGION).values_mgal
+    c = synthesize_field(replace(SPEC, seed=8), REGION).values_mgal
     np.testing.assert_array_equal(a, b)
     assert np.corrcoef(a.ravel(), c.ravel())[0, 1] < 0.5
 
 
 def test_grid_field_interpolates_nodes_and_is_nan_outside():
-    field = synthesize_field(SPEC)
+    field = synthesize_field(SPEC, REGION)
     i, j = 40, 57
     value = field(np.deg2rad(field.lat_deg[i]), np.deg2rad(field.lon_deg[j]))
     assert value == pytest.approx(field.values_mgal[i, j] * MGAL, abs=1e-12)
@@ -74,7 +76,7 @@ def test_grid_field_is_smooth_between_nodes():
 
     A C1-only interpolant would change it by O(1) of its size at each node.
     """
-    field = synthesize_field(SPEC)
+    field = synthesize_field(SPEC, REGION)
     lat = np.deg2rad(np.linspace(30.5, 30.6, 2001))
     g = field(lat, np.deg2rad(124.7)) / MGAL
     d2 = np.diff(g, 2)

@@ -5,8 +5,9 @@ import pytest
 
 from gravnav_fg.earth import MGAL, radii
 from gravnav_fg.errors import MapError
-from gravnav_fg.gravity.field import AnalyticField, GridField, SyntheticFieldSpec, synthesize_field
-from gravnav_fg.gravity.mapdb import MapDatabase, MapSpec, make_map_database
+from gravnav_fg.gravity.field import AnalyticField, FieldSpec, GridField, Region, synthesize_field
+from gravnav_fg.gravity.mapdb import MapDatabase
+from gravnav_fg.gravity.production import MapSpec, make_map_database
 
 FIELD = AnalyticField(30.0, 60.0, 50.0, 30.7, 124.2)
 RNG_POINTS = np.random.default_rng(1)
@@ -153,7 +154,7 @@ def test_scalar_and_array_shapes_and_longitude_wrap():
 
 def test_bicubic_gradient_lookup_is_smooth_and_deterministic():
     """The H_g the estimators use: C2 along a line (no jumps of the second difference)."""
-    db = make_map_database(synthesize_field(SyntheticFieldSpec(30, 31, 124, 125, seed=3)),
+    db = make_map_database(synthesize_field(FieldSpec(seed=3), Region(30, 31, 124, 125)),
                            MapSpec(white_error_mgal=1.0, seed=1))
     lat = np.deg2rad(np.linspace(30.4, 30.6, 4001))
     d_lat, _, inside = db.gradient(lat, np.deg2rad(124.5), "nine-point", "bicubic")
@@ -169,7 +170,7 @@ def test_bicubic_gradient_lookup_is_smooth_and_deterministic():
 def test_identity_ignores_the_last_bits_but_not_a_real_change():
     """The same map computed on another CPU differs by ~1e-14 mGal (vectorized FFT paths):
     the same identity; a 1e-3 mGal change in one cell or a shifted axis: another identity."""
-    db = make_map_database(synthesize_field(SyntheticFieldSpec(30, 31, 124, 125, seed=3)), MapSpec(seed=1))
+    db = make_map_database(synthesize_field(FieldSpec(seed=3), Region(30, 31, 124, 125)), MapSpec(seed=1))
     rng = np.random.default_rng(0)
     ulps = db.values_mgal * (1.0 + rng.choice([-4, 4], db.values_mgal.shape) * np.finfo(float).eps)
     assert not np.array_equal(ulps, db.values_mgal)

@@ -5,7 +5,8 @@ import math
 import pytest
 
 from gravnav_fg import noise
-from gravnav_fg.scenario import AccelSpec, DepthSpec, GravimeterSpec, GyroSpec, LogSpec, MapConfig
+from gravnav_fg.gravity.production import MapSpec
+from gravnav_fg.scenario import AccelSpec, DepthSpec, GravimeterSpec, GyroSpec, LogSpec
 
 
 def test_unit_constants_match_hand_values():
@@ -50,9 +51,9 @@ def test_total_bias_sigma_is_root_sum_square():
 
 def test_gravity_sigma_combines_gravimeter_and_map_errors():
     sigma = noise.gravity_sigma(GravimeterSpec(white_mgal=5.0),
-                                MapConfig(white_error_mgal=1.0, correlated_error_mgal=2.0))
+                                MapSpec(white_error_mgal=1.0, correlated_error_mgal=2.0))
     assert sigma == pytest.approx(math.sqrt(30.0) * 1e-5, rel=1e-12)
-    assert noise.gravity_sigma(GravimeterSpec(white_mgal=5.0), MapConfig()) == pytest.approx(5e-5, rel=1e-12)
+    assert noise.gravity_sigma(GravimeterSpec(white_mgal=5.0), MapSpec()) == pytest.approx(5e-5, rel=1e-12)
 
 
 def test_log_and_depth_sigma():

@@ -13,9 +13,7 @@ from gravnav_fg import earth
 from gravnav_fg.attitude import dcm_from_euler, dcm_from_quat, quat_from_dcm
 from gravnav_fg.errors import ScenarioError
 from gravnav_fg.scenario import InitialState, Segment, load_scenario
-from gravnav_fg.trajectory import (PITCH_RATE, generate_truth, isometric_latitude,
-                                   latitude_from_isometric, plan_motion, rhumb_line,
-                                   truth_from_plan)
+from gravnav_fg.trajectory import PITCH_RATE, generate_truth, plan_motion, truth_from_plan
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "data" / "scenarios"
 
@@ -261,33 +259,19 @@ def test_waypoint_leg_arrives(heading_deg, lat_deg, lon_deg):
     init = InitialState(lat_deg=30.7, lon_deg=124.2, height_m=-50.0, speed_m_s=8.0, heading_deg=heading_deg)
     segments = [Segment("waypoint", lat_deg=lat_deg, lon_deg=lon_deg, turn_rate_deg_s=0.5)]
     target = np.deg2rad(lat_deg), np.deg2rad(lon_deg)
-    truth = make_truth(init, segments, rhumb_line(np.deg2rad(30.7), np.deg2rad(124.2), *target)[1] / 8.0 + 800.0)
+    truth = make_truth(init, segments, earth.rhumb_line(np.deg2rad(30.7), np.deg2rad(124.2), *target)[1] / 8.0 + 800.0)
     end = truth.segment_end[0]
     assert end < truth.t.size - 1
     miss = ecef_distance(truth.lat[end], truth.lon[end], truth.h[end], *target, truth.h[end])
     leg_start = np.flatnonzero(np.abs(np.diff(truth.euler()[0][: end + 1])) > 0)
     leg_start = leg_start[-1] + 1 if leg_start.size else 0
-    bearing, length = rhumb_line(truth.lat[leg_start], truth.lon[leg_start], *target)
+    bearing, length = earth.rhumb_line(truth.lat[leg_start], truth.lon[leg_start], *target)
     assert miss < 8.0 * 0.01 / 2 + 1e-7 * length + 1e-3
     heading = truth.euler()[0]
     np.testing.assert_allclose(np.mod(heading[leg_start:end + 1] - bearing + np.pi, 2 * np.pi) - np.pi, 0.0,
                                atol=1e-12)
     turned = np.mod(heading[leg_start] - np.deg2rad(heading_deg) + np.pi, 2 * np.pi) - np.pi
     assert abs(leg_start * 0.01 - abs(turned) / np.deg2rad(0.5)) <= 0.005 + 1e-9  # at the given rate
-
-
-def test_rhumb_line_along_a_parallel_and_a_meridian():
-    lat = np.deg2rad(30.0)
-    r_m, r_n = earth.radii(lat)
-    bearing, length = rhumb_line(lat, 0.0, lat, np.deg2rad(1.0))
-    assert abs(bearing - np.pi / 2) < 1e-15 and abs(length - r_n * np.cos(lat) * np.deg2rad(1.0)) < 1e-6
-    # A meridian arc: compare with the fine trapezoid integral of R_M.
-    grid = np.linspace(lat, lat + np.deg2rad(2.0), 200001)
-    arc = np.trapezoid(earth.radii(grid)[0], grid)
-    bearing, length = rhumb_line(lat, 1.0, lat + np.deg2rad(2.0), 1.0)
-    assert abs(bearing) < 1e-15 and abs(length - arc) < 1e-3
-    q = np.linspace(-2.0, 2.0, 9)
-    np.testing.assert_allclose(isometric_latitude(latitude_from_isometric(q)), q, atol=1e-14)
 
 
 def test_scenario_is_cut_at_its_duration():
