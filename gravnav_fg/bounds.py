@@ -270,9 +270,19 @@ def _series(rec, cov):
 
 
 def posterior_bounds(stream, map_db, lag_s=60.0, expected=False, scenario=None):
-    """Filtering, fixed-lag (lag ``lag_s``) and smoothing PCRLB of a stream (``expected``:
-    the expected-information variant, see the module docstring; ``scenario``: the model's,
-    as in :func:`filtering_recursion`).
+    """Filtering, fixed-lag and smoothing posterior Cramer-Rao bounds of a simulated stream.
+
+    Parameters
+    ----------
+    stream : gravnav_fg.stream.Stream
+        With truth (the bounds are evaluated along it).
+    map_db : gravnav_fg.gravity.mapdb.MapDatabase
+    lag_s : float
+        The fixed-lag bound's lag, s.
+    expected : bool
+        The expected-information variant (see the module docstring).
+    scenario : gravnav_fg.scenario.Scenario, optional
+        The model's scenario, as in :func:`filtering_recursion`.
 
     Returns
     -------

@@ -1,4 +1,4 @@
-"""Sensor and map faults (issue 7): injection into simulated data, and IMU-gap bridging.
+"""Sensor and map faults: injection into simulated data, and IMU-gap bridging.
 
 The faults are declared in a scenario's ``[faults]`` section (:class:`gravnav_fg.scenario.Faults`,
 documented in :mod:`gravnav_fg.scenario`). The simulator applies them to the clean sensor

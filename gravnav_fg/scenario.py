@@ -10,7 +10,7 @@ dotted path such as ``imu.gyro.bias_deg_h``), the bad value and what is expected
 quantity is known but whose unit suffix is not (``bias_deg_s`` for ``bias_deg_h``) is refused
 with the expected spelling.
 
-Sensor faults (issue 7) are declared in an optional ``[faults]`` section, injected by
+Sensor faults are declared in an optional ``[faults]`` section, injected by
 :mod:`gravnav_fg.simulation` through :mod:`gravnav_fg.faults`; times are seconds from the
 scenario start and every window must lie inside ``scenario.duration_s``::
 
@@ -422,8 +422,20 @@ def parse_scenario(text, source="<string>"):
 
 
 def load_scenario(path, duration_s=None):
-    """Read and validate a scenario file (see :func:`parse_scenario`), optionally cut to its
-    first ``duration_s`` seconds (:func:`with_duration`)."""
+    """Read and validate a scenario file.
+
+    Parameters
+    ----------
+    path : path-like
+        The TOML file (``data/scenarios/*.toml`` are annotated examples).
+    duration_s : float, optional
+        Cut the scenario to its first ``duration_s`` seconds (:func:`with_duration`).
+
+    Returns
+    -------
+    Scenario
+        See :func:`parse_scenario`; refusals raise :class:`gravnav_fg.errors.ScenarioError`.
+    """
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")

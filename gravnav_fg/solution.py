@@ -159,14 +159,29 @@ def solution_to_dataset(solution):
 
 
 def write_solution(solution, path):
-    """Write a solution file atomically (temp file + rename)."""
+    """Write a solution file atomically (temp file + rename).
+
+    Parameters
+    ----------
+    solution : Solution
+    path : path-like
+        NetCDF-4 file; its directory must exist.
+    """
     write_dataset_atomic(solution_to_dataset(solution), path)
 
 
 def read_solution(path):
     """Read and validate a solution file written by :func:`write_solution`.
 
-    Every value must be finite, except NaN in the :data:`UNCERTAINTY_FIELDS` of each track.
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    Solution
+        Every value must be finite, except NaN in the :data:`UNCERTAINTY_FIELDS` of each
+        track; otherwise :class:`gravnav_fg.errors.StreamError` names the file and variable.
     """
     ds = read_dataset(path, required={}, kind="solution",
                       nan_allowed=lambda var: var.endswith(tuple(f"_{key}" for key in UNCERTAINTY_FIELDS

@@ -395,8 +395,16 @@ def _stream_dataset(stream):
 
 
 def write_stream(stream, path, compress=False):
-    """Write a :class:`Stream` to ``path`` atomically (:func:`write_dataset_atomic`), with
-    optional lossless compression."""
+    """Write a stream file atomically (:func:`write_dataset_atomic`).
+
+    Parameters
+    ----------
+    stream : Stream
+    path : path-like
+        NetCDF-4 file; its directory must exist.
+    compress : bool
+        Lossless zlib compression of the variables.
+    """
     write_dataset_atomic(_stream_dataset(stream), path, compress=compress)
 
 
@@ -446,6 +454,14 @@ def _check_imu_steps(t, rate_hz, path):
 
 def read_stream(path):
     """Read and validate a stream file written by :func:`write_stream`.
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    Stream
 
     Raises
     ------

@@ -30,7 +30,7 @@ the Eotvos-coupled east velocity. By default one gravimeter sample is used every
 model honest (position NEES near 2 instead of 4-9 with 1-30 s spacing on 3-h paper-nav-grade
 runs; see the EKF issue note); set it to 0 to use every sample.
 
-Faults (issue 7): dropouts simply leave epochs without updates (the covariance grows on
+Faults: dropouts simply leave epochs without updates (the covariance grows on
 propagation alone); outliers and steps meet the chi-square gate and are counted in
 ``gravity_rejected``/``log_rejected``. IMU time comes from ``stream.imu_t``, not from a
 uniform count: the samples are placed on their grid t0 + m / imu_rate_hz

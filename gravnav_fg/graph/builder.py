@@ -12,8 +12,8 @@ attached to the nearest keyframe; several readings of one kind at a keyframe are
 With a map-error model (``[estimator.map_error]``, :class:`gravnav_fg.measurements.MapErrorModel`)
 keyframe 0 and every keyframe with a gravimeter sample carry the map error M(k), linked to the
 previous one by the Gauss-Markov transition over the distance travelled between them, and the
-gravity factors read Z_g - M(k). (M only where it is observed: one M per keyframe made the
-fixed-lag update 3x slower, measured.)
+gravity factors read Z_g - M(k). (M only where it is observed: one M per keyframe makes the
+fixed-lag update several times slower.)
 
 Measurement factors are made as Python custom factors (:mod:`.factors`); every mode uses them
 frozen into native linear factors, because Python factors are slow inside GTSAM's solvers on

@@ -34,8 +34,7 @@ All solvers use QR factorization: Cholesky fails on navigation-grade noise
 1-sigma values come from marginal covariances of a QR Bayes tree, rotated to ENU
 (:func:`.builder.enu_covariances`), every ``covariance_stride`` keyframes of every track and
 at its last keyframe (NaN in between; default 10, i.e. every 10 s): a marginal away from the
-Bayes tree's root costs more than the update itself (measured, fixed-lag, 60-s lag: 2.6 ms
-for the lagged pose against 0.8 ms for the update).
+Bayes tree's root costs more than the update itself.
 """
 
 import time
@@ -62,7 +61,7 @@ def isam2_params(wildfire_threshold=0.001):
     where the solution changed by more than this (GTSAM's default 0.001). ``np.inf`` solves
     just the re-eliminated cliques, which hold the newest keyframe: its estimate is exact, the
     older ones are left stale until ``calculateBestEstimate`` (the ``isam2`` mode, whose
-    per-update cost otherwise grows with the run: 1.7 -> 12 ms over 60 min, measured).
+    per-update cost otherwise grows with the run).
     """
     params = gtsam.ISAM2Params()
     params.setFactorization("QR")
@@ -358,8 +357,7 @@ class _FixedLag:
         """Replace the smoother by a fresh one holding the same factors, linearization point
         and timestamps (the same solution: nothing is relinearized). GTSAM keeps an empty slot
         for every factor the smoother has marginalized out, four per keyframe here, so its
-        memory otherwise grows with the run (measured: 5 MB above the stream after 2 h,
-        28 MB after 24 h)."""
+        memory otherwise grows with the run (``experiments/long_run_memory.py``)."""
         old = self.smoother
         stored, graph = old.getFactors(), gtsam.NonlinearFactorGraph()
         for i in range(stored.size()):

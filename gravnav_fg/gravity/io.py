@@ -291,6 +291,12 @@ def write_grid(map_db, path):
     attributes of :func:`gravnav_fg.cf.global_attributes` (``history``: UTC time stamp and
     command line); no variable has a ``_FillValue`` (CF forbids one on coordinates).
 
+    Parameters
+    ----------
+    map_db : MapDatabase
+    path : path-like
+        NetCDF-4 file; its directory must exist.
+
     Returns
     -------
     pathlib.Path

@@ -440,24 +440,6 @@ class MapDatabase:
                    "full_plane_half_width": self.full_plane_half_width,
                    "gravnav_metadata": json.dumps(self.metadata, sort_keys=True)})
 
-    @classmethod
-    def from_dataarray(cls, da, source="<dataarray>"):
-        """Build from a DataArray with dims (lat, lon), ascending axes and units mGal.
-
-        General files (other names, orders, units) go through
-        :func:`gravnav_fg.gravity.io.read_grid`.
-        """
-        name = da.name or "z"
-        if tuple(da.dims) != ("lat", "lon"):
-            raise MapError(source, name, f"dims must be ('lat', 'lon'), got {tuple(da.dims)}")
-        units = str(da.attrs.get("units", ""))
-        if units.lower() != "mgal":
-            raise MapError(source, name, f"units must be mGal, got {units!r}")
-        meta = da.attrs.get("gravnav_metadata")
-        metadata = json.loads(meta) if meta else {}
-        return cls(da["lat"].values, da["lon"].values, da.values, metadata,
-                   int(da.attrs.get("full_plane_half_width", 2)), source)
-
 
 def _readonly(a):
     arr = np.array(a, dtype=np.float64)
