@@ -39,12 +39,11 @@ import json
 import re
 import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from .errors import ScenarioError
 from .gravity.field import FieldSpec
 from .gravity.production import MapSpec
-from .schema import LATITUDE, LONGITUDE, NONNEG, POSITIVE, build_dataclass, unknown_key_error
+from .schema import LATITUDE, LONGITUDE, NONNEG, POSITIVE, build_dataclass, read_toml_text, unknown_key_error
 
 
 @dataclass(frozen=True)
@@ -436,13 +435,7 @@ def load_scenario(path, duration_s=None):
     Scenario
         See :func:`parse_scenario`; refusals raise :class:`gravnav_fg.errors.ScenarioError`.
     """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(path, "<file>", f"cannot be read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(path, "<file>", "is not UTF-8 text") from None
+    text = read_toml_text(path)
     if duration_s is not None:
         text = with_duration(text, duration_s, str(path))
     return parse_scenario(text, source=str(path))

@@ -8,6 +8,7 @@ suffix is not (``bias_deg_s`` for ``bias_deg_h``) is refused with the expected s
 """
 
 import dataclasses
+from pathlib import Path
 
 from .errors import ScenarioError
 
@@ -96,3 +97,14 @@ def build_dataclass(cls, table, source, prefix):
     if missing:
         raise ScenarioError(source, f"{prefix}.{missing[0]}" if prefix else missing[0], "required key is missing")
     return cls(**kwargs)
+
+
+def read_toml_text(path):
+    """The text of a configuration file, or a ScenarioError naming it (unreadable, not UTF-8)."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(path, "<file>", f"cannot be read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(path, "<file>", "is not UTF-8 text") from None

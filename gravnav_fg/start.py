@@ -23,14 +23,13 @@ Initial state: the stream's IMU timeline with the depth sensor's heights at its 
 
 import dataclasses
 import tomllib
-from pathlib import Path
 
 import numpy as np
 
 from .errors import ScenarioError
 from .imu_timeline import ImuTimeline
 from .scenario import parse_scenario
-from .schema import build_dataclass
+from .schema import build_dataclass, read_toml_text
 from .sins import SinsState
 
 #: The ``[estimator.*]`` tables a configuration file may hold.
@@ -70,14 +69,7 @@ def parse_estimator_config(text, source="<estimator config>"):
 
 def read_estimator_config(path):
     """Read an estimator configuration file (:func:`parse_estimator_config`)."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(path, "<file>", f"cannot be read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(path, "<file>", "is not UTF-8 text") from None
-    return parse_estimator_config(text, str(path))
+    return parse_estimator_config(read_toml_text(path), str(path))
 
 
 def estimator_scenario(stream, overrides=None):
