@@ -33,14 +33,18 @@ def main(argv=None):
     parser = argument_parser(__doc__, "2 runs of 300 s, two values per factor", seed=99)
     add_study_options(parser, "map_quality", runs=5)
     parser.add_argument("--duration", type=float, default=3600.0)
+    parser.add_argument("--factors", default=",".join(FACTORS), help=f"comma-separated subset of {', '.join(FACTORS)}")
     parser.add_argument("--out", type=Path, help="directory of map_quality_sweep.md and .png (default experiments/results, "
                                                  "with --quick experiments/results/quick)")
     args = parser.parse_args(argv)
+    factors = {name: FACTORS[name] for name in args.factors.split(",") if name in FACTORS}
+    if not factors:
+        parser.error(f"--factors: none of {args.factors!r} is one of {', '.join(FACTORS)}")
     runs, duration = (2, 300.0) if args.quick else (args.runs, args.duration)
     base = with_duration(PAPER_SCENARIO.read_text(), duration, str(PAPER_SCENARIO))
     args.study_dir.mkdir(parents=True, exist_ok=True)
     rows, curves, ok = [], {}, True
-    for factor, (table, key, unit, full, quick) in FACTORS.items():
+    for factor, (table, key, unit, full, quick) in factors.items():
         for value in quick if args.quick else full:
             path = args.study_dir / f"{factor}_{value:g}.toml"
             path.write_text(with_value(base, table, key, value, str(PAPER_SCENARIO)))
@@ -67,8 +71,8 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(text, out / "map_quality_sweep.md")
     print(text)
-    fig, axes = plt.subplots(1, len(FACTORS), figsize=(4.2 * len(FACTORS), 3.6))
-    for ax, (factor, (_, key, unit, _, _)) in zip(axes, FACTORS.items()):
+    fig, axes = plt.subplots(1, len(factors), figsize=(4.2 * len(factors), 3.6), squeeze=False)
+    for ax, (factor, (_, key, unit, _, _)) in zip(axes[0], factors.items()):
         for name in ESTIMATORS:
             pts = curves.get((factor, name), [])
             ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=name)

@@ -1,6 +1,6 @@
 """Every experiment script runs with ``--quick`` and prints its ``figure:`` lines, so that none
 of them rots. Where ``--quick`` alone would take minutes, the options below shorten it further
-(fewer estimators, one fault, a 2.2-h long run); outputs go to the test's directory."""
+(fewer estimators, one fault, one map factor, a 2.2-h long run); outputs go to the test's directory."""
 
 import os
 import re
@@ -16,6 +16,7 @@ SCRIPTS = sorted(p.name for p in (ROOT / "experiments").glob("[!_]*.py"))
 #: Options added to ``--quick``, per script ({tmp} is the test's directory).
 SHORTER = {
     "bench_ekf.py": ["--repeat", "1"],
+    "bench_map.py": [],
     "bench_sim.py": ["--repeat", "1"],
     "bench_smoother.py": ["--modes", "fixed-lag,batch"],
     "bounds.py": ["--estimators", "ekf-full,batch", "--study-dir", "{tmp}/study", "--out", "{tmp}/report"],
@@ -23,7 +24,8 @@ SHORTER = {
     "fault_table.py": ["--only", "gravimeter_outlier", "--estimators", "ekf,fixed-lag", "--out", "{tmp}/fault_table.md"],
     "fixed_lag_sweep.py": ["--lags", "30", "--study-dir", "{tmp}/study", "--out", "{tmp}"],
     "long_run_memory.py": ["--hours", "2.2"],
-    "map_quality_sweep.py": ["--study-dir", "{tmp}/study", "--out", "{tmp}"],
+    "map_error_budget.py": [],
+    "map_quality_sweep.py": ["--factors", "map_error", "--study-dir", "{tmp}/study", "--out", "{tmp}"],
     "reproduce_paper.py": ["--out", "{tmp}"],
     "smoother_vs_ekf_60min.py": [],
     "turn_consistency.py": ["--estimators", "ekf-full,fixed-lag", "--study-dir", "{tmp}/study", "--out",
