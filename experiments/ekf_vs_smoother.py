@@ -31,9 +31,7 @@ from _common import (PAPER_SCENARIO, RESULTS, add_study_options, argument_parser
                      study_script)
 
 from gravnav_fg.estimators import AIDED
-from gravnav_fg.metrics import PAIRED_METRICS
-from gravnav_fg.report.console import figure_key, print_bounds, print_pair
-from gravnav_fg.study import find_pair
+from gravnav_fg.report.console import figure_key, print_bounds, print_pairs
 
 OUT = RESULTS / "ekf_vs_smoother"
 #: Where ``--quick`` writes (so that it leaves the full study's report alone).
@@ -58,13 +56,7 @@ def main(argv=None):
                                   ("latency_p99_ms", "ms", ".2f")):
             if math.isfinite(agg[metric]):  # the free-inertial reference has no NEES or latency, ekf no accel bias
                 print_figure(f"{figure_key(name)}_{metric}", agg[metric], unit, fmt)
-    for metric in PAIRED_METRICS:
-        suffix = "" if metric == "pos_rms_m" else f"_{metric.split('_')[0]}"   # pos (as before), vel, att
-        for ekf in ("ekf", "ekf-map", "ekf-full"):
-            for other in ("batch", "fixed-lag", "isam2"):
-                pair = find_pair(study.paired, other, ekf, metric)
-                if pair is not None:
-                    print_pair(pair, f"{figure_key(other)}_vs_{figure_key(ekf)}{suffix}_p_value")
+    print_pairs(study, ("batch", "fixed-lag", "isam2"), ("ekf", "ekf-map", "ekf-full"))
     ok &= print_bounds(study)
     report_line(study, args.out)
     return 0 if ok else 1

@@ -34,8 +34,7 @@ from _common import (RESULTS, SCENARIOS, add_study_options, argument_parser, par
                      study_script)
 
 from gravnav_fg.estimators import AIDED, REFERENCE
-from gravnav_fg.report.console import figure_key, print_bounds, print_pair
-from gravnav_fg.study import find_pair
+from gravnav_fg.report.console import figure_key, print_bounds, print_pairs
 
 OUT = RESULTS / "turn_consistency"
 OUT_QUICK = RESULTS / "quick" / "turn_consistency"
@@ -62,11 +61,7 @@ def main(argv=None):
             if not math.isfinite(value) and (name == REFERENCE or key in STATE_FIGURES):   # no covariance or state
                 continue
             ok &= print_figure(f"{figure_key(name)}_{suffix}", value, unit, fmt)
-    for metric in ("vel_rms_m_s", "att_rms_deg_U"):
-        for other in ("isam2", "fixed-lag", "batch"):
-            pair = find_pair(study.paired, other, "ekf-full", metric)
-            if pair is not None:
-                print_pair(pair, f"{figure_key(other)}_vs_ekffull_{metric.split('_')[0]}_p_value")
+    print_pairs(study, ("isam2", "fixed-lag", "batch"), ("ekf-full",), ("vel_rms_m_s", "att_rms_deg_U"))
     ok &= print_bounds(study)
     report_line(study, args.out)
     return 0 if ok else 1

@@ -251,3 +251,9 @@ def paired_test(first, second, alpha=0.05):
     return {"test": test, "n": int(diff.size), "p_value": p, "p_min": p_min, "median_diff": median,
             "mean_diff": float(np.mean(diff)) if diff.size else float("nan"),
             "first_wins": int(np.sum(diff < 0)), "verdict": verdict}
+
+
+def find_pair(paired, a, b, metric="pos_rms_m"):
+    """The paired test of estimators ``a`` and ``b`` (either order) on ``metric`` in a study's
+    list of :func:`paired_test` results, or None."""
+    return next((p for p in paired if {p["first"], p["second"]} == {a, b} and p["metric"] == metric), None)

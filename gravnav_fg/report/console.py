@@ -54,6 +54,19 @@ def print_bounds(study):
     return ok
 
 
+def print_pairs(study, smoothers, filters, paired_metrics=tuple(metrics.PAIRED_METRICS)):
+    """Print the paired test of every smoother against every filter on each metric as
+    ``figure: <smoother>_vs_<filter>[_vel|_att]_p_value = p 1`` (no suffix for position), with
+    what it compared (:func:`print_pair`); pairs the study lacks are left out."""
+    for metric in paired_metrics:
+        suffix = "" if metric == "pos_rms_m" else f"_{metric.split('_')[0]}"
+        for flt in filters:
+            for smoother in smoothers:
+                pair = metrics.find_pair(study.paired, smoother, flt, metric)
+                if pair is not None:
+                    print_pair(pair, f"{figure_key(smoother)}_vs_{figure_key(flt)}{suffix}_p_value")
+
+
 def print_pair(pair, figure_name):
     """Print a paired test's p-value as ``figure: <figure_name> = p 1`` and what it compared."""
     print_figure(figure_name, pair["p_value"], "1")

@@ -41,7 +41,8 @@ estimator its efficiency: its position RMS over the matching bound's (:data:`MAT
 with a bootstrap 95 % interval over the runs.
 """
 
-from .aggregate import MATCHING_BOUND, RunAverage, aggregate_study, find_pair
+from ..metrics import find_pair
+from .aggregate import MATCHING_BOUND, RunAverage, aggregate_study
 from .executors import EXECUTORS, make_executor
 from .run import Study, run_study
 from .spec import BOUND, QUICK_DURATION_S, StudySpec, make_spec, result_path, run_seed, solution_path, stream_path

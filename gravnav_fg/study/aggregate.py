@@ -219,8 +219,3 @@ def _efficiency(summaries, bounds, kind, n_resamples=2000):
                        random_state=np.random.default_rng(0)).confidence_interval
         low, high = float(ci.low), float(ci.high)
     return {"efficiency_bound": kind, "efficiency": value, "efficiency_ci_low": low, "efficiency_ci_high": high}
-
-
-def find_pair(paired, a, b, metric="pos_rms_m"):
-    """The paired test of estimators ``a`` and ``b`` (either order) on ``metric``, or None."""
-    return next((p for p in paired if {p["first"], p["second"]} == {a, b} and p["metric"] == metric), None)
