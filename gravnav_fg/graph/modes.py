@@ -470,8 +470,7 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
     progress : bool
         Show a progress bar.
     scenario : gravnav_fg.scenario.Scenario, optional
-        Sensor specifications, initial uncertainty and ``[estimator.*]`` tables; default the
-        stream's own (:func:`gravnav_fg.start.estimator_scenario`).
+        As for :func:`gravnav_fg.ekf.filter.run_ekf`.
 
     Returns
     -------
