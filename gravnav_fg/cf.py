@@ -49,6 +49,10 @@ VARIABLES = (
     ("*_att_cov_rad2", {"units": "rad2", "long_name": "attitude error covariance about east, north, up ({0})"}),
     ("*_vel_cov_m2_s2", {"units": "m2 s-2", "long_name": "east-north velocity error covariance ({0})"}),
     ("*_pos_cov_m2", {"units": "m2", "long_name": "east-north position error covariance ({0})"}),
+    ("*_extra_secondary_mass", {"units": "1", "long_name": "point-mass filter posterior mass outside the peak's "
+                                                          "mode ({0})"}),
+    ("*_extra_offset_en_m", {"units": "m", "long_name": "point-mass filter east and north offset from the "
+                                                       "log-aided track ({0})"}),
     ("*_extra_sigma_state", {"long_name": "1-sigma of each EKF error state ({0})", "comment": _EKF_STATES}),
     ("*_gyro_bias_cov_rad2_s2", {"units": "rad2 s-2", "long_name": "body-frame gyro bias error covariance ({0})"}),
     ("*_accel_bias_cov_m2_s4", {"units": "m2 s-4",

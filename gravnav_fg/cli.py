@@ -23,7 +23,8 @@ ESTIMATOR_HELP = ("free-inertial: SINS alone, height from depth (reference); ekf
                   "ekf-map: the EKF with the map-error state; ekf-full: the EKF with the factor graph's model "
                   "(gyro and accelerometer bias random walks, map error); isam2: factor graph, iSAM2 over the whole run "
                   "(smoothed); fixed-lag: factor graph, fixed-lag smoother (estimate at the lag); batch: "
-                  "factor graph, Gauss-Newton over the whole run")
+                  "factor graph, Gauss-Newton over the whole run; pmf: point-mass filter over the horizontal position "
+                  "offset of the log-aided SINS (map matching)")
 
 
 def _cmd_simulate(args):

@@ -6,8 +6,9 @@ import json
 REFERENCE = "free-inertial"
 #: The aided estimators: the paper's EKF, the EKF with the map-error state of
 #: ``[estimator.map_error]`` (11 states), the EKF with the factor graph's model (accelerometer
-#: biases and map error, 14 states) and the factor-graph modes.
-AIDED = ("ekf", "ekf-map", "ekf-full", "isam2", "fixed-lag", "batch")
+#: biases and map error, 14 states), the factor-graph modes and the point-mass filter over the
+#: horizontal position offset of the log-aided SINS (:mod:`gravnav_fg.pmf`).
+AIDED = ("ekf", "ekf-map", "ekf-full", "isam2", "fixed-lag", "batch", "pmf")
 ESTIMATORS = (REFERENCE, *AIDED)
 
 
@@ -42,6 +43,9 @@ def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None)
     elif name in ("ekf", "ekf-map", "ekf-full"):
         from .ekf.filter import run_ekf_named
         solution = run_ekf_named(name, stream, map_db, scenario, progress=progress)
+    elif name == "pmf":
+        from .pmf import run_pmf
+        solution = run_pmf(stream, map_db, progress=progress, scenario=scenario)
     else:
         from .graph.modes import run_graph
         solution = run_graph(name, stream, map_db, scenario, lag_s=lag_s, progress=progress)

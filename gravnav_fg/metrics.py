@@ -196,6 +196,51 @@ def error_summary(errors, cell_m):
     return out
 
 
+#: Chi-square(2) point of the 3-sigma ellipse of a horizontal position (probability 0.9973).
+THREE_SIGMA_NEES_2D = float(chi2.ppf(0.9973, 2))
+
+
+@dataclass(frozen=True)
+class Capture:
+    """Whether a run captured its position (:func:`capture`).
+
+    Attributes
+    ----------
+    converged : bool
+    rms_m : float
+        Horizontal RMS error over the final window, m.
+    time_s : float
+        Time from which the error stayed inside one map cell to the end, s (NaN if not converged).
+    inside_ellipse : float
+        Fraction of the window's epochs inside the estimator's own 3-sigma ellipse.
+    """
+
+    converged: bool
+    rms_m: float
+    time_s: float
+    inside_ellipse: float
+
+
+def capture(errors, cell_m, window_s, min_inside=0.9):
+    """Capture of a run with a large initial error: converged when over the final ``window_s``
+    every East and North error is smaller than one map cell (``cell_m``, East and North m) and
+    at least ``min_inside`` of the epochs with a covariance lie inside the estimator's own
+    3-sigma ellipse (NEES below :data:`THREE_SIGMA_NEES_2D`; a consistent estimator's error is
+    outside it 0.27 % of the time, but one run's errors are correlated over many epochs).
+    """
+    t = np.asarray(errors.t)
+    window = t >= t[-1] - window_s
+    in_cell = np.all(np.abs(errors.pos_m) < np.asarray(cell_m), axis=1)
+    nees = errors.nees_pos[window]
+    nees = nees[np.isfinite(nees)]
+    inside = float(np.mean(nees <= THREE_SIGMA_NEES_2D)) if nees.size else float("nan")
+    converged = bool(np.all(in_cell[window]) and inside >= min_inside)
+    outside = np.flatnonzero(~in_cell)
+    start = t[0] if outside.size == 0 else (t[outside[-1] + 1] if outside[-1] + 1 < len(t) else np.nan)
+    return Capture(converged, float(rms(errors.horizontal_m[window])), float(start) if converged else float("nan"),
+                   inside)
+
+
 def latency_stats_ms(latency_s):
     """Median and 99th percentile of per-update latencies, ms (NaN when there are none)."""
     latency_s = np.asarray(latency_s, float)

@@ -33,7 +33,7 @@ from .schema import build_dataclass, read_toml_text
 from .sins import SinsState
 
 #: The ``[estimator.*]`` tables a configuration file may hold.
-ESTIMATOR_TABLES = ("ekf", "graph", "map_error")
+ESTIMATOR_TABLES = ("ekf", "graph", "map_error", "pmf")
 
 
 def parse_estimator_config(text, source="<estimator config>"):
@@ -43,11 +43,12 @@ def parse_estimator_config(text, source="<estimator config>"):
     TOML, a section other than ``[estimator.<table>]`` with ``<table>`` one of
     :data:`ESTIMATOR_TABLES`, or a key or value the table's dataclass refuses
     (:class:`gravnav_fg.ekf.filter.EkfConfig`, :class:`gravnav_fg.graph.builder.GraphConfig`,
-    :class:`gravnav_fg.measurements.MapErrorModel`).
+    :class:`gravnav_fg.measurements.MapErrorModel`, :class:`gravnav_fg.pmf.PmfConfig`).
     """
     from .ekf.filter import EkfConfig
     from .graph.builder import GraphConfig
     from .measurements import MapErrorModel
+    from .pmf import PmfConfig
 
     try:
         doc = tomllib.loads(text)
@@ -58,7 +59,7 @@ def parse_estimator_config(text, source="<estimator config>"):
             raise ScenarioError(source, key, "an estimator configuration holds only [estimator.<table>] tables "
                                              f"({', '.join(ESTIMATOR_TABLES)})")
     tables = doc.get("estimator", {})
-    readers = dict(zip(ESTIMATOR_TABLES, (EkfConfig, GraphConfig, MapErrorModel)))
+    readers = dict(zip(ESTIMATOR_TABLES, (EkfConfig, GraphConfig, MapErrorModel, PmfConfig)))
     for name, table in tables.items():
         if name not in readers:
             raise ScenarioError(source, f"estimator.{name}", f"unknown table (expected one of "

@@ -20,6 +20,7 @@ SHORTER = {
     "bench_sim.py": ["--repeat", "1"],
     "bench_smoother.py": ["--modes", "fixed-lag,batch"],
     "bounds.py": ["--estimators", "ekf-full,batch", "--study-dir", "{tmp}/study", "--out", "{tmp}/report"],
+    "capture_study.py": ["--estimators", "ekf,pmf", "--runs", "1", "--study-dir", "{tmp}/study", "--out", "{tmp}"],
     "ekf_vs_smoother.py": ["--estimators", "ekf,fixed-lag", "--study-dir", "{tmp}/study", "--out", "{tmp}/report"],
     "fault_table.py": ["--only", "gravimeter_outlier", "--estimators", "ekf,fixed-lag", "--out", "{tmp}/fault_table.md"],
     "fixed_lag_sweep.py": ["--lags", "30", "--study-dir", "{tmp}/study", "--out", "{tmp}"],

@@ -96,3 +96,32 @@ def test_solution_metrics_without_truth_are_nis_only(files):
     solution = read_solution(d / "ekf.nc")
     scalars, errors = solution_metrics(solution, dataclasses.replace(stream, truth=None), map_db)
     assert errors is None and "pos_rms_m" not in scalars and np.isfinite(scalars["nis_log_mean"])
+
+
+def _errors(t, pos_m, nees_pos):
+    from gravnav_fg.metrics import TrackErrors
+
+    nan = np.full(len(t), np.nan)
+    return TrackErrors(t=t, att_rad=np.zeros((len(t), 3)), vel_m_s=np.zeros((len(t), 2)), pos_m=pos_m,
+                       gyro_bias_rad_s=np.zeros((len(t), 3)), accel_bias_m_s2=np.zeros((len(t), 3)), nees_att=nan,
+                       nees_vel=nan, nees_pos=nees_pos, nees_gyro_bias=nan, nees_accel_bias=nan)
+
+
+def test_capture_needs_the_final_window_inside_one_cell_and_the_own_ellipse():
+    from gravnav_fg.metrics import THREE_SIGMA_NEES_2D, capture
+
+    t = np.arange(0.0, 3600.0, 10.0)
+    pos = np.zeros((len(t), 2))
+    pos[t < 1000.0] = [3000.0, -200.0]              # off by two cells east until t = 1000 s
+    nees = np.ones(len(t))
+    cell = np.array([1600.0, 1850.0])
+    cap = capture(_errors(t, pos, nees), cell, 1800.0)
+    assert cap.converged and cap.time_s == 1000.0 and cap.rms_m == 0.0 and cap.inside_ellipse == 1.0
+    late = pos.copy()
+    late[-1] = [0.0, 1900.0]                        # one epoch a cell off north at the end
+    assert not capture(_errors(t, late, nees), cell, 1800.0).converged
+    overconfident = nees.copy()
+    overconfident[t > 3000.0] = 2 * THREE_SIGMA_NEES_2D   # 60 of 180 window epochs outside 3 sigma
+    cap = capture(_errors(t, pos, overconfident), cell, 1800.0)
+    assert not cap.converged and cap.inside_ellipse == pytest.approx(1 - 59 / 180, abs=0.01)
+    assert np.isnan(cap.time_s)

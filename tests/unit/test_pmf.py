@@ -1,0 +1,138 @@
+"""The point-mass filter: the Kalman solution on a linear field, its grid checks, mass bookkeeping
+and a run on a stream."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gravnav_fg import earth, metrics
+from gravnav_fg.errors import ScenarioError
+from gravnav_fg.estimators import run_estimator
+from gravnav_fg.gravity.mapdb import MapDatabase
+from gravnav_fg.measurements import GravityModel, gravity_residual
+from gravnav_fg.pmf import (OffsetGrid, PmfConfig, gaussian_mass, gravity_log_likelihood, initial_grid, moments,
+                            predict, regrid, secondary_mass, start_track)
+from gravnav_fg.scenario import parse_scenario, with_duration, with_value
+from gravnav_fg.simulation import simulate
+
+from _paper import paper_text
+
+MAP_MATCHING = Path(__file__).resolve().parents[2] / "data" / "scenarios" / "map-matching.toml"
+LAT, LON, H, V_E, V_N = np.deg2rad(31.0), np.deg2rad(125.0), -5.0, 12.0, 15.0
+
+
+def _linear_map():
+    """A map linear in latitude and longitude (about 9 and 5 mGal per km): bilinear lookup
+    and the nine-point gradient are exact on it."""
+    lat = np.arange(30.5, 31.5001, 0.01)
+    lon = np.arange(124.5, 125.5001, 0.01)
+    la, lo = np.meshgrid(lat, lon, indexing="ij")
+    return MapDatabase(lat, lon, 12.0 + 1000.0 * (la - 31.0) - 450.0 * (lo - 125.0))
+
+
+def _residual_and_h(map_db, g_meas):
+    """Z_g at zero offset and dZ_g / d(east, north) in 1/s^2 from the EKF's H_g (paper Eq. (5))."""
+    z, jac, _ = gravity_residual(map_db, LAT, LON, H, V_E, V_N, g_meas)
+    r_m, r_n = earth.radii(LAT)
+    return float(z), np.array([jac[3] / ((r_n + H) * np.cos(LAT)), jac[2] / (r_m + H)])
+
+
+def test_linear_field_and_gaussian_prior_give_the_kalman_solution():
+    """Update, predict, update on a linear field: the grid's mean and covariance match the
+    Kalman filter's (the measurement is linear in the offset) within 1 % of a sigma and 2 % of
+    the variance; the grid's cells are a fifth of the prior sigma."""
+    map_db, sigma_r = _linear_map(), 2.0 * earth.MGAL
+    p0 = np.array([[400.0**2, 0.3 * 400 * 250], [0.3 * 400 * 250, 250.0**2]])
+    q = np.array([[150.0**2, 0.0], [0.0, 90.0**2]])
+    grid = OffsetGrid(np.zeros(2), 80.0, 201)
+    mass, mean, cov = gaussian_mass(grid, np.zeros(2), p0), np.zeros(2), p0
+    model = GravityModel()
+    g_zero = _residual_and_h(map_db, 0.0)[0]            # the reading with Z_g = 0 at zero offset
+    for step, g_meas in enumerate((g_zero + 3.0 * earth.MGAL, g_zero - 2.0 * earth.MGAL)):
+        if step:
+            mass, applied = predict(grid, mass, q)
+            assert applied
+            cov = cov + q
+        z0, h = _residual_and_h(map_db, g_meas)
+        log_l, inside = gravity_log_likelihood(map_db, LAT, LON, H, V_E, V_N, g_meas, grid, sigma_r, model)
+        assert inside
+        mass = mass * np.exp(log_l - log_l.max())
+        mass /= mass.sum()
+        s = h @ cov @ h + sigma_r**2                  # Z_g(d) = z0 + h d, innovation -z0
+        gain = cov @ h / s
+        mean, cov = mean - gain * (z0 + h @ mean), cov - np.outer(gain, h @ cov)
+        got_mean, got_cov = moments(grid, mass)
+        sig = np.sqrt(np.diag(cov))
+        np.testing.assert_allclose(got_mean, mean, atol=0.01 * sig.min())
+        np.testing.assert_allclose(got_cov, cov, rtol=0.02, atol=0.02 * sig.min() ** 2)
+    assert h @ cov @ h < 0.5 * h @ (p0 + q) @ h           # the data were informative along the gradient
+
+
+def test_grid_must_hold_and_resolve_the_prior():
+    assert initial_grid(1000.0, PmfConfig()).cell_m == pytest.approx(2 * 5000.0 / 120)
+    with pytest.raises(ScenarioError, match=r"estimator\.pmf\.half_width_m: 3000 m cannot hold .*4-sigma"):
+        initial_grid(1000.0, PmfConfig(half_width_m=3000.0), "s.toml")
+    with pytest.raises(ScenarioError, match=r"estimator\.pmf\.grid_points: 11 cells .* coarser"):
+        initial_grid(1000.0, PmfConfig(grid_points=11), "s.toml")
+
+
+def test_regrid_keeps_mass_and_moments_both_ways():
+    cov = np.array([[300.0**2, -2.0e4], [-2.0e4, 200.0**2]])
+    fine = OffsetGrid(np.array([50.0, -30.0]), 20.0, 151)
+    mass = gaussian_mass(fine, np.array([120.0, 10.0]), cov)
+    for new in (OffsetGrid(np.array([0.0, 0.0]), 55.0, 101), OffsetGrid(np.array([100.0, 0.0]), 12.0, 201)):
+        out = regrid(fine, mass, new)
+        assert out.sum() == pytest.approx(1.0)
+        mean, got = moments(new, out)
+        np.testing.assert_allclose(mean, [120.0, 10.0], atol=0.05 * new.cell_m + 1.0)
+        np.testing.assert_allclose(got, cov, rtol=0.03, atol=(new.cell_m**2) / 6)
+
+
+def test_predict_skips_a_kernel_below_half_a_cell():
+    grid = OffsetGrid(np.zeros(2), 50.0, 41)
+    mass = gaussian_mass(grid, np.zeros(2), np.eye(2) * 200.0**2)
+    same, applied = predict(grid, mass, np.eye(2) * 20.0**2)
+    assert not applied and same is mass
+
+
+def test_secondary_mass_counts_the_modes_away_from_the_peak():
+    grid = OffsetGrid(np.zeros(2), 25.0, 161)
+    one = gaussian_mass(grid, np.array([-800.0, 0.0]), np.eye(2) * 100.0**2)
+    two = gaussian_mass(grid, np.array([900.0, 300.0]), np.eye(2) * 120.0**2)
+    assert secondary_mass(one) == 0.0
+    assert secondary_mass(0.7 * one + 0.3 * two) == pytest.approx(0.3, abs=0.01)
+
+
+def test_pmf_on_a_stream_reports_a_consistent_offset_track():
+    """A 15-min paper-nav-grade stream with a 500-m initial error: the track is the nominal
+    track's epochs with positive definite position covariances that start at the prior's; an
+    error-state check, NEES below the 99.9 % point of chi-square(2) at 95 % of epochs."""
+    text = with_value(paper_text(900.0), "uncertainty", "position_m", 500.0)
+    stream, map_db = simulate(parse_scenario(text, "pmf.toml"), seed=4)
+    sol = run_estimator("pmf", stream, map_db)
+    track = sol.tracks["filtered"]
+    assert sol.estimator == "pmf" and sol.counters["gravity_updates"] == 16
+    assert np.all(np.linalg.eigvalsh(track.pos_cov_m2) > 0)
+    assert np.sqrt(track.pos_cov_m2[0, 0, 0]) == pytest.approx(500.0, rel=0.01)
+    assert track.extra["secondary_mass"].shape == track.t.shape
+    err = metrics.track_errors(track, stream.truth)
+    assert np.mean(err.nees_pos < 13.8) > 0.95
+
+
+def test_start_track_holds_the_unimodal_offset_before_it_was_reached():
+    """Before ``unimodal_since_s`` the start track is the filter's track moved by the offset
+    it had then; from then on it is the filter's own."""
+    text = with_value(with_duration(MAP_MATCHING.read_text(), 1200.0, str(MAP_MATCHING)), "uncertainty",
+                      "position_m", 4000.0)
+    stream, map_db = simulate(parse_scenario(text, MAP_MATCHING.name), seed=1)
+    sol = run_estimator("pmf", stream, map_db)
+    track, start = sol.tracks["filtered"], start_track(sol)
+    t_u = sol.meta["unimodal_since_s"]
+    first = int(np.searchsorted(track.t, t_u))
+    assert 0 < first < len(track.t)
+    np.testing.assert_array_equal(start.lat[first:], track.lat[first:])
+    offset = track.extra["offset_en_m"]
+    moved = metrics.position_error_m(start.lat[:first], start.lon[:first], track.lat[:first], track.lon[:first],
+                                     track.h[:first])
+    np.testing.assert_allclose(moved, offset[first] - offset[:first], atol=1e-3)
