@@ -15,10 +15,11 @@ previous one by the Gauss-Markov transition over the distance travelled between 
 gravity factors read Z_g - M(k). (M only where it is observed: one M per keyframe makes the
 fixed-lag update several times slower.)
 
-Measurement factors are made as Python custom factors (:mod:`.factors`); every mode uses them
-frozen into native linear factors, because Python factors are slow inside GTSAM's solvers on
-large graphs: the online modes once, at the keyframe's prediction, the
-Gauss-Newton steps anew at each iterate (see :mod:`.modes` for why the two are not mixed).
+Measurement factors are made as Python custom factors (:mod:`.factors`). The online modes put
+them into ISAM2 as they are, so that relinearization re-evaluates their Jacobians at the new
+linearization point (``linearization = "relinearize"``), or frozen once at the keyframe's
+prediction into native linear factors (``"once"``); the batch mode's Gauss-Newton iterations
+linearize them at each iterate (see :mod:`.modes`).
 """
 
 from dataclasses import dataclass, field
@@ -65,9 +66,24 @@ class GraphConfig:
     every sigma is at least its ``*_floor`` so that error-free specifications still give
     finite information.
 
+    ``linearization``: how the online modes linearize: ``"relinearize"`` (default) runs ISAM2
+    with relinearization, the measurement factors in the graph as custom factors whose
+    Jacobians GTSAM re-evaluates at each new linearization point; ``"once"`` freezes every
+    measurement factor at the keyframe's prediction (:func:`.factors.freeze`) and runs ISAM2
+    without relinearization, as the EKF linearizes each measurement once (see :mod:`.modes`).
+
+    ``relinearize_*``: ISAM2 relinearizes a variable when a component of its update exceeds the
+    threshold of its kind (Pose3 rotation and translation tangent, velocity, accelerometer and
+    gyro bias; the map-error state is never relinearized: every factor on it is linear in it),
+    checked every ``relinearize_skip`` updates.
+
     ``robust``: robust kernel on the gravity and log factors (``"none"``, ``"huber"`` or
     ``"cauchy"``; threshold ``robust_k`` sigmas, default :data:`.factors.ROBUST_KERNELS`). With
     frozen factors the kernel's weight is taken at the linearization point's residual.
+
+    ``batch_iterations``, ``batch_relative_decrease``: the batch's Gauss-Newton iterations stop
+    when a step decreases the nonlinear error by less than ``batch_relative_decrease`` of it
+    (converged) or after ``batch_iterations`` (not converged; see :func:`.modes.run_batch`).
 
     ``gravity_interval_s``: one gravimeter sample is used per interval (the first of each
     bin, 0 = every sample), the EKF's policy: the map's representation and production errors
@@ -97,6 +113,13 @@ class GraphConfig:
     use_gravity: bool = True
     use_log: bool = True
     use_depth: bool = True
+    linearization: str = field(default="relinearize", metadata={"choices": ("relinearize", "once")})
+    relinearize_rotation_rad: float = field(default=1e-2, metadata={"min": 0.0, "exclusive": True})
+    relinearize_position_m: float = field(default=10.0, metadata={"min": 0.0, "exclusive": True})
+    relinearize_velocity_m_s: float = field(default=0.1, metadata={"min": 0.0, "exclusive": True})
+    relinearize_accel_bias_m_s2: float = field(default=1e-3, metadata={"min": 0.0, "exclusive": True})
+    relinearize_gyro_bias_rad_s: float = field(default=1e-5, metadata={"min": 0.0, "exclusive": True})
+    relinearize_skip: int = field(default=10, metadata={"min": 1})
     robust: str = field(default="none", metadata={"choices": ("none", "huber", "cauchy")})
     robust_k: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
     gravity_sigma_mgal: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
@@ -107,7 +130,8 @@ class GraphConfig:
     depth_sigma_floor_m: float = field(default=1e-3, metadata={"min": 0.0, "exclusive": True})
     height_sigma_floor_m: float = field(default=0.01, metadata={"min": 0.0, "exclusive": True})
     batch_init: str = field(default="fixed-lag", metadata={"choices": ("fixed-lag", "dead-reckoning")})
-    batch_iterations: int = field(default=6, metadata={"min": 1})
+    batch_iterations: int = field(default=50, metadata={"min": 1})
+    batch_relative_decrease: float = field(default=1e-6, metadata={"min": 0.0, "exclusive": True})
     covariance_stride: int = field(default=10, metadata={"min": 1})
     innovations: bool = True
     fixed_lag_rebase_s: float = field(default=3600.0, metadata={"min": 0.0, "exclusive": True})
@@ -217,7 +241,7 @@ class GraphBuilder:
         depth = cfg.depth_sigma_m if cfg.depth_sigma_m is not None else noise.depth_sigma(scenario.depth)
         self.depth_sigma = max(depth, cfg.depth_sigma_floor_m)
         self.counters = {"gravity_factors": 0, "gravity_outside_map": 0, "log_factors": 0, "depth_factors": 0,
-                         "solver_restarts": 0, "solver_regularized": 0}
+                         "solver_restarts": 0, "solver_regularized": 0, "step_halvings": 0}
 
     def state_keys(self, k):
         """Keys the estimate at keyframe k needs: X, V, B and, with a map-error model, the

@@ -9,25 +9,29 @@ entry :func:`run_graph` used by :mod:`gravnav_fg.estimators`. Tracks in the solu
 - ``fixed-lag``: ``causal`` and ``lagged`` (each keyframe's estimate when it leaves the
   window, ``lag_s`` after it; primary). The last keyframes of the run are reported with the
   lag they reached.
-- ``batch``: ``smoothed`` from Gauss-Newton over the whole run (QR), initialized from the
-  fixed-lag solution (default) or dead reckoning; every iteration re-linearizes the
-  measurement factors and re-sets the IMU factors' gravitation at the current estimate.
+- ``batch``: ``smoothed`` from Gauss-Newton with step control over the whole run (QR),
+  initialized from the fixed-lag solution (default) or dead reckoning; every iteration
+  re-linearizes every factor and re-sets the IMU factors' gravitation at the current estimate,
+  until a step decreases the nonlinear error by less than ``batch_relative_decrease`` of it
+  (``meta["converged"]``, :func:`run_batch`).
 
 The online modes record the innovations of the gravity and log factors as the EKF does
 (:class:`InnovationRecorder`); the batch mode has none (it has no prediction step).
 
-The online modes linearize each measurement factor once, at the keyframe's prediction (as the
-EKF does), into a native linear factor (:func:`.factors.freeze`), and run ISAM2 without
-relinearization. Relinearizing would be wrong here, not just slow: GTSAM's
-``LinearContainerFactor`` keeps its Jacobian in the tangent space of its own linearization
-point, and the Pose3 tangent's translation is in the body frame, which turns with every
-attitude correction; after ISAM2 moves the pose's linearization point, a frozen depth factor
-(0.1 m) then reads horizontal position corrections as height changes (measured on a 180-s
-noisy stream without gravity: the causal track drifts 10-14 m from the EKF's; without
-relinearization the two agree to 0.7 m, ``tests/unit/test_graph_modes.py``).
-The IMU factors are nearly linear over the corrections of an online run (their residual is
-linear in position, velocity and bias for a fixed attitude; attitude corrections are < 1e-3
-rad).
+Linearization of the online modes (``GraphConfig.linearization``):
+
+- ``"relinearize"`` (default): ISAM2 relinearizes every variable whose update exceeds its
+  threshold (``relinearize_*``), and the measurement factors are in the graph as Python custom
+  factors, so GTSAM re-evaluates their Jacobians at each new linearization point. The
+  map-error priors and links stay native linear factors on vector keys, exact at any
+  linearization point (a vector's tangent is additive).
+- ``"once"``: each measurement factor is linearized at the keyframe's prediction (as the EKF
+  does) into a native linear factor (:func:`.factors.freeze`) and ISAM2 runs without
+  relinearization. Frozen factors and relinearization do not mix: GTSAM's
+  ``LinearContainerFactor`` keeps its Jacobian in the tangent space of its own linearization
+  point, and the Pose3 tangent's translation is in the body frame, which turns with every
+  attitude correction; after ISAM2 moved the pose's linearization point, a frozen depth factor
+  (0.1 m) would read horizontal position corrections as height changes.
 
 All solvers use QR factorization: Cholesky fails on navigation-grade noise
 (its information matrices span too many orders of magnitude).
@@ -50,22 +54,51 @@ from .builder import (B, GraphBuilder, M, TrackRecorder, V, X, graph_config_from
 from . import preintegration as pre
 
 MODES = ("isam2", "fixed-lag", "batch")
-#: Gauss-Newton has converged when no keyframe moved more than this in an iteration (m).
-CONVERGED_M = 0.1
+#: Most halvings of a Gauss-Newton step that increases the nonlinear error (:func:`_gauss_newton`).
+MAX_STEP_HALVINGS = 10
 
 
-def isam2_params(wildfire_threshold=0.001):
-    """ISAM2 parameters: QR factorization, no relinearization (see the module docstring).
+def relinearize_thresholds(config):
+    """ISAM2's per-kind relinearization thresholds from a GraphConfig's ``relinearize_*``: Pose3
+    tangent [rotation, translation], velocity, bias [accelerometer, gyro], and never for the
+    map error (every factor on it is linear in it)."""
+    thresholds = gtsam.ISAM2ThresholdMap()
+    for key, threshold in ((X, [config.relinearize_rotation_rad] * 3 + [config.relinearize_position_m] * 3),
+                           (V, [config.relinearize_velocity_m_s] * 3),
+                           (B, [config.relinearize_accel_bias_m_s2] * 3 + [config.relinearize_gyro_bias_rad_s] * 3),
+                           (M, [np.inf])):
+        thresholds.insert((chr(gtsam.Symbol(key(0)).chr()), np.array(threshold, float)))
+    return thresholds
 
-    ``wildfire_threshold``: after an update, back-substitution goes down the Bayes tree only
-    where the solution changed by more than this (GTSAM's default 0.001). ``np.inf`` solves
-    just the re-eliminated cliques, which hold the newest keyframe: its estimate is exact, the
-    older ones are left stale until ``calculateBestEstimate`` (the ``isam2`` mode, whose
-    per-update cost otherwise grows with the run).
+
+def isam2_params(config=None, wildfire_threshold=0.001):
+    """ISAM2 parameters: QR factorization, relinearization as ``config`` says.
+
+    Parameters
+    ----------
+    config : GraphConfig, optional
+        With ``linearization = "relinearize"``, relinearization with its thresholds
+        (:func:`relinearize_thresholds`) and ``relinearize_skip``; without a config (a solve
+        at a given linearization point, as in each Gauss-Newton iteration) or with ``"once"``,
+        none (see the module docstring).
+    wildfire_threshold : float
+        After an update, back-substitution goes down the Bayes tree only where the solution
+        changed by more than this (GTSAM's default 0.001). ``np.inf`` solves just the
+        re-eliminated cliques, which hold the newest keyframe: its estimate is exact, the older
+        ones are left stale until ``calculateBestEstimate`` (the ``isam2`` mode, whose
+        per-update cost otherwise grows with the run).
+
+    Returns
+    -------
+    gtsam.ISAM2Params
     """
     params = gtsam.ISAM2Params()
     params.setFactorization("QR")
-    params.enableRelinearization = False
+    params.enableRelinearization = config is not None and config.linearization == "relinearize"
+    if params.enableRelinearization:
+        params.setRelinearizeThreshold(relinearize_thresholds(config))
+        params.relinearizeSkip = config.relinearize_skip
+        params.enablePartialRelinearizationCheck = True     # only where the update reached
     wildfire = gtsam.ISAM2GaussNewtonParams()
     wildfire.setWildfireThreshold(float(wildfire_threshold))
     params.setOptimizationParams(wildfire)
@@ -77,10 +110,11 @@ def _estimate(solver, k):
             solver.calculateEstimateConstantBias(B(k)))
 
 
-def _record(recorder, solver, builder, k):
-    """Add keyframe k's estimate to ``recorder``, with its marginal covariances every
-    ``covariance_stride`` keyframes and at the last keyframe."""
-    pose, vel, bias = _estimate(solver, k)
+def _record(recorder, solver, builder, k, state=None):
+    """Add keyframe k's estimate to ``recorder`` (``state`` (pose, velocity, bias), default the
+    solver's estimate), with the solver's marginal covariances every ``covariance_stride``
+    keyframes and at the last keyframe."""
+    pose, vel, bias = state or _estimate(solver, k)
     if k % builder.config.covariance_stride == 0 or k == builder.n_kf - 1:
         recorder.add(builder.kf.t[k], pose, vel, bias, solver.marginalCovariance(X(k)),
                      solver.marginalCovariance(V(k)), solver.marginalCovariance(B(k)))
@@ -133,14 +167,14 @@ class InnovationRecorder:
         stride = self.builder.config.covariance_stride
         return [kind for kind in meas if kind == "gravity" or (kind == "log" and k % stride == 0)]
 
-    def add(self, k, kind, frozen, values, marginal):
-        """Record keyframe k's ``kind`` innovation; ``frozen`` is its factor linearized at the
-        prediction ``values`` (:func:`.factors.freeze`), ``marginal(key)`` the prediction's
-        marginal covariance of a key."""
-        a, b = frozen.linearize(values).jacobian()           # whitened: A = H / sigma, b = -z / sigma
+    def add(self, k, kind, factor, values, marginal):
+        """Record keyframe k's ``kind`` innovation; ``factor`` is its measurement factor, here
+        linearized at the prediction ``values``, ``marginal(key)`` the prediction's marginal
+        covariance of a key."""
+        a, b = factor.linearize(values).jacobian()           # whitened: A = H / sigma, b = -z / sigma
         sigma = self.builder.measurement_sigma(kind, k)
         h_p_h, col = np.zeros((len(b), len(b))), 0
-        for key in frozen.keys():                             # columns of A in key order
+        for key in factor.keys():                             # columns of A in key order
             p = marginal(key)
             block = a[:, col:col + p.shape[0]]
             h_p_h += block @ p @ block.T
@@ -163,7 +197,8 @@ def _online(builder, solver, record, progress=None, keep=False):
     """The keyframe loop shared by the online modes.
 
     Keyframe 0 gets the priors; each next keyframe the IMU factor and the prediction from the
-    last causal estimate, and its measurement factors frozen at that prediction. After each
+    last causal estimate, and its measurement factors (frozen at that prediction with
+    ``linearization = "once"``, :func:`.factors.freeze`). After each
     ``solver.update(graph, values, k)``, ``record(k)`` stores the estimates and returns
     keyframe k's causal (pose, velocity, bias). Where innovations are due
     (:class:`InnovationRecorder`), the keyframe is added in two updates: the IMU factor first,
@@ -183,15 +218,22 @@ def _online(builder, solver, record, progress=None, keep=False):
     final re-linearization), else None: the fixed-lag mode keeps nothing, so its memory does
     not grow with the run.
     """
+    relinearize = builder.config.linearization == "relinearize"
+
+    def added(meas, values):
+        """Keyframe measurement factors ``{kind: factor}`` as the solver gets them: as they are
+        (relinearized by the solver) or frozen at the prediction ``values``."""
+        return meas if relinearize else {kind: factors.freeze(f, values) for kind, f in meas.items()}
+
     state, bias = builder.initial_state()
     with_map_error = builder.map_error.enabled
     map_error, travelled_m = (np.zeros(1) if with_map_error else None), 0.0
     values = keyframe_values(0, state.pose(), state.velocity(), bias, map_error)
     graph = builder.priors(state, bias)
-    meas = list(builder.measurement_factors(0, state.pose(), state.velocity()).values())
-    native, custom, imu_params = gtsam.NonlinearFactorGraph(graph), list(meas), []
-    for f in meas:
-        graph.add(factors.freeze(f, values))
+    meas = builder.measurement_factors(0, state.pose(), state.velocity())
+    native, custom, imu_params = gtsam.NonlinearFactorGraph(graph), list(meas.values()), []
+    for f in added(meas, values).values():
+        graph.add(f)
     solver.update(graph, values, 0)
     pose, vel, bias = record(0)
     map_error = solver.vector(M(0)) if with_map_error else None
@@ -208,16 +250,16 @@ def _online(builder, solver, record, progress=None, keep=False):
                 new_map_error, travelled_m = builder.predict_map_error(map_error, travelled_m), 0.0
         meas = builder.measurement_factors(k + 1, end.pose(), end.velocity())
         values = keyframe_values(k + 1, end.pose(), end.velocity(), bias, new_map_error)
-        frozen = {kind: factors.freeze(f, values) for kind, f in meas.items()}
+        measured = added(meas, values)
         due = innovations.due(k + 1, meas)
         try:
             if due:
                 solver.update(_graph(process), values, k + 1)
                 for kind in due:
-                    innovations.add(k + 1, kind, frozen[kind], values, solver.marginal)
-                solver.update(_graph(frozen.values()), gtsam.Values(), None)
+                    innovations.add(k + 1, kind, meas[kind], values, solver.marginal)
+                solver.update(_graph(measured.values()), gtsam.Values(), None)
             else:
-                solver.update(_graph([*process, *frozen.values()]), values, k + 1)
+                solver.update(_graph([*process, *measured.values()]), values, k + 1)
         except RuntimeError as exc:
             if not _is_indeterminate(exc):
                 raise
@@ -247,8 +289,9 @@ class _Isam2:
     """Full-history ISAM2 as an online solver of :func:`_online` (wildfire off: only the
     newest keyframe's estimate is kept up to date, see :func:`isam2_params`)."""
 
-    def __init__(self):
-        self.isam = gtsam.ISAM2(isam2_params(wildfire_threshold=np.inf))
+    def __init__(self, config):
+        self.params = isam2_params(config, wildfire_threshold=np.inf)
+        self.isam = gtsam.ISAM2(self.params)
 
     def update(self, graph, values, k):
         self.isam.update(graph, values)
@@ -260,12 +303,12 @@ class _Isam2:
         return self.isam.calculateEstimateVector(key)
 
     def restart(self, k):
-        self.isam = gtsam.ISAM2(isam2_params(wildfire_threshold=np.inf))
+        self.isam = gtsam.ISAM2(self.params)
 
 
 def run_isam2(builder, progress=None):
     """Full-history ISAM2, one update per keyframe. Returns (tracks, latencies, info)."""
-    solver, causal = _Isam2(), TrackRecorder()
+    solver, causal = _Isam2(builder.config), TrackRecorder()
     latency, innovations, (native, custom, imu_params) = _online(
         builder, solver, lambda k: _record(causal, solver.isam, builder, k), progress, keep=True)
     isam = solver.isam
@@ -279,46 +322,99 @@ def run_isam2(builder, progress=None):
                 estimate.insert(keyframe_values(k, pose, vel, bias))
             if builder.map_error_kf[k] and not estimate.exists(M(k)):
                 estimate.insert(M(k), np.zeros(1))
-    smoothed, _ = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
+    smoothed, _, _ = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
     info["innovations"] = innovations
     return {"causal": causal, "smoothed": smoothed}, latency, info
 
 
-def _gauss_newton(builder, native, custom, imu_params, values, iterations, progress=None):
-    """Gauss-Newton over a whole run, QR: each iteration re-sets the IMU gravitation and
-    re-linearizes every measurement factor at the current estimate and solves in a fresh
-    ISAM2 (whose marginals are cheap); stops after ``iterations`` or when no keyframe moved
-    more than :data:`CONVERGED_M`. Returns (smoothed Track, seconds per iteration)."""
-    times = []
-    for it in range(iterations):
+def _solve_at(builder, graph, values):
+    """A fresh ISAM2 (no relinearization) holding ``graph`` linearized at ``values``, and the
+    graph it holds: with weak priors (:func:`_weak_priors`, counted in ``solver_regularized``)
+    when GTSAM finds the system indeterminate."""
+    isam = gtsam.ISAM2(isam2_params())
+    try:
+        isam.update(graph, values)
+        return isam, graph
+    except RuntimeError as exc:
+        if not _is_indeterminate(exc):
+            raise
+    builder.counters["solver_regularized"] += 1
+    graph = gtsam.NonlinearFactorGraph(graph)
+    graph.push_back(_weak_priors(builder, values))
+    isam = gtsam.ISAM2(isam2_params())
+    isam.update(graph, values)
+    return isam, graph
+
+
+def _gauss_newton(builder, native, custom, imu_params, values, max_iterations, progress=None):
+    """Gauss-Newton with step control over a whole run, QR.
+
+    Each iteration re-sets the IMU factors' gravitation at the current estimate, linearizes
+    every factor there and solves in a fresh ISAM2 (whose marginals are cheap); the step is
+    halved (at most :data:`MAX_STEP_HALVINGS` times, counted in ``step_halvings``) while it
+    increases the nonlinear error. The iterations stop, converged, at a step that changes the
+    error by less than ``batch_relative_decrease`` of it; unconverged when halving cannot
+    decrease it or after ``max_iterations``.
+
+    Parameters
+    ----------
+    builder : GraphBuilder
+    native : gtsam.NonlinearFactorGraph
+        The native factors (priors, IMU factors, map-error links).
+    custom : list of gtsam.CustomFactor
+        The measurement factors.
+    imu_params : list
+        Each IMU factor's preintegration params (the gravitation is re-set in place).
+    values : gtsam.Values
+        The initial estimate.
+    max_iterations : int
+    progress : callable, optional
+        Called with the number of iterations done.
+
+    Returns
+    -------
+    track : Track
+        The estimate, with marginal covariances at the last linearization point.
+    seconds : ndarray
+        Wall time of each iteration.
+    convergence : dict
+        ``converged`` (bool), ``iterations``, ``error_decrease`` (the last step's decrease of the
+        nonlinear error relative to it) and ``nonlinear_error`` (the final error, half the sum
+        of squared whitened residuals).
+    """
+    graph = gtsam.NonlinearFactorGraph(native)
+    for f in custom:
+        graph.add(f)
+    tolerance = builder.config.batch_relative_decrease
+    times, converged = [], False
+    for it in range(max_iterations):
         tick = time.perf_counter()
         _set_all_gravitation(builder, imu_params, values)
-        graph = gtsam.NonlinearFactorGraph(native)
-        for f in custom:
-            graph.add(factors.freeze(f, values))
-        isam = gtsam.ISAM2(isam2_params())
-        try:
-            isam.update(graph, values)
-        except RuntimeError as exc:
-            if not _is_indeterminate(exc):
-                raise
-            builder.counters["solver_regularized"] += 1
-            graph.push_back(_weak_priors(builder, values))
-            isam = gtsam.ISAM2(isam2_params())
-            isam.update(graph, values)
-        result = isam.calculateEstimate()
-        moved = max(np.linalg.norm(result.atPose3(X(k)).translation() - values.atPose3(X(k)).translation())
-                    for k in range(builder.n_kf))
-        values = result
+        isam, solved = _solve_at(builder, graph, values)
+        delta, error, step = isam.getDelta(), solved.error(values), 1.0
+        candidate = values.retract(delta)
+        candidate_error = solved.error(candidate)
+        while candidate_error > error and step > 0.5**MAX_STEP_HALVINGS:
+            step *= 0.5
+            builder.counters["step_halvings"] += 1
+            candidate = values.retract(delta.scale(step))
+            candidate_error = solved.error(candidate)
+        decrease = (error - candidate_error) / error if error > 0 else 0.0
+        if candidate_error <= error:
+            values, error = candidate, candidate_error
         times.append(time.perf_counter() - tick)
         if progress:
             progress(it + 1)
-        if moved < CONVERGED_M:
+        converged = abs(decrease) < tolerance
+        if converged or decrease < 0:
             break
     smoothed = TrackRecorder()
     for k in range(builder.n_kf):
-        _record(smoothed, isam, builder, k)
-    return smoothed.track(), np.array(times)
+        _record(smoothed, isam, builder, k,
+                (values.atPose3(X(k)), values.atVector(V(k)), values.atConstantBias(B(k))))
+    convergence = {"converged": bool(converged), "iterations": len(times), "error_decrease": float(decrease),
+                   "nonlinear_error": float(error)}
+    return smoothed.track(), np.array(times), convergence
 
 
 def _weak_priors(builder, values, scale=1e3):
@@ -343,7 +439,8 @@ class _FixedLag:
     def __init__(self, builder):
         self.lag_s, self.t, self.keys = builder.config.lag_s, builder.kf.t, builder.state_keys
         self.rebase_kf = max(1, int(round(builder.config.fixed_lag_rebase_s / builder.config.dt_kf_s)))
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, isam2_params())
+        self.params = isam2_params(builder.config)
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, self.params)
         self.first = 0            # first keyframe held by the present smoother
 
     def update(self, graph, values, k):
@@ -354,8 +451,9 @@ class _FixedLag:
             self.rebase()
 
     def rebase(self):
-        """Replace the smoother by a fresh one holding the same factors, linearization point
-        and timestamps (the same solution: nothing is relinearized). GTSAM keeps an empty slot
+        """Replace the smoother by a fresh one holding the same factors (the measurement
+        factors as they were added, custom or frozen), linearization point and timestamps (the
+        same solution: the factors are linearized at the same point). GTSAM keeps an empty slot
         for every factor the smoother has marginalized out, four per keyframe here, so its
         memory otherwise grows with the run (``experiments/long_run_memory.py``)."""
         old = self.smoother
@@ -364,7 +462,7 @@ class _FixedLag:
             factor = stored.at(i)
             if factor is not None:
                 graph.add(factor)
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, isam2_params())
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, self.params)
         self.smoother.update(graph, old.getLinearizationPoint(), old.timestamps())
 
     def marginal(self, key):
@@ -374,7 +472,7 @@ class _FixedLag:
         return self.smoother.calculateEstimateVector(key)
 
     def restart(self, k):
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, isam2_params())
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, self.params)
         self.first = k
 
 
@@ -444,14 +542,16 @@ def whole_run_graph(builder, poses, vels, biases, prior_state, prior_bias):
 
 
 def run_batch(builder, init_track=None, progress=None):
-    """Gauss-Newton over the whole run. Returns (tracks, per-iteration times, info)."""
+    """Gauss-Newton with step control over the whole run (:func:`_gauss_newton`), from
+    ``init_track`` or dead reckoning, at most ``batch_iterations``. Returns (tracks,
+    per-iteration times, info); ``info`` has the graph's size and the convergence report
+    (``converged``, ``iterations``, ``error_decrease``, ``nonlinear_error``)."""
     builder.counters = dict.fromkeys(builder.counters, 0)
     poses, vels, biases = states_from_track(init_track) if init_track is not None else dead_reckoning(builder)
     values, native, custom, imu_params = whole_run_graph(builder, poses, vels, biases, *builder.initial_state())
-    smoothed, times = _gauss_newton(builder, native, custom, imu_params, values, builder.config.batch_iterations,
-                                    progress)
-    info = {"graph_factors": int(native.size() + len(custom)), "graph_variables": int(values.size()),
-            "iterations": len(times)}
+    smoothed, times, convergence = _gauss_newton(builder, native, custom, imu_params, values,
+                                                 builder.config.batch_iterations, progress)
+    info = {"graph_factors": int(native.size() + len(custom)), "graph_variables": int(values.size()), **convergence}
     return {"smoothed": smoothed}, times, info
 
 

@@ -6,6 +6,7 @@ errors, the fixed-lag rebase, the smoothers' gain over the paper's EKF on the pa
 and with informative gravity data, and a map offset absorbed by the map-error state."""
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -269,22 +270,55 @@ def test_online_innovations_match_the_ekf(map_error):
             assert g.s[0, 0, 0] - r > 0.9 * (3.7 * earth.MGAL) ** 2, mode
 
 
-def test_fixed_lag_rebase_keeps_the_solution():
+#: Relinearization thresholds so large that ISAM2 never relinearizes (with the factors unfrozen).
+NEVER_RELINEARIZE = {f"relinearize_{kind}": 1e9 for kind in ("rotation_rad", "position_m", "velocity_m_s",
+                                                              "accel_bias_m_s2", "gyro_bias_rad_s")}
+
+
+@pytest.mark.parametrize("overrides, tolerance_m", [
+    ({"linearization": "once"}, 1e-3),                    # same solution to 1 mm (measured 5e-8 m)
+    (NEVER_RELINEARIZE, 1e-3),                            # the custom factors survive the rebase
+    ({}, 2.0),                                            # measured 1.05 m (error RMS 79 m)
+])
+def test_fixed_lag_rebase_keeps_the_solution(overrides, tolerance_m):
     """Rebuilding the fixed-lag smoother from its own factors (to drop GTSAM's empty factor
-    slots) every 50 s gives the same estimates as never doing it (noisy 5-min stream)."""
+    slots) every 50 s gives the same estimates as never doing it (noisy 5-min stream), frozen
+    or as custom factors; when relinearizing, the rebuilt smoother recomputes the update that
+    ISAM2's relinearization test reads, so it relinearizes at other times and its solution
+    differs by far less than its error."""
     from _paper import paper_scenario
 
     scenario = paper_scenario(300.0)
     stream, map_db = simulate(scenario, seed=3)
-    runs = [modes.run(stream, map_db, graph_config_from_scenario(scenario, fixed_lag_rebase_s=s), mode="fixed-lag")
-            for s in (50.0, 1e6)]
+    runs = [modes.run(stream, map_db, graph_config_from_scenario(scenario, fixed_lag_rebase_s=s, **overrides),
+                      mode="fixed-lag") for s in (50.0, 1e6)]
     for name in ("causal", "lagged"):
         a, b = runs[0].tracks[name], runs[1].tracks[name]
         np.testing.assert_array_equal(a.t, b.t)
         d_m = np.hypot(a.lat - b.lat, (a.lon - b.lon) * np.cos(a.lat)) * 6.4e6
-        assert d_m.max() < 1e-3, name                          # same solution to 1 mm
-        np.testing.assert_allclose(a.v_enu, b.v_enu, atol=1e-6)
+        assert d_m.max() < tolerance_m, name
+        np.testing.assert_allclose(a.v_enu, b.v_enu, atol=1e-6 * tolerance_m / 1e-3)
     assert runs[0].meta["graph_variables"] == runs[1].meta["graph_variables"]
+
+
+def test_batch_converges_from_either_start():
+    """The batch's Gauss-Newton iterations stop on their criterion (a step changing the
+    nonlinear error by less than ``batch_relative_decrease`` of it) before the iteration limit,
+    from the fixed-lag solution and from dead reckoning, at the same minimum (10-min
+    paper-as-printed stream: 10 deg/h gyros)."""
+    from gravnav_fg.scenario import with_duration
+
+    path = Path(__file__).resolve().parents[2] / "data" / "scenarios" / "paper-as-printed.toml"
+    scenario = parse_scenario(with_duration(path.read_text(), 600.0, str(path)), path.name)
+    stream, map_db = simulate(scenario, seed=1)
+    errors = {}
+    for batch_init in ("fixed-lag", "dead-reckoning"):
+        config = graph_config_from_scenario(scenario, batch_init=batch_init)
+        meta = modes.run(stream, map_db, config, mode="batch").meta
+        assert meta["converged"] and 1 <= meta["iterations"] < config.batch_iterations, meta
+        assert abs(meta["error_decrease"]) < config.batch_relative_decrease, meta
+        errors[batch_init] = meta["nonlinear_error"]
+    assert abs(errors["fixed-lag"] - errors["dead-reckoning"]) < 1e-4 * errors["fixed-lag"], errors
 
 
 def test_map_error_state_absorbs_a_map_offset():
