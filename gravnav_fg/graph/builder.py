@@ -66,16 +66,20 @@ class GraphConfig:
     every sigma is at least its ``*_floor`` so that error-free specifications still give
     finite information.
 
-    ``linearization``: how the online modes linearize: ``"relinearize"`` (default) runs ISAM2
-    with relinearization, the measurement factors in the graph as custom factors whose
-    Jacobians GTSAM re-evaluates at each new linearization point; ``"once"`` freezes every
+    ``linearization``: how the online modes linearize: ``"once"`` (default) freezes every
     measurement factor at the keyframe's prediction (:func:`.factors.freeze`) and runs ISAM2
-    without relinearization, as the EKF linearizes each measurement once (see :mod:`.modes`).
+    without relinearization, as the EKF linearizes each measurement once; ``"relinearize"``
+    runs ISAM2 with relinearization, the measurement factors in the graph as custom factors
+    whose Jacobians GTSAM re-evaluates at each new linearization point (see :mod:`.modes` for
+    why ``"once"`` is the default).
 
     ``relinearize_*``: ISAM2 relinearizes a variable when a component of its update exceeds the
     threshold of its kind (Pose3 rotation and translation tangent, velocity, accelerometer and
     gyro bias; the map-error state is never relinearized: every factor on it is linear in it),
-    checked every ``relinearize_skip`` updates.
+    checked every ``relinearize_skip`` updates where the update reached (GTSAM's partial
+    relinearization check). Tighter thresholds relinearize long stretches of the trajectory at
+    every heading correction: on paper-as-printed (10 deg/h gyros) 1e-3 rad, 1 m, 0.01 m/s at
+    every update made the ``isam2`` mode 16 times slower.
 
     ``robust``: robust kernel on the gravity and log factors (``"none"``, ``"huber"`` or
     ``"cauchy"``; threshold ``robust_k`` sigmas, default :data:`.factors.ROBUST_KERNELS`). With
@@ -113,7 +117,7 @@ class GraphConfig:
     use_gravity: bool = True
     use_log: bool = True
     use_depth: bool = True
-    linearization: str = field(default="relinearize", metadata={"choices": ("relinearize", "once")})
+    linearization: str = field(default="once", metadata={"choices": ("relinearize", "once")})
     relinearize_rotation_rad: float = field(default=1e-2, metadata={"min": 0.0, "exclusive": True})
     relinearize_position_m: float = field(default=10.0, metadata={"min": 0.0, "exclusive": True})
     relinearize_velocity_m_s: float = field(default=0.1, metadata={"min": 0.0, "exclusive": True})

@@ -20,18 +20,26 @@ The online modes record the innovations of the gravity and log factors as the EK
 
 Linearization of the online modes (``GraphConfig.linearization``):
 
-- ``"relinearize"`` (default): ISAM2 relinearizes every variable whose update exceeds its
+- ``"relinearize"``: ISAM2 relinearizes every variable whose update exceeds its
   threshold (``relinearize_*``), and the measurement factors are in the graph as Python custom
   factors, so GTSAM re-evaluates their Jacobians at each new linearization point. The
   map-error priors and links stay native linear factors on vector keys, exact at any
   linearization point (a vector's tangent is additive).
-- ``"once"``: each measurement factor is linearized at the keyframe's prediction (as the EKF
+- ``"once"`` (default): each measurement factor is linearized at the keyframe's prediction (as the EKF
   does) into a native linear factor (:func:`.factors.freeze`) and ISAM2 runs without
   relinearization. Frozen factors and relinearization do not mix: GTSAM's
   ``LinearContainerFactor`` keeps its Jacobian in the tangent space of its own linearization
   point, and the Pose3 tangent's translation is in the body frame, which turns with every
   attitude correction; after ISAM2 moved the pose's linearization point, a frozen depth factor
   (0.1 m) would read horizontal position corrections as height changes.
+
+``"once"`` is the default because it measured as good or better: on 60-min paper-as-printed
+streams (10 deg/h gyros) its heading RMS was at or below the equal-model EKF's, and
+relinearizing did not lower it consistently (fixed-lag, seed 1: 2.8 deg once, 10.2 deg
+relinearizing, EKF 6.5 deg; seed 2: 5.3 and 2.8 deg, EKF 10.2 deg) at 1.5 (fixed-lag) to 6
+(isam2) times the wall time. The fixed-lag smoother's marginal factors are
+``LinearContainerFactor``\ s on the window's oldest pose, so relinearizing that pose meets the
+tangent-frame problem above.
 
 All solvers use QR factorization: Cholesky fails on navigation-grade noise
 (its information matrices span too many orders of magnitude).
