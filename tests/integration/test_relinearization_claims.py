@@ -16,7 +16,9 @@ PAPER_AS_PRINTED = Path(__file__).resolve().parents[2] / "data" / "scenarios" / 
 def test_online_smoothers_heading_is_the_filters_or_better():
     """On 3 seeded 60-min paper-as-printed streams the primary track's heading RMS of ``isam2``
     (smoothed) and ``fixed-lag`` (lagged), averaged over the seeds, is within 10 % of the
-    equal-model filter ``ekf-full``'s or below it (measured: see the printed values)."""
+    equal-model filter ``ekf-full``'s or below it (measured with the default linearize-once:
+    ekf-full 6.5, 10.2, 9.6 deg, mean 8.8; isam2 5.7, 5.6, 12.5, mean 7.9; fixed-lag 2.8, 5.3,
+    11.4, mean 6.5)."""
     text = with_duration(PAPER_AS_PRINTED.read_text(), 3600.0, str(PAPER_AS_PRINTED))
     names = ("ekf-full", "isam2", "fixed-lag")
     heading_rms_deg = {name: [] for name in names}
