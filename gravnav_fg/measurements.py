@@ -48,7 +48,8 @@ class GravityModel:
         Map value interpolation, ``"bilinear"`` or ``"bicubic"``.
     gradient : str
         Map gradient method for H_g, ``"nine-point"`` or ``"full-plane"`` (paper, under
-        Eq. (5)).
+        Eq. (5)), or ``"spline"``, the exact derivative of the ``"bicubic"`` lookup
+        (:mod:`gravnav_fg.gravity.mapdb`).
     """
 
     lookup: str = "bilinear"

@@ -44,7 +44,7 @@ from . import earth, noise
 from .errors import ScenarioError
 from .measurements import GRAVITY_INTERVAL_S, GravityModel, gravity_sample_mask, map_error_model_from_scenario
 from .schema import build_dataclass
-from .solution import Solution, Track
+from .solution import Solution
 from .start import estimator_scenario
 
 #: The prior's region the initial grid must hold (sigmas, per axis).

@@ -12,7 +12,7 @@ attributes of :func:`gravnav_fg.stream.write_dataset_atomic`.
 """
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import xarray as xr
@@ -86,6 +86,15 @@ class Track(NavStates):
     gyro_bias_cov_rad2_s2: np.ndarray | None = None
     accel_bias_cov_m2_s4: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+
+    def nearest(self, t):
+        """The track at its epochs nearest each time of ``t`` (s): every per-epoch array,
+        ``extra`` included, taken there."""
+        i = np.clip(np.searchsorted(self.t, t), 1, len(self.t) - 1)
+        i = np.where(np.abs(self.t[i - 1] - t) <= np.abs(self.t[i] - t), i - 1, i)
+        arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "extra"}
+        return Track(**{name: None if a is None else a[i] for name, a in arrays.items()},
+                     extra={name: a[i] for name, a in self.extra.items()})
 
     @property
     def sigma_att_rad(self):

@@ -90,7 +90,7 @@ class EkfConfig:
 
     propagation_interval_s: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})
     lookup: str = field(default="bilinear", metadata={"choices": ("bilinear", "bicubic")})
-    gradient: str = field(default="nine-point", metadata={"choices": ("nine-point", "full-plane")})
+    gradient: str = field(default="nine-point", metadata={"choices": ("nine-point", "full-plane", "spline")})
     gate_probability: float = field(default=0.9999, metadata={"min": 0.0, "max": 1.0})
     gravity_interval_s: float = field(default=GRAVITY_INTERVAL_S, metadata={"min": 0.0})
     use_gravity: bool = True

@@ -85,6 +85,9 @@ class GraphConfig:
     ``"cauchy"``; threshold ``robust_k`` sigmas, default :data:`.factors.ROBUST_KERNELS`). With
     frozen factors the kernel's weight is taken at the linearization point's residual.
 
+    ``batch_init``: the batch's start: the fixed-lag solution, dead reckoning, or the point-mass
+    filter's start track (:func:`gravnav_fg.pmf.start_track`; for large initial position errors).
+
     ``batch_iterations``, ``batch_relative_decrease``: the batch's Gauss-Newton iterations stop
     when a step decreases the nonlinear error by less than ``batch_relative_decrease`` of it
     (converged) or after ``batch_iterations`` (not converged; see :func:`.modes.run_batch`).
@@ -113,7 +116,7 @@ class GraphConfig:
     gravity_interval_s: float = field(default=measurements.GRAVITY_INTERVAL_S, metadata={"min": 0.0})
     lag_s: float = field(default=60.0, metadata={"min": 0.0, "exclusive": True})
     lookup: str = field(default="bilinear", metadata={"choices": ("bilinear", "bicubic")})
-    gradient: str = field(default="nine-point", metadata={"choices": ("nine-point", "full-plane")})
+    gradient: str = field(default="nine-point", metadata={"choices": ("nine-point", "full-plane", "spline")})
     use_gravity: bool = True
     use_log: bool = True
     use_depth: bool = True
@@ -133,7 +136,7 @@ class GraphConfig:
     log_sigma_floor_m_s: float = field(default=1e-3, metadata={"min": 0.0, "exclusive": True})
     depth_sigma_floor_m: float = field(default=1e-3, metadata={"min": 0.0, "exclusive": True})
     height_sigma_floor_m: float = field(default=0.01, metadata={"min": 0.0, "exclusive": True})
-    batch_init: str = field(default="fixed-lag", metadata={"choices": ("fixed-lag", "dead-reckoning")})
+    batch_init: str = field(default="fixed-lag", metadata={"choices": ("fixed-lag", "dead-reckoning", "pmf")})
     batch_iterations: int = field(default=50, metadata={"min": 1})
     batch_relative_decrease: float = field(default=1e-6, metadata={"min": 0.0, "exclusive": True})
     covariance_stride: int = field(default=10, metadata={"min": 1})

@@ -10,7 +10,8 @@ entry :func:`run_graph` used by :mod:`gravnav_fg.estimators`. Tracks in the solu
   window, ``lag_s`` after it; primary). The last keyframes of the run are reported with the
   lag they reached.
 - ``batch``: ``smoothed`` from Gauss-Newton with step control over the whole run (QR),
-  initialized from the fixed-lag solution (default) or dead reckoning; every iteration
+  initialized from the fixed-lag solution (default), dead reckoning or the point-mass
+  filter's start track (:func:`gravnav_fg.pmf.start_track`); every iteration
   re-linearizes every factor and re-sets the IMU factors' gravitation at the current estimate,
   until a step decreases the nonlinear error by less than ``batch_relative_decrease`` of it
   (``meta["converged"]``, :func:`run_batch`).
@@ -38,7 +39,7 @@ streams (10 deg/h gyros) its heading RMS was at or below the equal-model EKF's, 
 relinearizing did not lower it consistently (fixed-lag, seed 1: 2.8 deg once, 10.2 deg
 relinearizing, EKF 6.5 deg; seed 2: 5.3 and 2.8 deg, EKF 10.2 deg) at 1.5 (fixed-lag) to 6
 (isam2) times the wall time. The fixed-lag smoother's marginal factors are
-``LinearContainerFactor``\ s on the window's oldest pose, so relinearizing that pose meets the
+``LinearContainerFactor`` objects on the window's oldest pose, so relinearizing that pose meets the
 tangent-frame problem above.
 
 All solvers use QR factorization: Cholesky fails on navigation-grade noise
@@ -608,6 +609,11 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
         init = None
         if config.batch_init == "fixed-lag":
             init = run_fixed_lag(builder, tick)[0]["lagged"]
+        elif config.batch_init == "pmf":
+            from ..pmf import run_pmf, start_track
+            # the nominal track's epochs start one propagation interval after the first keyframe
+            init = start_track(run_pmf(stream, map_db, scenario=scenario)).nearest(builder.kf.t)
+        if init is not None:
             meta["init_wall_s"] = time.perf_counter() - started
         tracks, latency, info = run_batch(builder, init)
         primary = "smoothed"

@@ -24,6 +24,11 @@ Gradients (the paper's dg_y/dphi and dg_y/dlambda, under its Eq. (5))
 ``full-plane``
     The same least-squares plane over a larger (2w+1) x (2w+1) window, w = ``full_plane_half_width``
     (default 2, i.e. 5x5).
+``spline``
+    The exact derivative of the ``bicubic`` lookup's B-spline (the derivative of its basis
+    weights), so that the gradient is the derivative of the value the estimator reads: what a
+    Gauss-Newton or Levenberg-Marquardt iteration needs to converge on a rough map, where the
+    plane fits' smoothed slope differs from the interpolant's. Use it with ``bicubic`` lookup.
 On a full symmetric window the plane's slope is b = sum(x_k g_k) / sum(x_k^2) (the regressors
 1, x, y are orthogonal), a fixed linear filter, so both gradient grids are precomputed once and
 looked up at the query point with the bilinear or bicubic interpolant. White map noise of std
@@ -36,7 +41,8 @@ Let the grid nodes be indexed 0..n-1 along an axis. A query is inside when its f
 lies in [m, n-1-m] on both axes (with a 1e-9 grid-step tolerance), where the margin m is
 0 for a bilinear lookup and 1 for a bicubic lookup (its 4x4 node stencil must be complete),
 plus w for gradients (w = 1 for nine-point, ``full_plane_half_width`` for full-plane), because a
-gradient node needs its complete fitting window. Query longitudes outside [-180, 180] deg are
+gradient node needs its complete fitting window; the spline gradient has the bicubic lookup's
+margin (1). Query longitudes outside [-180, 180] deg are
 wrapped into [-180, 180) (map longitudes are in [-180, 180], see :mod:`gravnav_fg.gravity.io`).
 """
 
@@ -94,6 +100,41 @@ def _bspline_weights(s):
     s3 = s2 * s
     return ((1.0 - s) ** 3 / 6.0, (3.0 * s3 - 6.0 * s2 + 4.0) / 6.0,
             (-3.0 * s3 + 3.0 * s2 + 3.0 * s + 1.0) / 6.0, s3 / 6.0)
+
+
+@njit(cache=True)
+def _bspline_slopes(s):
+    """d/ds of :func:`_bspline_weights`."""
+    s2 = s * s
+    return (-0.5 * (1.0 - s) ** 2, 1.5 * s2 - 2.0 * s, -1.5 * s2 + s + 0.5, 0.5 * s2)
+
+
+@njit(cache=True)
+def _spline_gradient_point(coeffs, pad, lat0, dlat, nlat, lon0, dlon, nlon, lat_deg, lon_deg):
+    """(d/dlat, d/dlon) per degree of the bicubic B-spline at one point (NaN outside)."""
+    i, t = _locate(lat_deg, lat0, dlat, nlat, 1)
+    j, u = _locate(_wrap_lon_deg(lon_deg), lon0, dlon, nlon, 1)
+    if i < 0 or j < 0:
+        return np.nan, np.nan
+    wt, wu = _bspline_weights(t), _bspline_weights(u)
+    dt, du = _bspline_slopes(t), _bspline_slopes(u)
+    r = i - 1 + pad
+    c = j - 1 + pad
+    d_lat = 0.0
+    d_lon = 0.0
+    for a in range(4):
+        for b in range(4):
+            v = coeffs[r + a, c + b]
+            d_lat += dt[a] * wu[b] * v
+            d_lon += wt[a] * du[b] * v
+    return d_lat / dlat, d_lon / dlon
+
+
+@njit(cache=True)
+def _spline_gradient_many(coeffs, pad, lat0, dlat, nlat, lon0, dlon, nlon, lat_deg, lon_deg, out_lat, out_lon):
+    for k in range(lat_deg.size):
+        out_lat[k], out_lon[k] = _spline_gradient_point(coeffs, pad, lat0, dlat, nlat, lon0, dlon, nlon,
+                                                        lat_deg[k], lon_deg[k])
 
 
 @njit(cache=True)
@@ -225,6 +266,16 @@ class RegularGrid:
         out = np.empty(lat_deg.size)
         _interp_many(grid, pad, cubic, *geo, lat_deg, lon_deg, out)
         return out
+
+    def spline_gradient_deg(self, lat_deg, lon_deg):
+        """Derivatives (d/dlat, d/dlon) per degree of the bicubic lookup at flat float64 degree
+        arrays (or two floats); NaN outside its valid region."""
+        geo = (self.lat0, self.dlat, self.nlat, self.lon0, self.dlon, self.nlon)
+        if isinstance(lat_deg, float):
+            return _spline_gradient_point(self.coeffs, SPLINE_PAD, *geo, lat_deg, lon_deg)
+        d_lat, d_lon = np.empty(lat_deg.size), np.empty(lat_deg.size)
+        _spline_gradient_many(self.coeffs, SPLINE_PAD, *geo, lat_deg, lon_deg, d_lat, d_lon)
+        return d_lat, d_lon
 
     def __call__(self, lat_rad, lon_rad, lookup="bilinear"):
         """Interpolate at radian coordinates of any (broadcastable) shape; NaN outside."""
@@ -375,10 +426,10 @@ class MapDatabase:
         ----------
         lat_rad, lon_rad : float or array_like
             Query position (rad), broadcastable.
-        method : {"nine-point", "full-plane"}
-            Plane-fit window: 3x3 or (2w+1)^2 nodes.
+        method : {"nine-point", "full-plane", "spline"}
+            Plane-fit window: 3x3 or (2w+1)^2 nodes; or the bicubic lookup's own derivative.
         lookup : {"bilinear", "bicubic"}
-            Interpolation of the precomputed node gradients at the query point.
+            Interpolation of the precomputed node gradients at the query point (plane fits).
 
         Returns
         -------
@@ -386,11 +437,15 @@ class MapDatabase:
             NaN outside the valid region (margin w + 0 or w + 1 nodes, module docstring).
         inside : bool or numpy.ndarray
         """
-        self.gradient_grids(method)
-        g_lat, g_lon = self._gradient_grids[method]
         lat, lon, shape, scalar = _as_points(lat_rad, lon_rad)
-        d_lat = g_lat.lookup_deg(lat, lon, lookup)
-        d_lon = g_lon.lookup_deg(lat, lon, lookup)
+        if method == "spline":
+            d_lat, d_lon = self._grid.spline_gradient_deg(lat, lon)
+            d_lat, d_lon = d_lat * (MGAL * _RAD2DEG), d_lon * (MGAL * _RAD2DEG)
+        else:
+            self.gradient_grids(method)
+            g_lat, g_lon = self._gradient_grids[method]
+            d_lat = g_lat.lookup_deg(lat, lon, lookup)
+            d_lon = g_lon.lookup_deg(lat, lon, lookup)
         if scalar:
             return d_lat, d_lon, d_lat == d_lat
         d_lat = d_lat.reshape(shape)

@@ -157,8 +157,8 @@ def test_config_from_scenario_and_unknown_mode(closure_stream):
 def test_causal_estimate_equals_the_ekf_without_gravity():
     """The causal (filtered) estimate of a smoother is the Kalman filter's when both use the same
     models: with log and depth only, the online modes must track the EKF on a noisy 180-s
-    paper-nav-grade stream, relinearizing (the default) and linearizing once (relinearizing
-    frozen factors drifted 15 m from it here, see modes.py)."""
+    paper-nav-grade stream, linearizing once (the default) and relinearizing with the custom
+    factors unfrozen (relinearizing frozen factors drifted 15 m from it here, see modes.py)."""
     from gravnav_fg.ekf.filter import run_ekf
     from _paper import paper_scenario
 
@@ -306,14 +306,15 @@ def test_fixed_lag_rebase_keeps_the_solution(overrides, tolerance_m):
     assert runs[0].meta["graph_variables"] == runs[1].meta["graph_variables"]
 
 
-def test_batch_converges_from_either_start():
+@pytest.mark.parametrize("scenario_file", ["paper-as-printed.toml", "paper-nav-grade.toml"])
+def test_batch_converges_from_either_start(scenario_file):
     """The batch's Gauss-Newton iterations stop on their criterion (a step changing the
     nonlinear error by less than ``batch_relative_decrease`` of it) before the iteration limit,
-    from the fixed-lag solution and from dead reckoning, at the same minimum (10-min
-    paper-as-printed stream: 10 deg/h gyros)."""
+    from the fixed-lag solution and from dead reckoning, at the same minimum (10-min streams of
+    both paper scenarios: 10 and 0.01 deg/h gyros)."""
     from gravnav_fg.scenario import with_duration
 
-    path = Path(__file__).resolve().parents[2] / "data" / "scenarios" / "paper-as-printed.toml"
+    path = Path(__file__).resolve().parents[2] / "data" / "scenarios" / scenario_file
     scenario = parse_scenario(with_duration(path.read_text(), 600.0, str(path)), path.name)
     stream, map_db = simulate(scenario, seed=1)
     errors = {}
@@ -323,7 +324,8 @@ def test_batch_converges_from_either_start():
         assert meta["converged"] and 1 <= meta["iterations"] < config.batch_iterations, meta
         assert abs(meta["error_decrease"]) < config.batch_relative_decrease, meta
         errors[batch_init] = meta["nonlinear_error"]
-    # measured 862.00 and 861.87 (the gravitation re-set moves the minimum by such amounts)
+        print(scenario_file, batch_init, meta["iterations"], meta["nonlinear_error"])
+    # measured on paper-as-printed 862.00 and 861.87 (the gravitation re-set moves the minimum by such amounts)
     assert abs(errors["fixed-lag"] - errors["dead-reckoning"]) < 1e-3 * errors["fixed-lag"], errors
 
 
@@ -378,3 +380,21 @@ def test_map_error_states_only_where_observed_equal_a_state_per_keyframe(monkeyp
             d_m = np.hypot(a.lat - b.lat, (a.lon - b.lon) * np.cos(a.lat)) * 6.4e6
             assert d_m.max() < 1e-3, (mode, name)                  # measured < 0.1 mm
             np.testing.assert_allclose(a.v_enu, b.v_enu, atol=1e-6)
+
+
+def test_batch_from_the_point_mass_filter_converges_on_the_map_matching_scenario():
+    """``batch_init = "pmf"`` on a 15-min map-matching stream with a 2-km initial error: the
+    batch starts from the point-mass filter's start track and its Gauss-Newton iterations
+    converge, ending inside one map cell of the truth."""
+    from gravnav_fg import metrics
+    from gravnav_fg.scenario import with_duration, with_value
+
+    path = Path(__file__).resolve().parents[2] / "data" / "scenarios" / "map-matching.toml"
+    text = with_value(with_duration(path.read_text(), 900.0, str(path)), "uncertainty", "position_m", 2000.0)
+    scenario = parse_scenario(text, path.name)
+    stream, map_db = simulate(scenario, seed=5)
+    sol = modes.run(stream, map_db, graph_config_from_scenario(scenario, batch_init="pmf"), mode="batch")
+    assert sol.meta["batch_init"] == "pmf" and sol.meta["converged"], sol.meta
+    err = metrics.track_errors(sol.tracks["smoothed"], stream.truth)
+    cell = metrics.map_cell_m(map_db, float(np.mean(stream.truth.lat)))
+    assert np.all(np.abs(err.pos_m[-300:]) < cell), err.pos_m[-300:].max(axis=0)

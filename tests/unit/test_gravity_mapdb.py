@@ -8,6 +8,7 @@ from gravnav_fg.errors import MapError
 from gravnav_fg.gravity.field import AnalyticField, FieldSpec, GridField, Region, synthesize_field
 from gravnav_fg.gravity.mapdb import MapDatabase
 from gravnav_fg.gravity.production import MapSpec, make_map_database
+from gravnav_fg.metrics import rms
 
 FIELD = AnalyticField(30.0, 60.0, 50.0, 30.7, 124.2)
 RNG_POINTS = np.random.default_rng(1)
@@ -242,3 +243,26 @@ def test_bad_grids_raise_map_error():
         MapDatabase([0.0, 0.1], [0.0, 0.1, 0.2], np.zeros((2, 2)))
     with pytest.raises(MapError, match="too small"):
         MapDatabase([0.0, 0.1, 0.2], [0.0, 0.1, 0.2], np.zeros((3, 3))).gradient(0.0, 0.0)
+
+
+def test_spline_gradient_is_the_derivative_of_the_bicubic_lookup():
+    """Central differences (1e-6 of a cell) of the bicubic lookup on a rough random map equal
+    the spline gradient to 1e-6 relative, inside cells and across cell edges; the nine-point
+    plane fit differs from it on such a map by tens of percent (why the batch needs it)."""
+    rng = np.random.default_rng(11)
+    lat, lon = np.arange(30.0, 30.5001, 0.02), np.arange(124.0, 124.5001, 0.02)
+    map_db = MapDatabase(lat, lon, rng.normal(0.0, 20.0, (lat.size, lon.size)))
+    q_lat = np.deg2rad(rng.uniform(30.05, 30.45, 200))
+    q_lon = np.deg2rad(np.concatenate([rng.uniform(124.05, 124.45, 199), [124.2]]))   # one on a node line
+    d_lat, d_lon, inside = map_db.gradient(q_lat, q_lon, method="spline")
+    assert inside.all()
+    step = np.deg2rad(0.02) * 1e-6
+    for deriv, (a, b) in ((d_lat, (step, 0.0)), (d_lon, (0.0, step))):
+        fd = (map_db.anomaly(q_lat + a, q_lon + b, "bicubic")[0] - map_db.anomaly(q_lat - a, q_lon - b, "bicubic")[0]) \
+            / (2 * step)
+        np.testing.assert_allclose(deriv, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+    plane = map_db.gradient(q_lat, q_lon, method="nine-point", lookup="bicubic")[0]
+    assert rms(plane - d_lat) > 0.2 * rms(d_lat)
+    scalar = map_db.gradient(float(q_lat[0]), float(q_lon[0]), method="spline")
+    assert scalar[0] == pytest.approx(d_lat[0]) and scalar[2]
+

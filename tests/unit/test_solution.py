@@ -83,3 +83,18 @@ def test_a_solution_file_of_the_older_layout_is_refused_with_what_to_do(written,
     ds.to_netcdf(tmp_path / "old.nc", engine="h5netcdf")
     with pytest.raises(StreamError, match=rf"old.nc: {name}_att_cov_rad2: missing: .*re-run the estimator"):
         read_solution(tmp_path / "old.nc")
+
+
+def test_nearest_takes_every_per_epoch_array_at_the_nearest_epochs():
+    from gravnav_fg.solution import Track
+
+    k = 5
+    t = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    track = Track(t=t, lat=t * 0.1, lon=t * 0.2, h=-t, v_enu=np.tile(t[:, None], 3), q_bn=np.tile(t[:, None], 4),
+                  att_cov_rad2=np.zeros((k, 3, 3)), vel_cov_m2_s2=np.zeros((k, 2, 2)),
+                  pos_cov_m2=t[:, None, None] * np.ones((k, 2, 2)), extra={"x": t * 10})
+    got = track.nearest(np.array([0.0, 1.4, 2.6, 9.0]))
+    np.testing.assert_array_equal(got.t, [1.0, 1.0, 3.0, 5.0])
+    np.testing.assert_array_equal(got.extra["x"], [10.0, 10.0, 30.0, 50.0])
+    np.testing.assert_array_equal(got.pos_cov_m2[:, 0, 0], got.t)
+    assert got.gyro_bias_rad_s is None
