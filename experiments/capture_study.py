@@ -12,7 +12,9 @@ field, 1-arcmin map, 1-mGal gravimeter, 90 min) and runs every estimator on the 
   (accelerometer biases and map error); ``isam2`` and ``fixedlag``: the online smoothers with
   the scenario's ``[estimator.graph]`` settings; ``batch``: the whole-run smoother started from
   dead reckoning; ``pmfbatch``: the whole-run smoother started from the point-mass filter's
-  track; ``pmf``: the point-mass filter over the log-aided SINS's position offset.
+  track; ``pmf``: the point-mass filter over the log-aided SINS's position offset;
+  ``pmfekf`` and ``pmffixedlag``: the point-mass filter handing over to the EKF and to the
+  fixed-lag smoother once its posterior is unimodal and compact.
 
 Converged (:func:`gravnav_fg.metrics.capture`): over the last 30 min every East and North error
 is smaller than one map cell and at least 90 % of the epochs lie inside the estimator's own
@@ -65,6 +67,8 @@ VARIANTS = {
     "batch": ("batch", {"graph": {"batch_init": "dead-reckoning"}}),
     "pmfbatch": ("batch", {"graph": {"batch_init": "pmf"}}),
     "pmf": ("pmf", {}),
+    "pmfekf": ("pmf-ekf", {}),
+    "pmffixedlag": ("pmf-fixed-lag", {}),
 }
 #: The final window in which a run must stay converged, s.
 WINDOW_S = 1800.0

@@ -41,11 +41,10 @@ from scipy.linalg import block_diag
 
 from .attitude import dcm_from_quat
 from .ekf.error_model import DV, N_STATES_ACCEL, PHI, POS, discretize, system_matrices
-from .ekf.filter import (TAYLOR_ORDER, ekf_config_from_scenario, initial_covariance, position_jacobian_m,
-                         tuning_from_scenario)
+from .ekf.filter import TAYLOR_ORDER, ekf_config_from_scenario, initial_covariance, tuning_from_scenario
 from .errors import StreamError
 from .measurements import (GravityModel, gravity_residual, gravity_sample_mask, log_residual_body,
-                           map_error_model_from_scenario)
+                           map_error_model_from_scenario, position_jacobian_m)
 from .metrics import match_times
 from .start import estimator_scenario
 

@@ -24,7 +24,8 @@ ESTIMATOR_HELP = ("free-inertial: SINS alone, height from depth (reference); ekf
                   "(gyro and accelerometer bias random walks, map error); isam2: factor graph, iSAM2 over the whole run "
                   "(smoothed); fixed-lag: factor graph, fixed-lag smoother (estimate at the lag); batch: "
                   "factor graph, Gauss-Newton over the whole run; pmf: point-mass filter over the horizontal position "
-                  "offset of the log-aided SINS (map matching)")
+                  "offset of the log-aided SINS (map matching); pmf-ekf, pmf-isam2, pmf-fixed-lag: the point-mass filter "
+                  "handing over to the EKF or an online smoother once its posterior is unimodal and compact")
 
 
 def _cmd_simulate(args):

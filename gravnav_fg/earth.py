@@ -210,6 +210,20 @@ def _enu_to_ecef_flat(lat, lon):
     return out
 
 
+def enu_frame_rotation(lat, h):
+    """Rotation of the ENU frame per metre of displacement: theta = A d, (3, 3).
+
+    Moving the origin by d = (East, North, Up) m turns the ENU axes by the small rotation
+    vector theta (about East, North, Up, rad), C_n^e(r + d) = C_n^e(r) (I + [theta x]):
+    theta = (-d_N / (R_M + h), d_E / (R_N + h), d_E tan(lat) / (R_N + h)) (the transport
+    rate of Groves 2013, Eq. (5.44), per metre instead of per second).
+    """
+    r_m, r_n = radii(lat)
+    return np.array([[0.0, -1.0 / (r_m + h), 0.0],
+                     [1.0 / (r_n + h), 0.0, 0.0],
+                     [np.tan(lat) / (r_n + h), 0.0, 0.0]])
+
+
 def gravitation_ecef(lat, lon, h):
     """Mass-attraction (gravitation) vector in ECEF (m/s^2), consistent with normal gravity.
 

@@ -6,9 +6,10 @@ import json
 REFERENCE = "free-inertial"
 #: The aided estimators: the paper's EKF, the EKF with the map-error state of
 #: ``[estimator.map_error]`` (11 states), the EKF with the factor graph's model (accelerometer
-#: biases and map error, 14 states), the factor-graph modes and the point-mass filter over the
-#: horizontal position offset of the log-aided SINS (:mod:`gravnav_fg.pmf`).
-AIDED = ("ekf", "ekf-map", "ekf-full", "isam2", "fixed-lag", "batch", "pmf")
+#: biases and map error, 14 states), the factor-graph modes, the point-mass filter over the
+#: horizontal position offset of the log-aided SINS (:mod:`gravnav_fg.pmf`) and the point-mass
+#: filter handing over to the EKF or an online smoother once its posterior is unimodal and compact.
+AIDED = ("ekf", "ekf-map", "ekf-full", "isam2", "fixed-lag", "batch", "pmf", "pmf-ekf", "pmf-isam2", "pmf-fixed-lag")
 ESTIMATORS = (REFERENCE, *AIDED)
 
 
@@ -46,6 +47,9 @@ def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None)
     elif name == "pmf":
         from .pmf import run_pmf
         solution = run_pmf(stream, map_db, progress=progress, scenario=scenario)
+    elif name.startswith("pmf-"):
+        from .pmf import run_handover
+        solution = run_handover(name[len("pmf-"):], stream, map_db, progress=progress, scenario=scenario)
     else:
         from .graph.modes import run_graph
         solution = run_graph(name, stream, map_db, scenario, lag_s=lag_s, progress=progress)

@@ -9,6 +9,9 @@ quantities with respect to its NavState tangent.
 - Log velocity, paper Eqs. (6)-(8): Z_v = [V_IE - V_CE, V_IN - V_CN] (ENU log), and a
   body-frame (forward/lateral) log extension.
 - Depth: z = h_computed - h_measured.
+- Position fix (not in the paper): a horizontal position with its error covariance, the
+  summary another estimator hands over (:class:`PositionFix`; the point-mass filter's, see
+  :func:`gravnav_fg.pmf.handover_fix`).
 - Map error (not in the paper): the map's along-track error as a first-order Gauss-Markov
   process in distance travelled (:class:`MapErrorModel`), an extra term of Z_g.
 """
@@ -177,3 +180,28 @@ def log_residual_body(q_bn, v_enu, v_log):
 def depth_residual(h, h_meas):
     """Depth residual z = h - h_measured (m); its Jacobian with respect to h is 1."""
     return np.asarray(h, float) - np.asarray(h_meas, float)
+
+
+@dataclass(frozen=True)
+class PositionFix:
+    """A horizontal position measurement at time ``t_s`` (s): ``lat``, ``lon`` (rad) with its
+    error covariance ``cov_en_m2`` (East, North, m^2), (2, 2)."""
+
+    t_s: float
+    lat: float
+    lon: float
+    cov_en_m2: np.ndarray
+
+
+def position_fix_residual(lat, lon, h, fix):
+    """Position residual z = r_computed - r_fix in East and North metres, (2,); its Jacobian
+    with respect to (lat, lon) is ``[[0, (R_N + h) cos(lat)], [R_M + h, 0]]``
+    (:func:`position_jacobian_m`)."""
+    d_lon = (lon - fix.lon + np.pi) % (2.0 * np.pi) - np.pi
+    return position_jacobian_m(lat, h) @ np.array([lat - fix.lat, d_lon])
+
+
+def position_jacobian_m(lat, h):
+    """Map (dlat, dlon) in rad to (East, North) metres: rows E, N (Groves 2013, Eq. (2.119))."""
+    r_m, r_n = earth.radii(lat)
+    return np.array([[0.0, (r_n + h) * np.cos(lat)], [r_m + h, 0.0]])

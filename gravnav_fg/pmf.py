@@ -31,6 +31,15 @@ the posterior counts as unimodal, and its mean and covariance as a Gaussian summ
 is below ``unimodal_mass`` (1 %). :func:`start_track` makes the start of the batch smoother
 (``[estimator.graph] batch_init = "pmf"``) from the epoch the posterior became unimodal for
 good.
+
+**Handover** to the EKF or an online smoother (estimators ``pmf-ekf``, ``pmf-isam2``,
+``pmf-fixed-lag``, :func:`run_handover`): at the first gravimeter
+sample after which the posterior is unimodal and compact (its ``handover_sigmas``-sigma
+ellipse's semi-major axis shorter than one map cell, the scale over which the interpolated
+map's gradient, the EKF's H_g, changes), the filter's gravity information so far is summarized
+as a Gaussian position fix (:func:`handover_fix`); the EKF or smoother, which has left out the
+gravimeter until then, fuses that fix and goes on with the gravimeter. The decision is causal: an
+online vehicle can make it.
 """
 
 import time
@@ -42,7 +51,8 @@ from scipy.interpolate import RegularGridInterpolator
 
 from . import earth, noise
 from .errors import ScenarioError
-from .measurements import GRAVITY_INTERVAL_S, GravityModel, gravity_sample_mask, map_error_model_from_scenario
+from .measurements import (GRAVITY_INTERVAL_S, GravityModel, PositionFix, gravity_sample_mask,
+                           map_error_model_from_scenario)
 from .schema import build_dataclass
 from .solution import Solution
 from .start import estimator_scenario
@@ -66,6 +76,8 @@ class PmfConfig:
     :data:`PRIOR_SIGMAS`-sigma region or resolve the prior (:data:`PRIOR_CELLS_PER_SIGMA`).
     ``min_cell_m``: the finest cell the grid shrinks to. ``gravity_sigma_mgal``: the likelihood's
     sigma (default from the sensor specifications and the map-error model, module docstring).
+    ``unimodal_mass`` and ``handover_sigmas``: when the posterior counts as unimodal, and when
+    it is handed over to the EKF (module docstring).
     """
 
     grid_points: int = field(default=121, metadata={"min": 9})
@@ -77,6 +89,7 @@ class PmfConfig:
     gravity_sigma_mgal: float | None = field(default=None, metadata={"min": 0.0, "exclusive": True})
     lookup: str = field(default="bilinear", metadata={"choices": ("bilinear", "bicubic")})
     unimodal_mass: float = field(default=0.01, metadata={"min": 0.0, "max": 1.0})
+    handover_sigmas: float = field(default=3.0, metadata={"min": 0.0, "exclusive": True})
 
 
 def pmf_config_from_scenario(scenario):
@@ -273,7 +286,8 @@ def run_pmf(stream, map_db, config=None, progress=False, scenario=None):
         Track ``filtered`` at the nominal track's epochs with ``extra["secondary_mass"]`` and
         the posterior mean offset ``extra["offset_en_m"]`` (East, North m);
         ``meta["unimodal_since_s"]``: the time from which the posterior stayed unimodal to the
-        end (NaN if it was not unimodal at the end).
+        end (NaN if it was not unimodal at the end). ``meta["handover"]``: the fix of :func:`handover_fix`
+        as a dict (None if the posterior never became unimodal and compact).
     """
     scenario = scenario or estimator_scenario(stream)
     config = config or pmf_config_from_scenario(scenario)
@@ -294,6 +308,7 @@ def run_pmf(stream, map_db, config=None, progress=False, scenario=None):
     epoch = np.clip(np.searchsorted(track.t, grav_t - 1e-9), 0, len(track.t) - 1)
     counters = {"gravity_updates": 0, "gravity_outside_map": 0, "regrids": 0}
     upd_t, upd_mean, upd_cov, upd_epoch, upd_secondary, latency = [], [], [], [], [], []
+    handover = None
     pending, last = np.zeros((2, 2)), 0
     iterator = range(len(grav_t))
     if progress:
@@ -327,6 +342,11 @@ def run_pmf(stream, map_db, config=None, progress=False, scenario=None):
         upd_mean.append(mean)
         upd_cov.append(cov + pending)
         upd_secondary.append(secondary_mass(mass))
+        if handover is None and inside and _compact(upd_cov[-1], upd_secondary[-1], map_db, track.lat[i], config):
+            prior_predicted = prior_sigma_m**2 * np.eye(2) + p_nom[i]
+            lat, lon = _moved(track.lat[i:i + 1], track.lon[i:i + 1], track.h[i:i + 1], mean[None])
+            handover = {"t_s": float(grav_t[j]), "lat": float(lat[0]), "lon": float(lon[0]),
+                        "cov_en_m2": _information_difference(upd_cov[-1], prior_predicted).tolist()}
         latency.append(time.perf_counter() - tick)
     out = _offset_track(track, p_nom[0] + prior_sigma_m**2 * np.eye(2), np.array(upd_epoch, int), np.reshape(upd_mean, (-1, 2)),
                         np.reshape(upd_cov, (-1, 2, 2)), np.array(upd_secondary, float))
@@ -338,7 +358,102 @@ def run_pmf(stream, map_db, config=None, progress=False, scenario=None):
                     counters=counters, wall_time_s=time.perf_counter() - started,
                     update_latency_s=np.array(latency),
                     meta={"grid_points": config.grid_points, "final_cell_m": grid.cell_m,
-                          "likelihood_sigma_mgal": sigma / earth.MGAL, "unimodal_since_s": unimodal_since})
+                          "likelihood_sigma_mgal": sigma / earth.MGAL, "unimodal_since_s": unimodal_since,
+                          "handover": handover})
+
+
+def _compact(cov, secondary, map_db, lat, config):
+    """Whether a posterior (covariance ``cov``, secondary mass ``secondary``) is unimodal and its
+    ``handover_sigmas``-sigma semi-major axis shorter than one map cell at ``lat``."""
+    from .metrics import map_cell_m
+
+    major_sigma_m = np.sqrt(np.linalg.eigvalsh(cov)[-1])
+    return secondary < config.unimodal_mass and config.handover_sigmas * major_sigma_m < map_cell_m(map_db, lat).min()
+
+
+def _information_difference(posterior_cov, prior_cov):
+    """The covariance R of the Gaussian measurement that turns ``prior_cov`` into
+    ``posterior_cov``: R^-1 = P_post^-1 - P_prior^-1, its eigenvalues floored at 1e-9 of the
+    largest (a direction the measurements did not inform gets a near-infinite variance)."""
+    info = np.linalg.inv(posterior_cov) - np.linalg.inv(prior_cov)
+    w, v = np.linalg.eigh(0.5 * (info + info.T))
+    w = np.clip(w, 1e-9 * max(w[-1], 1e-30), None)
+    return (v / w) @ v.T
+
+
+def handover_fix(solution):
+    """The point-mass filter's handover (module docstring) as a position fix, or None.
+
+    The fix holds the gravity information the filter had at the handover sample: its mean
+    position there, with covariance R, R^-1 = P^-1 - P_0^-1 (P the posterior covariance, P_0
+    the prior's as the dead reckoning carries it to that time), so that a filter starting from
+    the same prior and fusing the fix has the point-mass filter's covariance. Its mean is the
+    posterior mean, not the Gaussian likelihood's own (R P^-1 mu, which lies arbitrarily far
+    off along a direction the samples did not inform): the target's prior mean then counts
+    twice, a pull of about P P_0^-1 of the distance between the two means (1 % at 4 km).
+
+    Parameters
+    ----------
+    solution : gravnav_fg.solution.Solution
+        Of :func:`run_pmf`.
+
+    Returns
+    -------
+    gravnav_fg.measurements.PositionFix or None
+    """
+    handover = solution.meta.get("handover")
+    if handover is None:
+        return None
+    return PositionFix(t_s=handover["t_s"], lat=handover["lat"], lon=handover["lon"],
+                       cov_en_m2=np.array(handover["cov_en_m2"], float))
+
+
+#: The estimators the point-mass filter hands over to (estimators ``pmf-<target>``).
+HANDOVER_TARGETS = ("ekf", "isam2", "fixed-lag")
+
+
+def run_handover(target, stream, map_db, progress=False, scenario=None):
+    """The point-mass filter handing over to ``target`` (estimator ``pmf-<target>``; module
+    docstring).
+
+    ``target`` is one of :data:`HANDOVER_TARGETS`: the scenario's ``[estimator.ekf]`` filter or
+    an online mode of the factor graph with its ``[estimator.graph]`` settings. It starts from
+    the scenario's prior, leaves out the gravimeter until the handover and fuses the fix of
+    :func:`handover_fix` then.
+
+    Returns
+    -------
+    gravnav_fg.solution.Solution
+        The target's tracks, each the point-mass filter's before the handover (at the nearest
+        epochs) and the target's from it on (:meth:`gravnav_fg.solution.Track.until`: where
+        the point-mass filter has no such quantity, e.g. the EKF's ``sigma_state`` or the
+        graph's accelerometer biases, the target's own estimate before the handover);
+        ``meta["handover_s"]`` the handover time
+        (NaN: none, and the solution is the point-mass filter's throughout); the target's
+        counters and innovations.
+    """
+    from .ekf.filter import run_ekf
+    from .graph import modes
+
+    if target not in HANDOVER_TARGETS:
+        raise ValueError(f"unknown handover target {target!r} (expected one of {', '.join(HANDOVER_TARGETS)})")
+    scenario = scenario or estimator_scenario(stream)
+    started = time.perf_counter()
+    pmf = run_pmf(stream, map_db, progress=progress, scenario=scenario)
+    fix = handover_fix(pmf)
+    name = f"pmf-{target}"
+    if fix is None:
+        return replace(pmf, estimator=name, wall_time_s=time.perf_counter() - started,
+                       meta={**pmf.meta, "handover_s": np.nan})
+    if target == "ekf":
+        after = run_ekf(stream, map_db, progress=progress, scenario=scenario, fix=fix)
+    else:
+        after = modes.run(stream, map_db, mode=target, progress=progress, scenario=scenario, fix=fix)
+    before = replace(pmf.tracks["filtered"], extra={})
+    tracks = {key: replace(before.nearest(track.t), t=track.t).until(fix.t_s, track) for key, track in after.tracks.items()}
+    return replace(after, estimator=name, tracks=tracks, wall_time_s=time.perf_counter() - started,
+                   update_latency_s=np.concatenate([pmf.update_latency_s, after.update_latency_s]),
+                   meta={**after.meta, "handover_s": fix.t_s, "pmf_grid_points": pmf.meta["grid_points"]})
 
 
 def _psd(cov):
@@ -359,14 +474,14 @@ def _offset_track(track, prior_cov, upd_epoch, upd_mean, upd_cov, upd_secondary)
     idx = latest[has]
     mean[has], base[has], since[has], secondary[has] = upd_mean[idx], upd_cov[idx], upd_epoch[idx], upd_secondary[idx]
     cov = base + _psd(track.pos_cov_m2 - track.pos_cov_m2[since])
-    lat, lon = _moved(track, track.lat, track.lon, mean)
+    lat, lon = _moved(track.lat, track.lon, track.h, mean)
     return replace(track, lat=lat, lon=lon, pos_cov_m2=cov, extra={"secondary_mass": secondary, "offset_en_m": mean})
 
 
-def _moved(track, lat, lon, d_en_m):
-    """Latitude and longitude moved by East-North offsets ``d_en_m`` (m)."""
+def _moved(lat, lon, h, d_en_m):
+    """Latitude and longitude (rad, at heights ``h``) moved by East-North offsets ``d_en_m`` (m)."""
     r_m, r_n = earth.radii(lat)
-    return lat + d_en_m[:, 1] / (r_m + track.h), lon + d_en_m[:, 0] / ((r_n + track.h) * np.cos(lat))
+    return lat + d_en_m[:, 1] / (r_m + h), lon + d_en_m[:, 0] / ((r_n + h) * np.cos(lat))
 
 
 def start_track(solution):
@@ -393,7 +508,7 @@ def start_track(solution):
     offset = track.extra["offset_en_m"]
     shift = np.zeros_like(offset)
     shift[:first] = offset[first] - offset[:first]
-    lat, lon = _moved(track, track.lat, track.lon, shift)
+    lat, lon = _moved(track.lat, track.lon, track.h, shift)
     cov = track.pos_cov_m2.copy()
     cov[:first] = cov[first]
     return replace(track, lat=lat, lon=lon, pos_cov_m2=cov)

@@ -96,6 +96,26 @@ class Track(NavStates):
         return Track(**{name: None if a is None else a[i] for name, a in arrays.items()},
                      extra={name: a[i] for name, a in self.extra.items()})
 
+    def until(self, t_s, later):
+        """This track at its epochs before ``t_s`` (s), ``later`` (a track at the same epochs)
+        from ``t_s`` on: every array of ``later``, ``extra`` included, with its rows before
+        ``t_s`` taken from this track where it has that array in that shape (``later``'s own
+        rows where it does not, e.g. the accelerometer biases of a track without them)."""
+        if not np.array_equal(self.t, later.t):
+            raise ValueError("tracks to join must have the same epochs")
+        first = int(np.searchsorted(later.t, t_s))
+
+        def joined(mine, theirs):
+            if theirs is None:
+                return None
+            out = np.array(theirs, float)
+            if mine is not None and np.shape(mine) == np.shape(theirs):
+                out[:first] = mine[:first]
+            return out
+
+        arrays = {f.name: joined(getattr(self, f.name), getattr(later, f.name)) for f in fields(self) if f.name != "extra"}
+        return Track(**arrays, extra={name: joined(self.extra.get(name), a) for name, a in later.extra.items()})
+
     @property
     def sigma_att_rad(self):
         """1-sigma attitude error about East, North, Up (K, 3), rad."""

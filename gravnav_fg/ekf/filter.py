@@ -57,7 +57,8 @@ from .. import earth, noise
 from ..errors import ScenarioError
 from ..attitude import dcm_from_quat_single
 from ..measurements import (GRAVITY_INTERVAL_S, GravityModel, gravity_residual, gravity_sample_mask,
-                            log_residual_body, log_residual_enu, MapErrorModel, map_error_model_from_scenario)
+                            log_residual_body, log_residual_enu, MapErrorModel, map_error_model_from_scenario,
+                            position_fix_residual, position_jacobian_m)
 from ..schema import build_dataclass
 from ..sins import apply_correction, mechanize
 from ..solution import Innovations, Solution, Track
@@ -180,12 +181,6 @@ def initial_covariance(uncertainty, lat, h, markov_sigma_rad_s, accel_bias_sigma
     return np.diag(np.maximum(sig, 1e-12) ** 2)
 
 
-def position_jacobian_m(lat, h):
-    """Map (dlat, dlon) in rad to (East, North) metres: rows E, N."""
-    r_m, r_n = earth.radii(lat)
-    return np.array([[0.0, (r_n + h) * np.cos(lat)], [r_m + h, 0.0]])
-
-
 def _gated_update(state, p, h_mat, r_mat, z, gate, accel_bias_states):
     """Chi-square-gated Joseph-form update with closed-loop feedback and error-state reset.
 
@@ -215,7 +210,7 @@ def _event_indices(stream):
     return idx_log, idx_grav
 
 
-def run_ekf(stream, map_db, config=None, progress=False, scenario=None):
+def run_ekf(stream, map_db, config=None, progress=False, scenario=None, fix=None):
     """Run the closed-loop EKF over a stream.
 
     Parameters
@@ -231,6 +226,11 @@ def run_ekf(stream, map_db, config=None, progress=False, scenario=None):
     scenario : gravnav_fg.scenario.Scenario, optional
         Sensor specifications, initial uncertainty and ``[estimator.*]`` tables; default the
         stream's own (:func:`gravnav_fg.start.estimator_scenario`).
+    fix : gravnav_fg.measurements.PositionFix, optional
+        A horizontal position measurement handed over by another estimator (the point-mass
+        filter's gravity information, :func:`gravnav_fg.pmf.handover_fix`): applied, ungated,
+        at the first propagation epoch at or after ``fix.t_s``; the gravity samples up to
+        ``fix.t_s`` are left out (they are in the fix).
 
     Returns
     -------
@@ -296,6 +296,9 @@ def run_ekf(stream, map_db, config=None, progress=False, scenario=None):
     r_log = np.eye(2) * tuning.log_sigma_m_s**2
     counters = {"gravity_updates": 0, "gravity_rejected": 0, "gravity_outside_map": 0,
                 "log_updates": 0, "log_rejected": 0, "imu_gap_s": 0.0}
+    if fix is not None:
+        counters["position_fixes"] = 0
+    pending_fix = fix
     rec = {k: [] for k in ("t", "lat", "lon", "h", "v", "q", "sig", "acov", "vcov", "pcov", "bg", "ba", "bgcov",
                            "bacov")}
     inn = {"gravity": ([], [], [], []), "log": ([], [], [], [])}
@@ -347,7 +350,16 @@ def run_ekf(stream, map_db, config=None, progress=False, scenario=None):
             counters["log_updates" if accepted else "log_rejected"] += 1
             for lst, val in zip(inn["log"], (stream.log_t[j], z, s, accepted)):
                 lst.append(val)
-        if k in grav_at:
+        if pending_fix is not None and t_imu[k] >= pending_fix.t_s - 0.5 * dt:
+            h_mat = np.zeros((2, n_states))
+            h_mat[:, POS] = position_jacobian_m(state.lat, state.h)
+            z = position_fix_residual(state.lat, state.lon, state.h, pending_fix)
+            state, p, _, _, dx = _gated_update(state, p, h_mat, pending_fix.cov_en_m2, z, np.inf, accel_bias_states)
+            if map_error.enabled:
+                m_hat += dx[n_nav]
+            counters["position_fixes"] += 1
+            pending_fix = None
+        if k in grav_at and (fix is None or stream.grav_t[grav_at[k]] > fix.t_s + 0.5 * dt):
             j = grav_at[k]
             z, jac, inside = gravity_residual(map_db, state.lat, state.lon, state.h, state.v_enu[0], state.v_enu[1],
                                               stream.grav_g[j], gmodel)

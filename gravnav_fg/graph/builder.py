@@ -29,7 +29,7 @@ import numpy as np
 
 from .. import earth, measurements, noise
 from ..imu_timeline import ImuTimeline
-from ..attitude import dcm_from_quat
+from ..attitude import dcm_from_quat, skew
 from ..measurements import GravityModel
 from ..schema import build_dataclass
 from ..solution import Track
@@ -222,9 +222,13 @@ class GraphBuilder:
     scenario : gravnav_fg.scenario.Scenario
         Supplies the sensor specifications and the initial uncertainty.
     config : GraphConfig
+    fix : gravnav_fg.measurements.PositionFix, optional
+        A horizontal position fix handed over by another estimator (the point-mass filter's,
+        :func:`gravnav_fg.pmf.handover_fix`): a factor at the keyframe nearest ``fix.t_s``;
+        the gravimeter readings up to that keyframe are left out (they are in the fix).
     """
 
-    def __init__(self, stream, map_db, scenario, config):
+    def __init__(self, stream, map_db, scenario, config, fix=None):
         self.stream, self.map_db, self.scenario, self.config = stream, map_db, scenario, config
         self.kf = keyframe_data(stream, config.dt_kf_s, config.gravity_interval_s)
         self.timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz,
@@ -249,6 +253,10 @@ class GraphBuilder:
         self.depth_sigma = max(depth, cfg.depth_sigma_floor_m)
         self.counters = {"gravity_factors": 0, "gravity_outside_map": 0, "log_factors": 0, "depth_factors": 0,
                          "solver_restarts": 0, "solver_regularized": 0, "step_halvings": 0}
+        self.fix = fix
+        if fix is not None:
+            self.fix_kf = int(np.clip(np.rint((fix.t_s - self.kf.t[0]) / config.dt_kf_s), 0, self.n_kf - 1))
+            self.counters["position_fixes"] = 0
 
     def state_keys(self, k):
         """Keys the estimate at keyframe k needs: X, V, B and, with a map-error model, the
@@ -264,20 +272,29 @@ class GraphBuilder:
 
     def priors(self, state, bias, k=0, scale=1.0):
         """Prior factors on X(k), V(k), B(k) at ``state`` and ``bias``: attitude, velocity and
-        horizontal position 1-sigma from ``[uncertainty]`` (ENU axes rotated into the tangent
-        frames), height from the depth sensor, biases from the sensor specifications; every
-        sigma times ``scale``."""
+        horizontal position 1-sigma from ``[uncertainty]``, height from the depth sensor,
+        biases from the sensor specifications; every sigma times ``scale``.
+
+        The attitude and velocity uncertainties are those of the local ENU frame, and that
+        frame turns with the position error d: C_b^e = C_n^e(r) C_b^n carries an error
+        theta = psi + A d (:func:`gravnav_fg.earth.enu_frame_rotation`; 0.6 mrad for 4 km,
+        four times a 0.5-arcmin level sigma). The pose prior's covariance holds that
+        correlation, [xi_rot, xi_trans] = C_n^b [psi + A d, d]; the velocity prior's
+        variance adds the term (A d) x v^n turns v^n by (its correlation with the pose, a
+        separate key, is left out: 0.013 m/s at 4 km and 20 m/s)."""
         unc = self.scenario.uncertainty
-        lat, lon, _, _, q_bn = pre.geodetic_from_navstate(state)
+        lat, lon, h, v_enu, q_bn = pre.geodetic_from_navstate(state)
         c_ne = earth.enu_to_ecef_matrix(lat, lon)
         c_bn = dcm_from_quat(q_bn)
         att = np.array([unc.level_arcmin, unc.level_arcmin, unc.heading_arcmin]) * ARCMIN
         pos = np.array([unc.position_m, unc.position_m, max(self.depth_sigma, self.config.height_sigma_floor_m)])
         floor = 1e-9
-        cov = np.zeros((6, 6))
-        cov[:3, :3] = c_bn.T @ np.diag(np.maximum(att, floor) ** 2) @ c_bn
-        cov[3:, 3:] = c_bn.T @ np.diag(np.maximum(pos, floor) ** 2) @ c_bn
-        vel_cov = c_ne @ np.diag(np.full(3, max(unc.velocity_m_s, floor) ** 2)) @ c_ne.T
+        frame = earth.enu_frame_rotation(lat, h)                   # theta = frame @ d
+        to_tangent = np.block([[c_bn.T, c_bn.T @ frame], [np.zeros((3, 3)), c_bn.T]])
+        cov = to_tangent @ np.diag(np.concatenate([np.maximum(att, floor), np.maximum(pos, floor)]) ** 2) @ to_tangent.T
+        turn = -skew(v_enu) @ frame                                # d(theta x v) / d d
+        vel_cov = c_ne @ (np.diag(np.full(3, max(unc.velocity_m_s, floor) ** 2))
+                          + turn @ np.diag(np.maximum(pos, floor) ** 2) @ turn.T) @ c_ne.T
         bias_sig = np.concatenate([np.full(3, self.imu.accel_bias_sigma), np.full(3, self.imu.gyro_bias_sigma)])
         cov, vel_cov, bias_sig = cov * scale**2, vel_cov * scale**2, bias_sig * scale
         graph = gtsam.NonlinearFactorGraph()
@@ -341,8 +358,8 @@ class GraphBuilder:
         return sigma / np.sqrt(n[k])
 
     def measurement_factors(self, k, pose, vel):
-        """Custom factors of keyframe k's measurements, ``{"log"|"depth"|"gravity": factor}``.
-        A gravity reading is used only where (pose, vel) is inside the map."""
+        """Custom factors of keyframe k's measurements, ``{"log"|"depth"|"gravity"|"fix": factor}``.
+        A gravity reading is used only where (pose, vel) is inside the map and after the fix."""
         kf, cfg, out = self.kf, self.config, {}
         if cfg.use_log and kf.log_n[k]:
             noise = factors.noise_model(2, self.measurement_sigma("log", k), cfg.robust, cfg.robust_k)
@@ -352,7 +369,10 @@ class GraphBuilder:
         if cfg.use_depth and kf.depth_n[k]:
             out["depth"] = factors.depth_factor(X(k), V(k), kf.depth_h[k], self.measurement_sigma("depth", k))
             self.counters["depth_factors"] += 1
-        if cfg.use_gravity and kf.grav_n[k]:
+        if self.fix is not None and k == self.fix_kf:
+            out["fix"] = factors.position_fix_factor(X(k), V(k), self.fix)
+            self.counters["position_fixes"] += 1
+        if cfg.use_gravity and kf.grav_n[k] and (self.fix is None or k > self.fix_kf):
             if factors.gravity_terms(self.map_db, pose, vel, kf.grav_g[k], self.gravity_model)[4]:
                 noise = factors.noise_model(1, self.measurement_sigma("gravity", k), cfg.robust, cfg.robust_k)
                 out["gravity"] = factors.gravity_factor(X(k), V(k), self.map_db, kf.grav_g[k], noise,

@@ -1,4 +1,5 @@
-"""Measurement factors of the graph: ENU and body-frame log, depth, and the gravity-map factor.
+"""Measurement factors of the graph: ENU and body-frame log, depth, the gravity-map factor and a
+position fix.
 
 Every keyframe has a ``gtsam.Pose3`` (R = C_b^e, t = r^e in ECEF) and a velocity
 ``gtsam.Vector3`` v^e (ECEF); see :mod:`gravnav_fg.graph.preintegration`. The measurement
@@ -226,6 +227,22 @@ def gravity_factor(pose_key, vel_key, map_db, g_meas, noise_model, model=measure
                        lambda pose, v: gravity_error(map_db, pose, v, g_meas, model))
     return _custom(noise_model, [pose_key, vel_key, map_error_key],
                    lambda pose, v, m: gravity_map_error(map_db, pose, v, m, g_meas, model))
+
+
+def position_fix_error(pose, v_e, fix):
+    """Position-fix error (East, North m; :func:`gravnav_fg.measurements.position_fix_residual`)
+    and its tangent Jacobians (the residual's Jacobian, constant over a fix's metres, chained
+    with :func:`geodetic_jacobian`)."""
+    q, jac = geodetic_jacobian(pose, v_e)
+    z = measurements.position_fix_residual(q[3], q[4], q[5], fix)
+    return z, _split(measurements.position_jacobian_m(q[3], q[5]) @ jac[3:5])
+
+
+def position_fix_factor(pose_key, vel_key, fix):
+    """Position-fix factor (:class:`gravnav_fg.measurements.PositionFix`), Gaussian with the
+    fix's covariance."""
+    noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(fix.cov_en_m2, float))
+    return _custom(noise, [pose_key, vel_key], lambda pose, v: position_fix_error(pose, v, fix))
 
 
 def map_error_factor(key_from, key_to, phi, sigma_w):

@@ -355,11 +355,32 @@ def _solve_at(builder, graph, values):
     return isam, graph
 
 
+def _step(builder, graph, values):
+    """The Gauss-Newton step of ``graph`` at ``values`` (COLAMD ordering, multifrontal QR: 60
+    times faster than a fresh ISAM2's batch update on a 30-min graph, the same step), and the
+    graph solved: with weak priors (:func:`_weak_priors`, counted in ``solver_regularized``)
+    when GTSAM finds the system indeterminate."""
+    def solve(g):
+        linear = g.linearize(values)
+        ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(linear))
+        return linear.eliminateMultifrontal(ordering, gtsam.EliminateQR).optimize()
+
+    try:
+        return solve(graph), graph
+    except RuntimeError as exc:
+        if not _is_indeterminate(exc):
+            raise
+    builder.counters["solver_regularized"] += 1
+    graph = gtsam.NonlinearFactorGraph(graph)
+    graph.push_back(_weak_priors(builder, values))
+    return solve(graph), graph
+
+
 def _gauss_newton(builder, native, custom, imu_params, values, max_iterations, progress=None):
     """Gauss-Newton with step control over a whole run, QR.
 
     Each iteration re-sets the IMU factors' gravitation at the current estimate, linearizes
-    every factor there and solves in a fresh ISAM2 (whose marginals are cheap); the step is
+    every factor there and solves (:func:`_step`); the step is
     halved (at most :data:`MAX_STEP_HALVINGS` times, counted in ``step_halvings``) while it
     increases the nonlinear error. The iterations stop, converged, at a step that changes the
     error by less than ``batch_relative_decrease`` of it; unconverged when halving cannot
@@ -383,7 +404,8 @@ def _gauss_newton(builder, native, custom, imu_params, values, max_iterations, p
     Returns
     -------
     track : Track
-        The estimate, with marginal covariances at the last linearization point.
+        The estimate, with marginal covariances there (from a fresh ISAM2, whose QR marginals
+        hold where the Bayes tree's Cholesky ones find the system indeterminate).
     seconds : ndarray
         Wall time of each iteration.
     convergence : dict
@@ -399,8 +421,8 @@ def _gauss_newton(builder, native, custom, imu_params, values, max_iterations, p
     for it in range(max_iterations):
         tick = time.perf_counter()
         _set_all_gravitation(builder, imu_params, values)
-        isam, solved = _solve_at(builder, graph, values)
-        delta, error, step = isam.getDelta(), solved.error(values), 1.0
+        delta, solved = _step(builder, graph, values)
+        error, step = solved.error(values), 1.0
         candidate = values.retract(delta)
         candidate_error = solved.error(candidate)
         while candidate_error > error and step > 0.5**MAX_STEP_HALVINGS:
@@ -417,6 +439,7 @@ def _gauss_newton(builder, native, custom, imu_params, values, max_iterations, p
         converged = abs(decrease) < tolerance
         if converged or decrease < 0:
             break
+    isam, _ = _solve_at(builder, solved, values)
     smoothed = TrackRecorder()
     for k in range(builder.n_kf):
         _record(smoothed, isam, builder, k,
@@ -564,7 +587,7 @@ def run_batch(builder, init_track=None, progress=None):
     return {"smoothed": smoothed}, times, info
 
 
-def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None):
+def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None, fix=None):
     """Run one smoother mode on a stream.
 
     Parameters
@@ -580,6 +603,8 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
         Show a progress bar.
     scenario : gravnav_fg.scenario.Scenario, optional
         As for :func:`gravnav_fg.ekf.filter.run_ekf`.
+    fix : gravnav_fg.measurements.PositionFix, optional
+        A handed-over position fix (:class:`gravnav_fg.graph.builder.GraphBuilder`).
 
     Returns
     -------
@@ -589,7 +614,7 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
         raise ValueError(f"unknown smoother mode {mode!r} (expected one of {', '.join(MODES)})")
     scenario = scenario or estimator_scenario(stream)
     config = config or graph_config_from_scenario(scenario)
-    builder = GraphBuilder(stream, map_db, scenario, config)
+    builder = GraphBuilder(stream, map_db, scenario, config, fix)
     started = time.perf_counter()
     bar = None
     if progress:

@@ -1,5 +1,5 @@
-"""The point-mass filter's claim over seeded runs: it captures an initial position error the
-EKFs do not, on the shipped map-matching scenario."""
+"""The point-mass filter's claims over seeded runs, on the shipped map-matching scenario: it
+captures an initial position error the EKFs do not, and so does the EKF it hands over to."""
 
 from pathlib import Path
 
@@ -16,10 +16,11 @@ SCENARIO = Path(__file__).resolve().parents[2] / "data" / "scenarios" / "map-mat
 def test_pmf_captures_a_4km_initial_error():
     """sigma0 = 4 km (truth and prior), 6 seeded 50-min streams: the point-mass filter
     converges (:func:`gravnav_fg.metrics.capture`: the last 30 min inside one map cell and its
-    own 3-sigma ellipse) in at least 5 of 6 runs and in more runs than the equal-model EKF
-    (measured: pmf 6 of 6, ekf-full 2 of 6)."""
+    own 3-sigma ellipse) in at least 5 of 6 runs and in more runs than the equal-model EKF;
+    the paper's EKF started from it (``pmf-ekf``) in at least 5 of 6 and in more than the
+    same EKF from the prior (measured: pmf 6, pmf-ekf 6, ekf-full 2, ekf 1 of 6)."""
     text = with_value(with_duration(SCENARIO.read_text(), 3000.0, str(SCENARIO)), "uncertainty", "position_m", 4000.0)
-    converged = {"pmf": 0, "ekf-full": 0}
+    converged = {"pmf": 0, "ekf-full": 0, "pmf-ekf": 0, "ekf": 0}
     for seed in range(6):
         stream, map_db = simulate(parse_scenario(text, SCENARIO.name), seed=100 + seed)
         cell = metrics.map_cell_m(map_db, float(np.mean(stream.truth.lat)))
@@ -29,3 +30,4 @@ def test_pmf_captures_a_4km_initial_error():
             converged[name] += cap.converged
             print(seed, name, cap)
     assert converged["pmf"] >= 5 and converged["pmf"] > converged["ekf-full"], converged
+    assert converged["pmf-ekf"] >= 5 and converged["pmf-ekf"] > converged["ekf"], converged

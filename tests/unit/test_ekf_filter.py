@@ -103,3 +103,26 @@ def test_map_error_state_of_vanishing_sigma_is_the_paper_filter():
     with pytest.raises(ScenarioError, match=r"estimator\.map_error\.sigma_mgal"):
         run_estimator("ekf-map", stream, map_db)
 
+
+
+def test_a_position_fix_moves_the_filter_onto_it_and_holds_the_gravimeter_until_then():
+    """A 5-m fix 400 m east of the truth at t = 180 s on a 100-m prior: right after it the EKF
+    is within 15 m of the fix, its position sigma near the fix's (the Kalman combination of
+    ~100 m and 5 m: 5.0 m), and it fuses only the gravimeter samples after the fix."""
+    from gravnav_fg.measurements import PositionFix, gravity_sample_mask
+
+    stream, map_db = simulate(_scenario(600.0), seed=2)
+    truth = stream.truth
+    j = int(np.searchsorted(truth.t, stream.nav_init.t0 + 180.0))
+    r_n = 6.38e6
+    fix = PositionFix(t_s=float(truth.t[j]), lat=float(truth.lat[j]),
+                      lon=float(truth.lon[j] + 400.0 / (r_n * np.cos(truth.lat[j]))), cov_en_m2=np.eye(2) * 25.0)
+    sol = run_ekf(stream, map_db, fix=fix)
+    track = sol.tracks["filtered"]
+    i = int(np.searchsorted(track.t, fix.t_s))
+    d_en = metrics.position_error_m(track.lat[i:i + 1], track.lon[i:i + 1], fix.lat, fix.lon, track.h[i])[0]
+    assert np.hypot(*d_en) < 15.0, d_en
+    assert np.sqrt(track.pos_cov_m2[i, 0, 0]) == pytest.approx(5.0, rel=0.05)
+    keep = gravity_sample_mask(stream.grav_t - stream.nav_init.t0, 60.0)
+    assert sol.counters["position_fixes"] == 1
+    assert sol.counters["gravity_updates"] + sol.counters["gravity_rejected"] == np.sum(stream.grav_t[keep] > fix.t_s)

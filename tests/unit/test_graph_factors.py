@@ -93,6 +93,21 @@ def test_factor_jacobians_numerical(name):
         np.testing.assert_allclose(err, expected, atol=1e-9)
 
 
+def test_position_fix_factor_jacobian_numerical():
+    """The fix 300 m off: the residual's own Jacobian is taken constant, which is exact to
+    d / R ~ 5e-5 of it."""
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        state = random_state(rng)
+        lat, lon, h = state[:3]
+        fix = measurements.PositionFix(t_s=0.0, lat=lat - 250.0 / 6.37e6, lon=lon + 170.0 / (6.37e6 * np.cos(lat)),
+                                       cov_en_m2=np.eye(2))
+        pose, vel = pose_vel(state)
+        err = check_numerical(lambda p, v: factors.position_fix_error(p, v, fix), pose, vel, rtol=1e-4)
+        np.testing.assert_allclose(err, measurements.position_fix_residual(lat, lon, h, fix), atol=1e-6)
+        np.testing.assert_allclose(err, [-170.0, 250.0], rtol=1e-2)
+
+
 def test_gravity_factor_jacobian_numerical_on_plane_map():
     """On a plane map the plane-fit gradient is the derivative of the lookup, so the
     analytic Jacobian (via H_g) must equal numerical differentiation of Z_g, including the

@@ -158,12 +158,20 @@ def test_causal_estimate_equals_the_ekf_without_gravity():
     """The causal (filtered) estimate of a smoother is the Kalman filter's when both use the same
     models: with log and depth only, the online modes must track the EKF on a noisy 180-s
     paper-nav-grade stream, linearizing once (the default) and relinearizing with the custom
-    factors unfrozen (relinearizing frozen factors drifted 15 m from it here, see modes.py)."""
+    factors unfrozen (relinearizing frozen factors drifted 15 m from it here, see modes.py).
+    The initial position sigma is 10 m: the graph's pose prior holds the ENU frame's turn with
+    the position error (:meth:`GraphBuilder.priors`), the EKF's platform-angle prior needs no
+    such term, and with the paper's 100 m the two estimates differ by 4.8 m here through it
+    (5 % of a sigma; most likely because the IMU factors hold gravitation constant over an
+    interval, so that in the graph's linearization the frame's turn acts as a tilt the log
+    then sees); with 10 m, by 100 times less."""
     from gravnav_fg.ekf.filter import run_ekf
-    from _paper import paper_scenario
+    from gravnav_fg.scenario import with_value
+    from _paper import paper_text
 
     off = "[estimator.ekf]\nuse_gravity = false\n[estimator.graph]\nuse_gravity = false\n"
-    stream, map_db = simulate(paper_scenario(180.0, extra=off), seed=2024)
+    text = with_value(paper_text(180.0) + off, "uncertainty", "position_m", 10.0)
+    stream, map_db = simulate(parse_scenario(text, "equal.toml"), seed=2024)
     ekf = run_ekf(stream, map_db).tracks["filtered"]
     for mode, linearization in itertools.product(("isam2", "fixed-lag"), ("relinearize", "once")):
         config = graph_config_from_scenario(estimator_scenario(stream), linearization=linearization)

@@ -7,8 +7,8 @@ from gravnav_fg import earth
 from gravnav_fg.attitude import dcm_from_euler, quat_from_dcm, rotvec_to_dcm
 from gravnav_fg.gravity.field import AnalyticField
 from gravnav_fg.gravity.mapdb import MapDatabase
-from gravnav_fg.measurements import (GravityModel, depth_residual, gravity_residual, log_residual_body,
-                                     log_residual_enu)
+from gravnav_fg.measurements import (GravityModel, PositionFix, depth_residual, gravity_residual, log_residual_body,
+                                     log_residual_enu, position_fix_residual)
 
 
 def _plane_map():
@@ -143,3 +143,16 @@ def test_map_error_model_from_scenario_table():
         with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
             map_error_model_from_scenario(paper_scenario(60.0, map_error=False,
                                                          extra=f"\n[estimator.map_error]\n{bad}\n"))
+
+
+def test_position_fix_residual_is_the_east_north_offset_in_metres():
+    """Against the ECEF difference rotated into the fix's ENU frame (Groves 2013, Eq. (2.150)):
+    equal within 1 cm for a 300-m offset (the second-order terms, d^2 / R, are mm), also across
+    the 180-degree meridian."""
+    lat0, h = np.deg2rad(31.0), -5.0
+    for lon0 in (np.deg2rad(125.0), np.pi - 1e-6):
+        fix = PositionFix(t_s=0.0, lat=lat0, lon=lon0, cov_en_m2=np.eye(2))
+        lat, lon = lat0 + 200.0 / 6.37e6, lon0 + 250.0 / (6.37e6 * np.cos(lat0))
+        d_ecef = np.subtract(earth.geodetic_to_ecef(lat, lon, h), earth.geodetic_to_ecef(fix.lat, fix.lon, h))
+        expected = (earth.enu_to_ecef_matrix(fix.lat, fix.lon).T @ d_ecef)[:2]
+        np.testing.assert_allclose(position_fix_residual(lat, lon, h, fix), expected, atol=1e-2)

@@ -10,7 +10,7 @@ from gravnav_fg import earth, metrics
 from gravnav_fg.errors import ScenarioError
 from gravnav_fg.estimators import run_estimator
 from gravnav_fg.gravity.mapdb import MapDatabase
-from gravnav_fg.measurements import GravityModel, gravity_residual
+from gravnav_fg.measurements import GravityModel, gravity_residual, gravity_sample_mask
 from gravnav_fg.pmf import (OffsetGrid, PmfConfig, gaussian_mass, gravity_log_likelihood, initial_grid, moments,
                             predict, regrid, secondary_mass, start_track)
 from gravnav_fg.scenario import parse_scenario, with_duration, with_value
@@ -136,3 +136,56 @@ def test_start_track_holds_the_unimodal_offset_before_it_was_reached():
     moved = metrics.position_error_m(start.lat[:first], start.lon[:first], track.lat[:first], track.lon[:first],
                                      track.h[:first])
     np.testing.assert_allclose(moved, offset[first] - offset[:first], atol=1e-3)
+
+
+def test_information_difference_is_the_measurement_from_prior_to_posterior():
+    """R of :func:`_information_difference` fused with the prior gives the posterior back;
+    a direction the posterior did not shrink gets a variance far above the prior's."""
+    from gravnav_fg.pmf import _information_difference
+
+    prior = np.array([[4000.0**2, 0.4 * 4000 * 3000], [0.4 * 4000 * 3000, 3000.0**2]])
+    posterior = np.array([[150.0**2, -0.2 * 150 * 90], [-0.2 * 150 * 90, 90.0**2]])
+    r = _information_difference(posterior, prior)
+    np.testing.assert_allclose(np.linalg.inv(np.linalg.inv(prior) + np.linalg.inv(r)), posterior, rtol=1e-9)
+    r = _information_difference(np.diag([150.0**2, 3000.0**2]), np.diag([4000.0**2, 3000.0**2]))
+    assert r[1, 1] > 1e6 * 3000.0**2 and r[0, 0] == pytest.approx(1.0 / (1 / 150.0**2 - 1 / 4000.0**2))
+
+
+@pytest.fixture(scope="module")
+def handover_run():
+    """A 20-min map-matching stream with a 4-km initial error and the point-mass filter on it."""
+    text = with_value(with_duration(MAP_MATCHING.read_text(), 1200.0, str(MAP_MATCHING)), "uncertainty",
+                      "position_m", 4000.0)
+    stream, map_db = simulate(parse_scenario(text, MAP_MATCHING.name), seed=1)
+    return stream, map_db, run_estimator("pmf", stream, map_db)
+
+
+@pytest.mark.parametrize("target,track_name", [("ekf", "filtered"), ("fixed-lag", "causal")])
+def test_the_target_takes_over_the_point_mass_posterior_at_the_handover(handover_run, target, track_name):
+    """``pmf-ekf`` and ``pmf-fixed-lag``: the handover comes at a gravimeter sample where the
+    posterior is unimodal and its 3-sigma semi-major axis shorter than one map cell; right
+    after fusing the fix, the target's (causal) position is the point-mass filter's mean
+    (within 30 % of its sigma: the target's own prior, which the fix holds already, pulls it
+    towards the prior's mean by about P / P_0 = 1 % of the kilometres between the two) and its
+    position covariance the filter's (within 10 %; without the ENU frame's turn in the graph's
+    prior the graph's was 20 % smaller, ``test_graph_builder.py``); before
+    it the track is the point-mass filter's, after it the target uses only the gravimeter
+    samples after the handover."""
+    stream, map_db, pmf = handover_run
+    handed = run_estimator(f"pmf-{target}", stream, map_db)
+    t_h = handed.meta["handover_s"]
+    a, b = pmf.tracks["filtered"], handed.tracks[track_name]
+    i, j = int(np.searchsorted(a.t, t_h)), int(np.searchsorted(b.t, t_h))
+    assert 0 < i < len(a.t) and a.t[i] == t_h == b.t[j] and handed.counters["position_fixes"] == 1
+    cell = metrics.map_cell_m(map_db, a.lat[i]).min()
+    assert a.extra["secondary_mass"][i] < 0.01 and 3 * np.sqrt(np.linalg.eigvalsh(a.pos_cov_m2[i])[-1]) < cell
+    assert a.extra["secondary_mass"][i - 1] >= 0.01 or 3 * np.sqrt(np.linalg.eigvalsh(a.pos_cov_m2[i - 1])[-1]) >= cell
+    sigma = np.sqrt(np.diag(a.pos_cov_m2[i]))
+    d_en = metrics.position_error_m(b.lat[j:j + 1], b.lon[j:j + 1], a.lat[i:i + 1], a.lon[i:i + 1], a.h[i:i + 1])[0]
+    assert np.all(np.abs(d_en) < 0.3 * sigma), (d_en, sigma)
+    np.testing.assert_allclose(b.pos_cov_m2[j], a.pos_cov_m2[i], rtol=0.1, atol=0.1 * sigma.min() ** 2)
+    np.testing.assert_array_equal(b.lat[1:j], a.lat[:j - 1] if target == "fixed-lag" else a.lat[1:j])
+    keep = gravity_sample_mask(stream.grav_t - stream.nav_init.t0, 60.0)
+    used = handed.counters.get("gravity_factors", handed.counters.get("gravity_updates", 0) +
+                               handed.counters.get("gravity_rejected", 0))
+    assert used == np.sum(stream.grav_t[keep] > t_h)

@@ -98,3 +98,22 @@ def test_nearest_takes_every_per_epoch_array_at_the_nearest_epochs():
     np.testing.assert_array_equal(got.extra["x"], [10.0, 10.0, 30.0, 50.0])
     np.testing.assert_array_equal(got.pos_cov_m2[:, 0, 0], got.t)
     assert got.gyro_bias_rad_s is None
+
+
+def test_until_joins_two_tracks_at_a_time():
+    from gravnav_fg.solution import Track
+
+    k, t = 4, np.array([1.0, 2.0, 3.0, 4.0])
+
+    def track(value, extra):
+        return Track(t=t, lat=np.full(k, value), lon=np.full(k, value), h=np.zeros(k), v_enu=np.zeros((k, 3)),
+                     q_bn=np.zeros((k, 4)), att_cov_rad2=np.zeros((k, 3, 3)), vel_cov_m2_s2=np.zeros((k, 2, 2)),
+                     pos_cov_m2=np.full((k, 2, 2), value), extra=extra)
+
+    joined = track(1.0, {"a": np.zeros(k)}).until(2.5, track(2.0, {"b": np.ones((k, 3))}))
+    np.testing.assert_array_equal(joined.lat, [1.0, 1.0, 2.0, 2.0])
+    np.testing.assert_array_equal(joined.pos_cov_m2[:, 0, 0], [1.0, 1.0, 2.0, 2.0])
+    assert set(joined.extra) == {"b"} and (joined.extra["b"] == 1).all()      # the earlier track has no "b"
+    assert joined.gyro_bias_rad_s is None
+    with pytest.raises(ValueError, match="same epochs"):
+        track(1.0, {}).until(2.5, track(2.0, {}).nearest(t[:3]))
