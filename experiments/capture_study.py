@@ -164,17 +164,22 @@ def plot(rows, labels, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for label in labels:
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    markers, styles = "osD^vP*Xh<>", ("-", "--", "-.", ":")
+    for i, label in enumerate(labels):       # each its own marker and line style: equal fractions overlap
         sub = [r for r in rows if r["estimator"] == label]
-        ax.plot([r["sigma0_km"] for r in sub], [r["converged_fraction"] for r in sub], "o-", label=label)
+        ax.plot([r["sigma0_km"] for r in sub], [r["converged_fraction"] for r in sub], label=label,
+                marker=markers[i % len(markers)], ls=styles[i % len(styles)], ms=9 - 0.5 * i, alpha=0.85)
     ax.axhline(CAPTURED_FRACTION, color="0.6", lw=0.8, ls="--")
     ax.set_xscale("log")
+    sigmas = sorted({r["sigma0_km"] for r in rows})
+    ax.set_xticks(sigmas, [f"{s:g}" for s in sigmas])
+    ax.minorticks_off()
     ax.set_xlabel("initial horizontal position sigma0 (km)")
     ax.set_ylabel("converged fraction")
     ax.set_ylim(-0.03, 1.03)
     ax.set_title(f"Capture: last {WINDOW_S / 60:.0f} min inside one map cell and the own 3-sigma ellipse")
-    ax.legend(fontsize=8, ncol=2)
+    ax.legend(fontsize=8, ncol=1, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=120)

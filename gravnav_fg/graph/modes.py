@@ -336,35 +336,10 @@ def run_isam2(builder, progress=None):
     return {"causal": causal, "smoothed": smoothed}, latency, info
 
 
-def _solve_at(builder, graph, values):
-    """A fresh ISAM2 (no relinearization) holding ``graph`` linearized at ``values``, and the
-    graph it holds: with weak priors (:func:`_weak_priors`, counted in ``solver_regularized``)
-    when GTSAM finds the system indeterminate."""
-    isam = gtsam.ISAM2(isam2_params())
-    try:
-        isam.update(graph, values)
-        return isam, graph
-    except RuntimeError as exc:
-        if not _is_indeterminate(exc):
-            raise
-    builder.counters["solver_regularized"] += 1
-    graph = gtsam.NonlinearFactorGraph(graph)
-    graph.push_back(_weak_priors(builder, values))
-    isam = gtsam.ISAM2(isam2_params())
-    isam.update(graph, values)
-    return isam, graph
-
-
-def _step(builder, graph, values):
-    """The Gauss-Newton step of ``graph`` at ``values`` (COLAMD ordering, multifrontal QR: 60
-    times faster than a fresh ISAM2's batch update on a 30-min graph, the same step), and the
-    graph solved: with weak priors (:func:`_weak_priors`, counted in ``solver_regularized``)
-    when GTSAM finds the system indeterminate."""
-    def solve(g):
-        linear = g.linearize(values)
-        ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(linear))
-        return linear.eliminateMultifrontal(ordering, gtsam.EliminateQR).optimize()
-
+def _regularized(builder, graph, values, solve):
+    """``solve(graph)`` and the graph solved: with weak priors at ``values``
+    (:func:`_weak_priors`, counted in ``solver_regularized``) when GTSAM finds the system
+    indeterminate."""
     try:
         return solve(graph), graph
     except RuntimeError as exc:
@@ -374,6 +349,29 @@ def _step(builder, graph, values):
     graph = gtsam.NonlinearFactorGraph(graph)
     graph.push_back(_weak_priors(builder, values))
     return solve(graph), graph
+
+
+def _solve_at(builder, graph, values):
+    """A fresh ISAM2 (no relinearization) holding ``graph`` linearized at ``values``, and the
+    graph it holds (:func:`_regularized`)."""
+    def solve(g):
+        isam = gtsam.ISAM2(isam2_params())
+        isam.update(g, values)
+        return isam
+
+    return _regularized(builder, graph, values, solve)
+
+
+def _step(builder, graph, values):
+    """The Gauss-Newton step of ``graph`` at ``values`` (COLAMD ordering, multifrontal QR: 60
+    times faster than a fresh ISAM2's batch update on a 30-min graph, the same step), and the
+    graph solved (:func:`_regularized`)."""
+    def solve(g):
+        linear = g.linearize(values)
+        ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(linear))
+        return linear.eliminateMultifrontal(ordering, gtsam.EliminateQR).optimize()
+
+    return _regularized(builder, graph, values, solve)
 
 
 def _gauss_newton(builder, native, custom, imu_params, values, max_iterations, progress=None):
