@@ -22,7 +22,7 @@ from ..metrics import match_times
 from ..start import estimator_scenario
 from . import preintegration as pre
 from .builder import V, X, GraphBuilder, enu_covariances, graph_config_from_scenario
-from .modes import isam2_params, whole_run_graph
+from .modes import QRMarginals, whole_run_graph
 
 
 def smoothing_bound_from_graph(stream, map_db, stride=10, config=None, scenario=None):
@@ -67,13 +67,10 @@ def smoothing_bound_from_graph(stream, map_db, stride=10, config=None, scenario=
             k = next(intervals)
             factor = pre.with_gravitation_gradient(factor, imu_params[k], builder.midpoint_height(k))
         graph.add(factor)
-    # One ISAM2 update without relinearization: a QR Bayes tree of the graph linearized at
-    # ``values`` (gtsam.Marginals would factorize by Cholesky, its only choice in Python).
-    isam = gtsam.ISAM2(isam2_params())
-    isam.update(graph, values)
+    marginals = QRMarginals(graph, values)
     keep = np.unique(np.r_[np.arange(0, len(states), int(stride)), len(states) - 1])
-    pose_cov = np.stack([isam.marginalCovariance(X(k)) for k in keep])
-    vel_cov = np.stack([isam.marginalCovariance(V(k)) for k in keep])
+    pose_cov = np.stack([marginals.marginalCovariance(X(k)) for k in keep])
+    vel_cov = np.stack([marginals.marginalCovariance(V(k)) for k in keep])
     r_e = np.stack([states[k].pose().translation() for k in keep])
     c_be = np.stack([states[k].pose().rotation().matrix() for k in keep])
     att, vel, pos = enu_covariances(r_e, c_be, pose_cov, vel_cov)

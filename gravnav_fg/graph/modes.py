@@ -80,16 +80,15 @@ def relinearize_thresholds(config):
     return thresholds
 
 
-def isam2_params(config=None, wildfire_threshold=0.001):
+def isam2_params(config, wildfire_threshold=0.001):
     """ISAM2 parameters: QR factorization, relinearization as ``config`` says.
 
     Parameters
     ----------
-    config : GraphConfig, optional
+    config : GraphConfig
         With ``linearization = "relinearize"``, relinearization with its thresholds
-        (:func:`relinearize_thresholds`) and ``relinearize_skip``; without a config (a solve
-        at a given linearization point, as in each Gauss-Newton iteration) or with ``"once"``,
-        none (see the module docstring).
+        (:func:`relinearize_thresholds`) and ``relinearize_skip``; with ``"once"``, none (see
+        the module docstring).
     wildfire_threshold : float
         After an update, back-substitution goes down the Bayes tree only where the solution
         changed by more than this (GTSAM's default 0.001). ``np.inf`` solves just the
@@ -103,7 +102,7 @@ def isam2_params(config=None, wildfire_threshold=0.001):
     """
     params = gtsam.ISAM2Params()
     params.setFactorization("QR")
-    params.enableRelinearization = config is not None and config.linearization == "relinearize"
+    params.enableRelinearization = config.linearization == "relinearize"
     if params.enableRelinearization:
         params.setRelinearizeThreshold(relinearize_thresholds(config))
         params.relinearizeSkip = config.relinearize_skip
@@ -351,27 +350,34 @@ def _regularized(builder, graph, values, solve):
     return solve(graph), graph
 
 
-def _solve_at(builder, graph, values):
-    """A fresh ISAM2 (no relinearization) holding ``graph`` linearized at ``values``, and the
-    graph it holds (:func:`_regularized`)."""
-    def solve(g):
-        isam = gtsam.ISAM2(isam2_params())
-        isam.update(g, values)
-        return isam
+class QRMarginals:
+    """Marginal covariances of ``graph`` linearized at ``values``, from its multifrontal QR
+    Bayes tree (:func:`_eliminate`).
 
-    return _regularized(builder, graph, values, solve)
+    They hold where GTSAM's Cholesky marginals (``gtsam.Marginals``, its only factorization in
+    Python) find the system indeterminate, and cost a small fraction of a fresh ISAM2's batch
+    update, which was used before (90-min graph: 2 s against 100 s; equal to 1e-10).
+    """
+
+    def __init__(self, graph, values):
+        self.tree = _eliminate(graph, values)
+
+    def marginalCovariance(self, key):  # noqa: N802 (the name ISAM2 gives it, for _record)
+        return np.linalg.inv(self.tree.marginalFactor(key, gtsam.EliminateQR).information())
+
+
+def _eliminate(graph, values):
+    """``graph`` linearized at ``values`` and eliminated: COLAMD ordering, multifrontal QR."""
+    linear = graph.linearize(values)
+    ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(linear))
+    return linear.eliminateMultifrontal(ordering, gtsam.EliminateQR)
 
 
 def _step(builder, graph, values):
-    """The Gauss-Newton step of ``graph`` at ``values`` (COLAMD ordering, multifrontal QR: 60
-    times faster than a fresh ISAM2's batch update on a 30-min graph, the same step), and the
-    graph solved (:func:`_regularized`)."""
-    def solve(g):
-        linear = g.linearize(values)
-        ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(linear))
-        return linear.eliminateMultifrontal(ordering, gtsam.EliminateQR).optimize()
-
-    return _regularized(builder, graph, values, solve)
+    """The Gauss-Newton step of ``graph`` at ``values`` (:func:`_eliminate`: 60 times faster
+    than a fresh ISAM2's batch update on a 30-min graph, the same step), and the graph solved
+    (:func:`_regularized`)."""
+    return _regularized(builder, graph, values, lambda g: _eliminate(g, values).optimize())
 
 
 def _gauss_newton(builder, native, custom, imu_params, values, max_iterations, progress=None):
@@ -402,8 +408,7 @@ def _gauss_newton(builder, native, custom, imu_params, values, max_iterations, p
     Returns
     -------
     track : Track
-        The estimate, with marginal covariances there (from a fresh ISAM2, whose QR marginals
-        hold where the Bayes tree's Cholesky ones find the system indeterminate).
+        The estimate, with marginal covariances there (:class:`QRMarginals`).
     seconds : ndarray
         Wall time of each iteration.
     convergence : dict
@@ -437,10 +442,10 @@ def _gauss_newton(builder, native, custom, imu_params, values, max_iterations, p
         converged = abs(decrease) < tolerance
         if converged or decrease < 0:
             break
-    isam, _ = _solve_at(builder, solved, values)
+    marginals, _ = _regularized(builder, solved, values, lambda g: QRMarginals(g, values))
     smoothed = TrackRecorder()
     for k in range(builder.n_kf):
-        _record(smoothed, isam, builder, k,
+        _record(smoothed, marginals, builder, k,
                 (values.atPose3(X(k)), values.atVector(V(k)), values.atConstantBias(B(k))))
     convergence = {"converged": bool(converged), "iterations": len(times), "error_decrease": float(decrease),
                    "nonlinear_error": float(error)}

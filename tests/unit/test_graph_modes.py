@@ -186,34 +186,47 @@ def test_causal_estimate_equals_the_ekf_without_gravity():
 
 def _flaky(base, fail_at):
     """A GTSAM solver class whose ``fail_at``-th update (counted over all instances) raises
-    GTSAM's indeterminate-system error, as a degenerate graph would."""
+    GTSAM's indeterminate-system error, as a degenerate graph would; for a function (the
+    batch's elimination), the function doing so at its ``fail_at``-th call."""
     calls = {"n": 0}
+
+    def fail():
+        calls["n"] += 1
+        if calls["n"] == fail_at:
+            raise RuntimeError("Indeterminate linear system detected while working near variable 7 (injected)")
+
+    if not isinstance(base, type):
+        def flaky(*args):
+            fail()
+            return base(*args)
+
+        return flaky
 
     class Flaky(base):
         def update(self, *args):
-            calls["n"] += 1
-            if calls["n"] == fail_at:
-                raise RuntimeError("Indeterminate linear system detected while working near variable 7 (injected)")
+            fail()
             return super().update(*args)
 
     return Flaky
 
 
-@pytest.mark.parametrize("mode, cls, fail_at, counter, map_error", [
+@pytest.mark.parametrize("mode, target, fail_at, counter, map_error", [
     ("isam2", "ISAM2", 100, "solver_restarts", False),
     ("fixed-lag", "IncrementalFixedLagSmoother", 100, "solver_restarts", False),
-    ("batch", "ISAM2", 1, "solver_regularized", False),     # batch_init dead-reckoning: no online run
+    ("batch", "_eliminate", 1, "solver_regularized", False),     # batch_init dead-reckoning: no online run
+    ("batch", "_eliminate", 9, "solver_regularized", False),     # at the marginals (after 8 steps)
     ("isam2", "ISAM2", 100, "solver_restarts", True),       # restart between two map-error states
     ("fixed-lag", "IncrementalFixedLagSmoother", 68, "solver_restarts", True),   # ... and at one (k = 60)
 ])
-def test_solver_recovers_from_indeterminate_system(closure_stream, monkeypatch, mode, cls, fail_at, counter,
+def test_solver_recovers_from_indeterminate_system(closure_stream, monkeypatch, mode, target, fail_at, counter,
                                                    map_error):
     stream, map_db, scenario = closure_stream
     if map_error:
         scenario = parse_scenario(CLOSURE + MAP_ERROR)
         stream = replace(stream, scenario_text=scenario.text)
     import gtsam
-    monkeypatch.setattr(gtsam, cls, _flaky(getattr(gtsam, cls), fail_at))
+    owner = modes if mode == "batch" else gtsam
+    monkeypatch.setattr(owner, target, _flaky(getattr(owner, target), fail_at))
     config = graph_config_from_scenario(scenario, batch_init="dead-reckoning")
     sol = modes.run(stream, map_db, config, mode=mode)
     assert sol.counters[counter] == 1
