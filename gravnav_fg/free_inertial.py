@@ -19,7 +19,7 @@ def run_free_inertial(stream, record_interval_s=1.0):
     timeline, heights = stream_timeline(stream)
     dtheta, dv, _, _ = timeline.block(stream.imu_dtheta, stream.imu_dv, 0, timeline.n)
     every = max(1, int(round(record_interval_s * stream.imu_rate_hz)))
-    _, hist = mechanize(initial_sins_state(stream, heights[0]), dtheta, dv, heights, timeline.dt, record_every=every)
+    _, hist = mechanize(initial_sins_state(stream.nav_init, heights[0]), dtheta, dv, heights, timeline.dt, record_every=every)
     keep = hist.index % every == 0
     k = int(keep.sum())
     track = Track(t=hist.t[keep], lat=hist.lat[keep], lon=hist.lon[keep], h=hist.h[keep], v_enu=hist.v_enu[keep],

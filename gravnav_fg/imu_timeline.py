@@ -89,26 +89,97 @@ class ImuTimeline:
             sum(age^2 - (age - dt)^2) over the synthetic samples, age = time from the start of
             their gap to the sample's end (s^2); 0 without a gap.
         """
-        lo = int(np.searchsorted(self.index, a + 1, side="left"))
-        hi = int(np.searchsorted(self.index, b, side="right"))
-        if hi - lo == b - a:
-            return dtheta[lo:hi], dv[lo:hi], 0, 0.0
-        grid = np.arange(a + 1, b + 1)
-        real = np.zeros(b - a, dtype=bool)
-        real[self.index[lo:hi] - a - 1] = True
-        out_th = np.empty((b - a, 3))
-        out_dv = np.empty((b - a, 3))
-        out_th[real], out_dv[real] = dtheta[lo:hi], dv[lo:hi]
-        missing = grid[~real]
-        before = np.searchsorted(self.index, missing, side="left") - 1   # last real sample before
-        fills_th = np.empty((missing.size, 3))
-        fills_dv = np.empty((missing.size, 3))
-        for j in np.unique(before):
-            sel = before == j
-            span = slice(max(0, j + 1 - self._fill), j + 1) if j >= 0 else slice(0, self._fill)
-            fills_th[sel] = dtheta[span].mean(axis=0)
-            fills_dv[sel] = dv[span].mean(axis=0)
-        out_th[~real], out_dv[~real] = fills_th, fills_dv
-        age = (missing - np.where(before >= 0, self.index[np.maximum(before, 0)], 0)) * self.dt
-        weight = float(np.sum(age**2 - (age - self.dt) ** 2))
-        return out_th, out_dv, int(missing.size), weight
+        return _block(self.index, dtheta, dv, a, b, self.dt, self._fill)
+
+
+def _block(index, dtheta, dv, a, b, dt, fill):
+    """:meth:`ImuTimeline.block` of samples ``dtheta``, ``dv`` at grid indices ``index``: the
+    rows must hold every real sample of the block and the ``fill`` real samples before it (or
+    all there are), and the first ``fill`` real samples if the block has a gap at the start."""
+    lo = int(np.searchsorted(index, a + 1, side="left"))
+    hi = int(np.searchsorted(index, b, side="right"))
+    if hi - lo == b - a:
+        return dtheta[lo:hi], dv[lo:hi], 0, 0.0
+    grid = np.arange(a + 1, b + 1)
+    real = np.zeros(b - a, dtype=bool)
+    real[index[lo:hi] - a - 1] = True
+    out_th = np.empty((b - a, 3))
+    out_dv = np.empty((b - a, 3))
+    out_th[real], out_dv[real] = dtheta[lo:hi], dv[lo:hi]
+    missing = grid[~real]
+    before = np.searchsorted(index, missing, side="left") - 1   # last real sample before
+    fills_th = np.empty((missing.size, 3))
+    fills_dv = np.empty((missing.size, 3))
+    for j in np.unique(before):
+        sel = before == j
+        span = slice(max(0, j + 1 - fill), j + 1) if j >= 0 else slice(0, fill)
+        fills_th[sel] = dtheta[span].mean(axis=0)
+        fills_dv[sel] = dv[span].mean(axis=0)
+    out_th[~real], out_dv[~real] = fills_th, fills_dv
+    age = (missing - np.where(before >= 0, index[np.maximum(before, 0)], 0)) * dt
+    weight = float(np.sum(age**2 - (age - dt) ** 2))
+    return out_th, out_dv, int(missing.size), weight
+
+
+class ImuBuffer:
+    """IMU samples pushed as they arrive, taken out block by block on the grid of
+    :class:`ImuTimeline`, with the same blocks and gap fills; it holds only the samples not
+    yet taken and the ``FILL_WINDOW_S`` of real samples before them.
+
+    Parameters
+    ----------
+    t0 : float
+        Start of the first interval (the stream's ``nav_init.t0``).
+    rate_hz : float
+        IMU rate.
+    """
+
+    def __init__(self, t0, rate_hz):
+        self.dt = 1.0 / rate_hz
+        self.t0 = float(t0)
+        self._rate = float(rate_hz)
+        self._fill = max(1, int(round(FILL_WINDOW_S * rate_hz)))
+        self.index = np.empty(0, np.int64)
+        self.dtheta = np.empty((0, 3))
+        self.dv = np.empty((0, 3))
+        #: Grid index of the newest sample (0 before the first).
+        self.last = 0
+        self._seen = 0          # real samples pushed so far
+
+    def push(self, t, dtheta, dv):
+        """Append samples ending at times ``t`` (s, (N,) or a scalar) with increments (N, 3).
+
+        Raises
+        ------
+        ValueError
+            If a time is not on the grid t0 + m dt (m >= 1) or not after the newest sample's.
+        """
+        t = np.atleast_1d(np.asarray(t, float))
+        k = (t - self.t0) * self._rate
+        m = np.rint(k).astype(np.int64)
+        off = np.abs(k - m) > GRID_TOLERANCE * np.maximum(np.abs(k), 1.0)
+        late = np.diff(np.r_[self.last, m]) <= 0
+        if off.any() or late.any():
+            i = int(np.argmax(off | late))
+            why = (f"not a whole number (>= 1) of IMU periods {self.dt!r} s after t0 = {self.t0!r} s"
+                   if off[i] else f"not after the previous sample (grid index {int(np.r_[self.last, m][i])})")
+            raise ValueError(f"IMU sample ending at {float(t[i])!r} s: {why}")
+        self.index = np.concatenate([self.index, m])
+        self.dtheta = np.concatenate([self.dtheta, np.reshape(dtheta, (-1, 3))])
+        self.dv = np.concatenate([self.dv, np.reshape(dv, (-1, 3))])
+        self.last = int(m[-1])
+        self._seen += m.size
+
+    def ready(self, b, final=False):
+        """Whether the block up to grid index ``b`` can be taken: a sample at or after ``b`` has
+        arrived, and a gap at the very start has the ``FILL_WINDOW_S`` of samples after it that
+        fill it (``final``: no more samples come)."""
+        start_gap = self._seen == self.index.size and self.index.size > 0 and self.index[0] > 1
+        return self.last >= b and (final or not start_gap or self._seen >= self._fill)
+
+    def take(self, a, b):
+        """:meth:`ImuTimeline.block` (a, b) of the samples pushed; drops what later blocks do not need."""
+        out = _block(self.index, self.dtheta, self.dv, a, b, self.dt, self._fill)
+        keep = max(0, int(np.searchsorted(self.index, b, side="right")) - self._fill)
+        self.index, self.dtheta, self.dv = self.index[keep:], self.dtheta[keep:], self.dv[keep:]
+        return out

@@ -37,8 +37,13 @@ def gravity_sample_mask(t, interval_s):
     t = np.asarray(t, float)
     if interval_s <= 0 or t.size == 0:
         return np.ones(t.shape, bool)
-    bins = np.floor(t / interval_s + 1e-9).astype(np.int64)
+    bins = gravity_bin(t, interval_s)
     return np.concatenate([[True], bins[1:] != bins[:-1]])
+
+
+def gravity_bin(t, interval_s):
+    """The ``interval_s``-long bin of times ``t`` (s from start) of :func:`gravity_sample_mask`."""
+    return np.floor(np.asarray(t, float) / interval_s + 1e-9).astype(np.int64)
 
 
 @dataclass(frozen=True)

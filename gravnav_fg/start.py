@@ -91,8 +91,7 @@ def stream_timeline(stream):
     return timeline, np.interp(timeline.times, stream.depth_t, stream.depth_h)
 
 
-def initial_sins_state(stream, height):
-    """The SINS state the estimators start from (the stream's ``nav_init``)."""
-    init = stream.nav_init
+def initial_sins_state(init, height):
+    """The SINS state the estimators start from: a stream's ``nav_init`` at ``height``."""
     return SinsState(q_bn=np.array(init.q_bn, float), v_enu=np.array(init.v_enu, float), lat=float(init.lat),
                      lon=float(init.lon), h=float(height), t=float(init.t0))

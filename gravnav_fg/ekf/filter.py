@@ -56,13 +56,14 @@ from scipy.stats import chi2
 from .. import earth, noise
 from ..errors import ScenarioError
 from ..attitude import dcm_from_quat_single
-from ..measurements import (GRAVITY_INTERVAL_S, GravityModel, gravity_residual, gravity_sample_mask,
+from ..measurements import (GRAVITY_INTERVAL_S, GravityModel, gravity_bin, gravity_residual,
                             log_residual_body, log_residual_enu, MapErrorModel, map_error_model_from_scenario,
                             position_fix_residual, position_jacobian_m)
 from ..schema import build_dataclass
 from ..sins import apply_correction, mechanize
 from ..solution import Innovations, Solution, Track
-from ..start import estimator_scenario, initial_sins_state, stream_timeline
+from ..imu_timeline import ImuBuffer, ImuTimeline
+from ..start import estimator_scenario, initial_sins_state
 from .error_model import DV, EPS, N_STATES, N_STATES_ACCEL, NABLA, PHI, POS, discretize, system_matrices
 
 
@@ -201,17 +202,330 @@ def _gated_update(state, p, h_mat, r_mat, z, gate, accel_bias_states):
     return state, 0.5 * (p + p.T), s, True, dx
 
 
-def _event_indices(stream):
-    """IMU grid indices (t0 + m / rate) of the log and gravimeter epochs (nearest grid time)."""
-    rate = stream.imu_rate_hz
-    t0 = stream.nav_init.t0
-    idx_log = np.rint((stream.log_t - t0) * rate).astype(np.int64)
-    idx_grav = np.rint((stream.grav_t - t0) * rate).astype(np.int64)
-    return idx_log, idx_grav
+class Ekf:
+    """The closed-loop EKF fed sample by sample (the online interface; :func:`run_ekf` is a
+    loop over it).
+
+    Push the sensors' samples with their times, in time order over all sensors (equal times
+    in any order): IMU increments (:meth:`push_imu`, one or a block), log velocities,
+    gravimeter readings and depth-sensor heights. The filter mechanizes and updates at
+    each propagation epoch (every ``propagation_interval_s``) and each measurement epoch (a
+    sample's time rounded to the IMU grid) as soon as every input for that epoch is in: the
+    IMU samples up to it, every measurement within half an IMU period of it (known once a
+    later sample of any sensor has arrived) and a depth sample at or after it (the SINS
+    height is interpolated between depth samples). It therefore runs at most one depth
+    interval behind the newest sample; :meth:`finish` processes the rest. Read the estimate
+    whenever wanted: :meth:`estimate` (newest propagation epoch), :meth:`track`,
+    :meth:`innovations`.
+
+    Parameters
+    ----------
+    nav_init : gravnav_fg.stream.NavInit
+        Start time and initial navigation state.
+    imu_rate_hz : float
+    log_model : str
+        ``"enu"`` or ``"body"`` (:class:`gravnav_fg.stream.Stream`).
+    map_db : gravnav_fg.gravity.mapdb.MapDatabase
+    scenario : gravnav_fg.scenario.Scenario
+        Sensor specifications, initial uncertainty and ``[estimator.*]`` tables.
+    config : EkfConfig, optional
+        Default the scenario's ``[estimator.ekf]`` table.
+    fix : gravnav_fg.measurements.PositionFix, optional
+        See :func:`run_ekf`.
+    """
+
+    def __init__(self, nav_init, imu_rate_hz, log_model, map_db, scenario, config=None, fix=None):
+        self.config = config = config or ekf_config_from_scenario(scenario)
+        self.map_db, self.nav_init, self.log_model, self.fix = map_db, nav_init, log_model, fix
+        self.tuning = tuning = tuning_from_scenario(scenario, config)
+        self.map_error = map_error_model_from_scenario(scenario) if config.map_error_state else MapErrorModel()
+        self.accel_bias_states = tuning.accel_tau_s is not None
+        self.n_nav = N_STATES_ACCEL if self.accel_bias_states else N_STATES   # index of the map-error state
+        self.n_states = self.n_nav + (1 if self.map_error.enabled else 0)
+        self.gmodel = GravityModel(config.lookup, config.gradient)
+        self.rate, self.dt, self.t0 = float(imu_rate_hz), 1.0 / imu_rate_hz, float(nav_init.t0)
+        self.step = max(1, int(round(config.propagation_interval_s * self.rate)))
+        self.gap_accel_psd = config.imu_gap_accel_sigma_m_s2**2
+        self.gap_rate_psd = np.deg2rad(config.imu_gap_rate_sigma_deg_s) ** 2
+        self.p = np.zeros((self.n_states, self.n_states))
+        self.p[:self.n_nav, :self.n_nav] = initial_covariance(
+            scenario.uncertainty, nav_init.lat, nav_init.h, tuning.markov_sigma_rad_s, tuning.accel_bias_sigma_m_s2,
+            self.accel_bias_states)
+        self.m_hat = 0.0              # fed-back map error estimate (m/s^2), with a map-error model
+        if self.map_error.enabled:
+            self.p[self.n_nav, self.n_nav] = self.map_error.sigma_m_s2**2
+        self.gate_1 = chi2.ppf(config.gate_probability, 1)
+        self.gate_2 = chi2.ppf(config.gate_probability, 2)
+        self.r_grav = np.array([[tuning.gravity_sigma_m_s2**2]])
+        self.r_log = np.eye(2) * tuning.log_sigma_m_s**2
+        self.counters = {"gravity_updates": 0, "gravity_rejected": 0, "gravity_outside_map": 0,
+                         "log_updates": 0, "log_rejected": 0, "imu_gap_s": 0.0}
+        if fix is not None:
+            self.counters["position_fixes"] = 0
+        self.state = None             # the SINS state, from the first epoch on (it needs the height)
+        self.k = 0                    # IMU grid index of the state
+        self.now = -np.inf            # time of the newest sample pushed
+        self.imu = ImuBuffer(self.t0, self.rate)
+        self.depth_t, self.depth_h = np.empty(0), np.empty(0)
+        self.logs, self.gravs = {}, {}         # pending measurements by grid index: (t, value)
+        self.grav_bin = None
+        self.rec = {k: [] for k in ("t", "lat", "lon", "h", "v", "q", "sig", "acov", "vcov", "pcov", "bg", "ba",
+                                    "bgcov", "bacov")}
+        self.inn = {"gravity": ([], [], [], []), "log": ([], [], [], [])}
+        self.latency = []
+        self.started = time.perf_counter()
+
+    # ---------------------------------------------------------------- input
+    def _arrive(self, t, what):
+        t = float(np.max(t))
+        if t < self.now:
+            raise ValueError(f"{what} sample at {t!r} s is out of time order (a sample at {self.now!r} s came first)")
+        return t
+
+    def _grid(self, t):
+        return int(np.rint((t - self.t0) * self.rate))
+
+    def push_imu(self, t, dtheta, dv):
+        """IMU increments (rad, m/s, body frame) of the intervals ending at ``t`` (s; a scalar
+        and (3,) vectors, or (N,) and (N, 3) for a block); times on the grid t0 + m / rate."""
+        self.now = self._arrive(np.min(t), "IMU")
+        self.imu.push(t, dtheta, dv)
+        self.now = float(np.max(t))
+        self._advance()
+
+    def push_log(self, t, v):
+        """A log velocity (2,) m/s at ``t`` (paper Eqs. (6)-(8)), in the stream's ``log_model``."""
+        self.now = self._arrive(t, "log")
+        if self.config.use_log and self._grid(t) > 0:
+            self.logs[self._grid(t)] = (float(t), np.asarray(v, float))
+        self._advance()
+
+    def push_gravity(self, t, g):
+        """A gravimeter reading ``g`` (m/s^2) at ``t``; one every ``gravity_interval_s`` is used
+        (:func:`gravnav_fg.measurements.gravity_sample_mask`)."""
+        self.now = self._arrive(t, "gravimeter")
+        interval = self.config.gravity_interval_s
+        if interval > 0:
+            b = int(gravity_bin(t - self.t0, interval))
+            first, self.grav_bin = b != self.grav_bin, b
+        else:
+            first = True
+        if first and self.config.use_gravity and self._grid(t) > 0:
+            self.gravs[self._grid(t)] = (float(t), float(g))
+        self._advance()
+
+    def push_depth(self, t, h):
+        """A depth-sensor height ``h`` (m, up) at ``t``."""
+        self.now = self._arrive(t, "depth")
+        self.depth_t, self.depth_h = np.r_[self.depth_t, float(t)], np.r_[self.depth_h, float(h)]
+        self._advance()
+
+    def finish(self):
+        """Process every epoch still waiting (up to the newest IMU sample; measurements after
+        it are dropped) and return the :class:`gravnav_fg.solution.Solution` (see
+        :func:`run_ekf`)."""
+        self._advance(final=True)
+        return self.solution()
+
+    # ---------------------------------------------------------------- processing
+    def _next_event(self):
+        nxt = (self.k // self.step + 1) * self.step
+        for pending in (self.logs, self.gravs):
+            if pending:
+                nxt = min(nxt, min(pending))
+        return nxt
+
+    def _advance(self, final=False):
+        while True:
+            k = self._next_event()
+            t_k = self.t0 + k * self.dt
+            if k > self.imu.last or not self.imu.ready(k, final):
+                break
+            if not final and (self.now <= t_k + 0.5 * self.dt or not (self.depth_t.size and self.depth_t[-1] >= t_k)):
+                break
+            if not self.depth_t.size:
+                raise ValueError("no depth-sensor sample: the SINS height comes from the depth sensor")
+            self._epoch(k, t_k)
+        if final:
+            self.logs.clear()
+            self.gravs.clear()
+
+    def _heights(self, a, b):
+        times = self.t0 + np.arange(a, b + 1) * self.dt
+        heights = np.interp(times, self.depth_t, self.depth_h)
+        keep = max(0, int(np.searchsorted(self.depth_t, times[-1], side="right")) - 1)
+        self.depth_t, self.depth_h = self.depth_t[keep:], self.depth_h[keep:]
+        return heights
+
+    def _epoch(self, k, t_k):
+        """Mechanize from the last epoch to grid index ``k``, propagate, update with what is
+        there (log, position fix, gravity; each chi-square gated) and record."""
+        tick = time.perf_counter()
+        tuning, n_nav, dt = self.tuning, self.n_nav, self.dt
+        k_prev = self.k
+        heights = self._heights(k_prev, k)
+        if self.state is None:
+            self.state = initial_sins_state(self.nav_init, heights[0])
+        dtheta, dv, n_missing, gap_weight = self.imu.take(k_prev, k)
+        interval = (k - k_prev) * dt
+        f_body = dv.sum(axis=0) / interval
+        state, _ = mechanize(self.state, dtheta, dv, heights, dt)
+        state.gyro_bias_rad_s = state.gyro_bias_rad_s * np.exp(-interval * (1.0 / tuning.markov_tau_s))
+        c_bn = dcm_from_quat_single(state.q_bn)
+        a, g = system_matrices(state.lat, state.h, state.v_enu, c_bn @ f_body, c_bn, tuning.markov_tau_s,
+                               tuning.accel_tau_s)
+        q_psd = tuning.q_psd
+        if n_missing:
+            self.counters["imu_gap_s"] += n_missing * dt
+            q_psd = q_psd.copy()
+            q_psd[0:3] += self.gap_rate_psd * gap_weight / interval
+            q_psd[3:6] += self.gap_accel_psd * gap_weight / interval
+        phi, q_d = discretize(a, g, q_psd, interval, order=TAYLOR_ORDER)
+        if self.map_error.enabled:
+            phi_m, sigma_w = self.map_error.transition(np.hypot(state.v_enu[0], state.v_enu[1]) * interval)
+            phi, q_d = block_diag(phi, phi_m), block_diag(q_d, sigma_w**2)
+            self.m_hat *= float(phi_m)
+        p = phi @ self.p @ phi.T + q_d
+        self.k = k
+
+        if k in self.logs:
+            t_log, v_log = self.logs.pop(k)
+            h_mat = np.zeros((2, self.n_states))
+            if self.log_model == "enu":
+                z = log_residual_enu(state.v_enu, v_log)
+                h_mat[:, DV] = np.eye(2)
+            else:
+                z, jac_v, jac_phi = log_residual_body(state.q_bn, state.v_enu, v_log)
+                h_mat[:, DV] = jac_v[:, :2]
+                h_mat[:, PHI] = jac_phi
+            state, p, s, accepted, dx = _gated_update(state, p, h_mat, self.r_log, z, self.gate_2,
+                                                      self.accel_bias_states)
+            if self.map_error.enabled:         # the log moves m through its correlation with position
+                self.m_hat += dx[n_nav]
+            self.counters["log_updates" if accepted else "log_rejected"] += 1
+            for lst, val in zip(self.inn["log"], (t_log, z, s, accepted)):
+                lst.append(val)
+        fix = self.fix
+        if fix is not None and self.counters["position_fixes"] == 0 and t_k >= fix.t_s - 0.5 * dt:
+            h_mat = np.zeros((2, self.n_states))
+            h_mat[:, POS] = position_jacobian_m(state.lat, state.h)
+            z = position_fix_residual(state.lat, state.lon, state.h, fix)
+            state, p, _, _, dx = _gated_update(state, p, h_mat, fix.cov_en_m2, z, np.inf, self.accel_bias_states)
+            if self.map_error.enabled:
+                self.m_hat += dx[n_nav]
+            self.counters["position_fixes"] += 1
+        grav = self.gravs.pop(k, None)
+        if grav is not None and (fix is None or grav[0] > fix.t_s + 0.5 * dt):
+            t_grav, g_meas = grav
+            z, jac, inside = gravity_residual(self.map_db, state.lat, state.lon, state.h, state.v_enu[0],
+                                              state.v_enu[1], g_meas, self.gmodel)
+            if not inside:
+                self.counters["gravity_outside_map"] += 1
+            else:
+                h_mat = np.zeros((1, self.n_states))
+                h_mat[0, 3:7] = jac
+                if self.map_error.enabled:
+                    h_mat[0, n_nav] = 1.0
+                    z -= self.m_hat
+                state, p, s, accepted, dx = _gated_update(state, p, h_mat, self.r_grav, np.array([z]), self.gate_1,
+                                                          self.accel_bias_states)
+                if self.map_error.enabled:
+                    self.m_hat += dx[n_nav]
+                self.counters["gravity_updates" if accepted else "gravity_rejected"] += 1
+                for lst, val in zip(self.inn["gravity"], (t_grav, z, s, accepted)):
+                    lst.append(val)
+        self.state, self.p = state, p
+        self.latency.append(time.perf_counter() - tick)
+        if k % self.step == 0:
+            self._record(t_k)
+
+    def _record(self, t):
+        state, p, rec = self.state, self.p, self.rec
+        rec["t"].append(t)
+        rec["lat"].append(state.lat)
+        rec["lon"].append(state.lon)
+        rec["h"].append(state.h)
+        rec["v"].append(state.v_enu.copy())
+        rec["q"].append(state.q_bn.copy())
+        rec["sig"].append(np.sqrt(np.diag(p)))
+        rec["bg"].append(state.gyro_bias_rad_s.copy())
+        rec["ba"].append(state.accel_bias_m_s2.copy())
+        rec["bgcov"].append(p[EPS, EPS].copy())
+        if self.accel_bias_states:
+            rec["bacov"].append(p[NABLA, NABLA].copy())
+        rec["acov"].append(p[PHI, PHI].copy())
+        rec["vcov"].append(p[DV, DV].copy())
+        jpos = position_jacobian_m(state.lat, state.h)
+        rec["pcov"].append(jpos @ p[POS, POS] @ jpos.T)
+
+    # ---------------------------------------------------------------- output
+    def track(self, start=0):
+        """The filtered track from propagation epoch ``start`` (0: all so far; -1: the newest)."""
+        rec, n, acc = self.rec, self.n_states, self.accel_bias_states
+        part = {key: np.array(val[slice(start, None)]) for key, val in rec.items()}
+        return Track(t=part["t"].reshape(-1), lat=part["lat"].reshape(-1), lon=part["lon"].reshape(-1),
+                     h=part["h"].reshape(-1), v_enu=part["v"].reshape(-1, 3), q_bn=part["q"].reshape(-1, 4),
+                     att_cov_rad2=part["acov"].reshape(-1, 3, 3), vel_cov_m2_s2=part["vcov"].reshape(-1, 2, 2),
+                     pos_cov_m2=part["pcov"].reshape(-1, 2, 2), gyro_bias_rad_s=part["bg"].reshape(-1, 3),
+                     gyro_bias_cov_rad2_s2=part["bgcov"].reshape(-1, 3, 3),
+                     accel_bias_m_s2=part["ba"].reshape(-1, 3) if acc else None,
+                     accel_bias_cov_m2_s4=part["bacov"].reshape(-1, 3, 3) if acc else None,
+                     extra={"sigma_state": part["sig"].reshape(-1, n)})
+
+    def estimate(self):
+        """The newest propagation epoch's estimate (a one-epoch :class:`Track`; empty before the
+        first)."""
+        return self.track(-1) if self.rec["t"] else self.track()
+
+    def innovations(self):
+        """Gravity and log innovations so far: {kind: :class:`gravnav_fg.solution.Innovations`}."""
+        out = {}
+        for kind, dim in (("gravity", 1), ("log", 2)):
+            t_i, z_i, s_i, a_i = self.inn[kind]
+            out[kind] = Innovations(t=np.array(t_i, float), z=np.array(z_i, float).reshape(-1, dim),
+                                    s=np.array(s_i, float).reshape(-1, dim, dim), accepted=np.array(a_i, bool))
+        return out
+
+    def solution(self):
+        """Everything so far as a :class:`gravnav_fg.solution.Solution` (see :func:`run_ekf`)."""
+        cfg = self.config
+        name = "ekf-full" if self.accel_bias_states else "ekf-map" if self.map_error.enabled else "ekf"
+        return Solution(estimator=name, tracks={"filtered": self.track()}, primary="filtered",
+                        innovations=self.innovations(), counters=dict(self.counters),
+                        wall_time_s=time.perf_counter() - self.started, update_latency_s=np.array(self.latency),
+                        meta={"lookup": cfg.lookup, "gradient": cfg.gradient, "model": cfg.model,
+                              "states": self.n_states})
+
+
+def stream_samples(stream):
+    """A stream's samples in push order: ``(kind, t, *values)`` with kind ``"imu"`` (a block
+    of increments: (N,) times, (N, 3), (N, 3)), ``"log"``, ``"gravity"`` or ``"depth"``, in
+    time order over all sensors (at equal times: IMU, log, gravimeter, depth)."""
+    kinds = ("log", "gravity", "depth")
+    series = ((stream.log_t, stream.log_v), (stream.grav_t, stream.grav_g), (stream.depth_t, stream.depth_h))
+    t_all = np.concatenate([np.asarray(t, float) for t, _ in series])
+    kind = np.concatenate([np.full(len(t), i) for i, (t, _) in enumerate(series)])
+    row = np.concatenate([np.arange(len(t)) for t, _ in series])
+    order = np.lexsort((kind, t_all))
+    imu_end = np.searchsorted(stream.imu_t, t_all[order], side="right")
+    lo = 0
+    for i, hi in zip(order, imu_end):
+        if hi > lo:
+            yield "imu", stream.imu_t[lo:hi], stream.imu_dtheta[lo:hi], stream.imu_dv[lo:hi]
+            lo = hi
+        t, values = series[kind[i]]
+        yield kinds[kind[i]], float(t[row[i]]), values[row[i]]
+    if lo < len(stream.imu_t):
+        yield "imu", stream.imu_t[lo:], stream.imu_dtheta[lo:], stream.imu_dv[lo:]
+
+
+def push(filt, sample):
+    """Push one :func:`stream_samples` item into an online estimator (``push_<kind>``)."""
+    getattr(filt, f"push_{sample[0]}")(*sample[1:])
 
 
 def run_ekf(stream, map_db, config=None, progress=False, scenario=None, fix=None):
-    """Run the closed-loop EKF over a stream.
+    """Run the closed-loop EKF over a stream: every sample pushed into an :class:`Ekf`.
 
     Parameters
     ----------
@@ -250,175 +564,18 @@ def run_ekf(stream, map_db, config=None, progress=False, scenario=None, fix=None
     is propagated over the distance travelled, phi = exp(-|v_h| dt / L).
     """
     scenario = scenario or estimator_scenario(stream)
-    config = config or ekf_config_from_scenario(scenario)
-    tuning = tuning_from_scenario(scenario, config)
-    map_error = map_error_model_from_scenario(scenario) if config.map_error_state else MapErrorModel()
-    accel_bias_states = tuning.accel_tau_s is not None
-    n_nav = N_STATES_ACCEL if accel_bias_states else N_STATES   # index of the map-error state, if any
-    n_states = n_nav + (1 if map_error.enabled else 0)
-    gmodel = GravityModel(config.lookup, config.gradient)
-    started = time.perf_counter()
-
-    rate = stream.imu_rate_hz
-    dt = 1.0 / rate
-    t0 = stream.nav_init.t0
-    timeline, heights = stream_timeline(stream)
-    n_imu = timeline.n
-    t_imu = timeline.times
-    gap_accel_psd = config.imu_gap_accel_sigma_m_s2**2
-    gap_rate_psd = np.deg2rad(config.imu_gap_rate_sigma_deg_s) ** 2
-
-    init = stream.nav_init
-    state = initial_sins_state(stream, heights[0])
-    p = np.zeros((n_states, n_states))
-    p[:n_nav, :n_nav] = initial_covariance(scenario.uncertainty, init.lat, init.h, tuning.markov_sigma_rad_s,
-                                           tuning.accel_bias_sigma_m_s2, accel_bias_states)
-    m_hat = 0.0                       # fed-back map error estimate (m/s^2), with a map-error model
-    if map_error.enabled:
-        p[n_nav, n_nav] = map_error.sigma_m_s2**2
-    decay_per_s = 1.0 / tuning.markov_tau_s
-
-    idx_log, idx_grav = _event_indices(stream)
-    if config.gravity_interval_s > 0 and len(stream.grav_t) > 1:
-        keep = gravity_sample_mask(stream.grav_t - t0, config.gravity_interval_s)
-        idx_grav = np.where(keep, idx_grav, -1)
-    step = max(1, int(round(config.propagation_interval_s * rate)))
-    idx_prop = np.arange(step, n_imu + 1, step)
-    events = np.unique(np.concatenate([idx_prop, idx_log[(idx_log > 0) & (idx_log <= n_imu)] if config.use_log else [],
-                                       idx_grav[(idx_grav > 0) & (idx_grav <= n_imu)] if config.use_gravity else []]).astype(np.int64))
-    log_at = {int(k): j for j, k in enumerate(idx_log)} if config.use_log else {}
-    grav_at = {int(k): j for j, k in enumerate(idx_grav) if k > 0} if config.use_gravity else {}
-    record_at = set(int(k) for k in idx_prop)
-
-    gate_1 = chi2.ppf(config.gate_probability, 1)
-    gate_2 = chi2.ppf(config.gate_probability, 2)
-    r_grav = np.array([[tuning.gravity_sigma_m_s2**2]])
-    r_log = np.eye(2) * tuning.log_sigma_m_s**2
-    counters = {"gravity_updates": 0, "gravity_rejected": 0, "gravity_outside_map": 0,
-                "log_updates": 0, "log_rejected": 0, "imu_gap_s": 0.0}
-    if fix is not None:
-        counters["position_fixes"] = 0
-    pending_fix = fix
-    rec = {k: [] for k in ("t", "lat", "lon", "h", "v", "q", "sig", "acov", "vcov", "pcov", "bg", "ba", "bgcov",
-                           "bacov")}
-    inn = {"gravity": ([], [], [], []), "log": ([], [], [], [])}
-    latency = []
-
-    iterator = events
+    ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz, source=stream.source)   # file's errors
+    filt = Ekf(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, config, fix)
+    samples = stream_samples(stream)
     if progress:
         from tqdm import tqdm
-        iterator = tqdm(events, desc="ekf", unit="epoch", mininterval=1.0)
-    k_prev = 0
-    for k in iterator:
-        k = int(k)
-        tick = time.perf_counter()
-        dtheta, dv, n_missing, gap_weight = timeline.block(stream.imu_dtheta, stream.imu_dv, k_prev, k)
-        interval = (k - k_prev) * dt
-        f_body = dv.sum(axis=0) / interval
-        state, _ = mechanize(state, dtheta, dv, heights[k_prev:k + 1], dt)
-        state.gyro_bias_rad_s = state.gyro_bias_rad_s * np.exp(-interval * decay_per_s)
-        c_bn = dcm_from_quat_single(state.q_bn)
-        a, g = system_matrices(state.lat, state.h, state.v_enu, c_bn @ f_body, c_bn, tuning.markov_tau_s,
-                               tuning.accel_tau_s)
-        q_psd = tuning.q_psd
-        if n_missing:
-            counters["imu_gap_s"] += n_missing * dt
-            q_psd = q_psd.copy()
-            q_psd[0:3] += gap_rate_psd * gap_weight / interval
-            q_psd[3:6] += gap_accel_psd * gap_weight / interval
-        phi, q_d = discretize(a, g, q_psd, interval, order=TAYLOR_ORDER)
-        if map_error.enabled:
-            phi_m, sigma_w = map_error.transition(np.hypot(state.v_enu[0], state.v_enu[1]) * interval)
-            phi, q_d = block_diag(phi, phi_m), block_diag(q_d, sigma_w**2)
-            m_hat *= float(phi_m)
-        p = phi @ p @ phi.T + q_d
-        k_prev = k
-
-        if k in log_at:
-            j = log_at[k]
-            h_mat = np.zeros((2, n_states))
-            if stream.log_model == "enu":
-                z = log_residual_enu(state.v_enu, stream.log_v[j])
-                h_mat[:, DV] = np.eye(2)
-            else:
-                z, jac_v, jac_phi = log_residual_body(state.q_bn, state.v_enu, stream.log_v[j])
-                h_mat[:, DV] = jac_v[:, :2]
-                h_mat[:, PHI] = jac_phi
-            state, p, s, accepted, dx = _gated_update(state, p, h_mat, r_log, z, gate_2, accel_bias_states)
-            if map_error.enabled:         # the log moves m through its correlation with position
-                m_hat += dx[n_nav]
-            counters["log_updates" if accepted else "log_rejected"] += 1
-            for lst, val in zip(inn["log"], (stream.log_t[j], z, s, accepted)):
-                lst.append(val)
-        if pending_fix is not None and t_imu[k] >= pending_fix.t_s - 0.5 * dt:
-            h_mat = np.zeros((2, n_states))
-            h_mat[:, POS] = position_jacobian_m(state.lat, state.h)
-            z = position_fix_residual(state.lat, state.lon, state.h, pending_fix)
-            state, p, _, _, dx = _gated_update(state, p, h_mat, pending_fix.cov_en_m2, z, np.inf, accel_bias_states)
-            if map_error.enabled:
-                m_hat += dx[n_nav]
-            counters["position_fixes"] += 1
-            pending_fix = None
-        if k in grav_at and (fix is None or stream.grav_t[grav_at[k]] > fix.t_s + 0.5 * dt):
-            j = grav_at[k]
-            z, jac, inside = gravity_residual(map_db, state.lat, state.lon, state.h, state.v_enu[0], state.v_enu[1],
-                                              stream.grav_g[j], gmodel)
-            if not inside:
-                counters["gravity_outside_map"] += 1
-            else:
-                h_mat = np.zeros((1, n_states))
-                h_mat[0, 3:7] = jac
-                if map_error.enabled:
-                    h_mat[0, n_nav] = 1.0
-                    z -= m_hat
-                state, p, s, accepted, dx = _gated_update(state, p, h_mat, r_grav, np.array([z]), gate_1,
-                                                          accel_bias_states)
-                if map_error.enabled:
-                    m_hat += dx[n_nav]
-                counters["gravity_updates" if accepted else "gravity_rejected"] += 1
-                for lst, val in zip(inn["gravity"], (stream.grav_t[j], z, s, accepted)):
-                    lst.append(val)
-        latency.append(time.perf_counter() - tick)
-
-        if k in record_at:
-            rec["t"].append(t_imu[k])
-            rec["lat"].append(state.lat)
-            rec["lon"].append(state.lon)
-            rec["h"].append(state.h)
-            rec["v"].append(state.v_enu.copy())
-            rec["q"].append(state.q_bn.copy())
-            rec["sig"].append(np.sqrt(np.diag(p)))
-            rec["bg"].append(state.gyro_bias_rad_s.copy())
-            rec["ba"].append(state.accel_bias_m_s2.copy())
-            rec["bgcov"].append(p[EPS, EPS].copy())
-            if accel_bias_states:
-                rec["bacov"].append(p[NABLA, NABLA].copy())
-            rec["acov"].append(p[PHI, PHI].copy())
-            rec["vcov"].append(p[DV, DV].copy())
-            jpos = position_jacobian_m(state.lat, state.h)
-            rec["pcov"].append(jpos @ p[POS, POS] @ jpos.T)
-
-    sig = np.array(rec["sig"]).reshape(-1, n_states)
-    track = Track(t=np.array(rec["t"]), lat=np.array(rec["lat"]), lon=np.array(rec["lon"]), h=np.array(rec["h"]),
-                  v_enu=np.array(rec["v"]).reshape(-1, 3), q_bn=np.array(rec["q"]).reshape(-1, 4),
-                  att_cov_rad2=np.array(rec["acov"]).reshape(-1, 3, 3), vel_cov_m2_s2=np.array(rec["vcov"]).reshape(-1, 2, 2),
-                  pos_cov_m2=np.array(rec["pcov"]).reshape(-1, 2, 2),
-                  gyro_bias_rad_s=np.array(rec["bg"]).reshape(-1, 3),
-                  gyro_bias_cov_rad2_s2=np.array(rec["bgcov"]).reshape(-1, 3, 3),
-                  accel_bias_m_s2=np.array(rec["ba"]).reshape(-1, 3) if accel_bias_states else None,
-                  accel_bias_cov_m2_s4=np.array(rec["bacov"]).reshape(-1, 3, 3) if accel_bias_states else None,
-                  extra={"sigma_state": sig})
-    innovations = {}
-    for kind, dim in (("gravity", 1), ("log", 2)):
-        t_i, z_i, s_i, a_i = inn[kind]
-        innovations[kind] = Innovations(t=np.array(t_i, float), z=np.array(z_i, float).reshape(-1, dim),
-                                        s=np.array(s_i, float).reshape(-1, dim, dim), accepted=np.array(a_i, bool))
-    name = "ekf-full" if accel_bias_states else "ekf-map" if map_error.enabled else "ekf"
-    return Solution(estimator=name, tracks={"filtered": track}, primary="filtered", innovations=innovations,
-                    counters=counters, wall_time_s=time.perf_counter() - started,
-                    update_latency_s=np.array(latency),
-                    meta={"lookup": config.lookup, "gradient": config.gradient, "model": config.model,
-                          "states": n_states})
+        samples = tqdm(samples, desc="ekf", unit="sample", mininterval=1.0,
+                       total=len(stream.log_t) + len(stream.grav_t) + len(stream.depth_t))
+    for sample in samples:
+        push(filt, sample)
+    sol = filt.finish()
+    sol.wall_time_s = time.perf_counter() - filt.started
+    return sol
 
 
 def run_ekf_named(name, stream, map_db, scenario, progress=False):

@@ -126,3 +126,62 @@ def test_a_position_fix_moves_the_filter_onto_it_and_holds_the_gravimeter_until_
     keep = gravity_sample_mask(stream.grav_t - stream.nav_init.t0, 60.0)
     assert sol.counters["position_fixes"] == 1
     assert sol.counters["gravity_updates"] + sol.counters["gravity_rejected"] == np.sum(stream.grav_t[keep] > fix.t_s)
+
+
+@pytest.fixture(scope="module")
+def faulty_stream():
+    """A seeded 10-min paper run with an IMU gap and a log dropout (the online filter must
+    bridge both as the file runner does)."""
+    faults = ("\n[[faults.imu_gap]]\nstart_s = 200.0\nduration_s = 12.0\n"
+              "[[faults.log_dropout]]\nstart_s = 300.0\nduration_s = 40.0\n")
+    return simulate(_scenario(600.0, extra=faults), seed=8)
+
+
+@pytest.mark.parametrize("name", ["ekf", "ekf-map", "ekf-full"])
+def test_pushing_sample_by_sample_equals_the_file_runner(faulty_stream, name):
+    """The online interface fed one IMU sample at a time gives the file runner's solution bit
+    for bit, and the estimate read while pushing is already final (causal) and at most one
+    depth interval plus one propagation step behind the newest sample."""
+    from gravnav_fg.ekf.filter import Ekf, stream_samples
+    from gravnav_fg.start import estimator_scenario
+
+    stream, map_db = faulty_stream
+    want = run_estimator(name, stream, map_db)
+    scenario = estimator_scenario(stream)
+    config = {"ekf": EkfConfig(), "ekf-map": EkfConfig(map_error_state=True),
+              "ekf-full": EkfConfig(model="full", map_error_state=True)}[name]
+    filt = Ekf(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, config)
+    early, lag = [], []
+    for kind, t, *values in stream_samples(stream):
+        if kind == "imu":
+            for i in range(len(t)):
+                filt.push_imu(t[i], values[0][i], values[1][i])
+        else:
+            getattr(filt, f"push_{kind}")(t, *values)
+        if len(early) < 500 and filt.rec["t"]:
+            early.append(filt.estimate())
+            lag.append(np.max(t) - early[-1].t[0])
+    got = filt.finish()
+    a, b = want.tracks["filtered"], got.tracks["filtered"]
+    for key in ("t", "lat", "lon", "h", "v_enu", "q_bn", "att_cov_rad2", "pos_cov_m2", "gyro_bias_rad_s"):
+        assert np.array_equal(getattr(a, key), getattr(b, key)), key
+    assert np.array_equal(a.extra["sigma_state"], b.extra["sigma_state"])
+    for kind in ("gravity", "log"):
+        assert np.array_equal(want.innovations[kind].z, got.innovations[kind].z)
+    assert want.counters == got.counters and got.counters["imu_gap_s"] == pytest.approx(12.0)
+    i = np.searchsorted(a.t, [e.t[0] for e in early])
+    assert np.array_equal(a.lat[i], [e.lat[0] for e in early]) and np.array_equal(a.pos_cov_m2[i],
+                                                                                  [e.pos_cov_m2[0] for e in early])
+    depth_interval = np.max(np.diff(stream.depth_t))
+    assert max(lag) <= depth_interval + 1.0 + 1e-9, max(lag)
+
+
+def test_pushing_out_of_time_order_is_refused_with_the_sensor_named(faulty_stream):
+    from gravnav_fg.ekf.filter import Ekf
+    from gravnav_fg.start import estimator_scenario
+
+    stream, map_db = faulty_stream
+    filt = Ekf(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, estimator_scenario(stream))
+    filt.push_imu(stream.imu_t[:50], stream.imu_dtheta[:50], stream.imu_dv[:50])
+    with pytest.raises(ValueError, match=r"log sample at .* s is out of time order"):
+        filt.push_log(stream.imu_t[10], stream.log_v[0])

@@ -8,7 +8,7 @@ from gravnav_fg.attitude import dcm_from_quat
 from gravnav_fg.ekf.filter import EkfConfig, run_ekf
 from gravnav_fg.errors import ScenarioError, StreamError
 from gravnav_fg.faults import add_outliers, imu_gap_mask
-from gravnav_fg.imu_timeline import ImuTimeline
+from gravnav_fg.imu_timeline import ImuBuffer, ImuTimeline
 from gravnav_fg.scenario import OutlierFault, parse_scenario
 from gravnav_fg.simulation import build_field_and_map, simulate
 from gravnav_fg.stream import read_stream, write_stream
@@ -144,6 +144,44 @@ def test_timeline_fills_a_gap_with_the_last_second_and_weights_it_by_age():
     # Split across blocks, the weights still add up to T^2 (variance sigma^2 T^2 at the end).
     parts = [tl.block(dth, dth, lo, lo + 10)[3] for lo in range(10, 50, 10)]
     assert sum(parts) == pytest.approx(4.0)
+
+
+@pytest.mark.parametrize("present", [
+    np.r_[np.arange(1, 21), np.arange(41, 61), np.arange(64, 90)],     # two gaps
+    np.r_[np.arange(8, 30), np.arange(33, 50)],                          # a gap at the very start
+])
+def test_pushed_samples_give_the_timeline_blocks_bit_for_bit(present):
+    """:class:`ImuBuffer` (samples pushed one or a few at a time, blocks taken as soon as they
+    are ready) gives the blocks and gap weights of :class:`ImuTimeline` on the whole series,
+    and keeps no more than the fill window behind the newest block."""
+    rate = 10.0
+    rng = np.random.default_rng(3)
+    dth, dv = rng.normal(size=(present.size, 3)), rng.normal(size=(present.size, 3))
+    tl = ImuTimeline(present / rate, 0.0, rate)
+    buf = ImuBuffer(0.0, rate)
+    edges, taken, i = list(range(0, tl.n + 1, 7)) + [tl.n], [], 0
+    for j in np.split(np.arange(present.size), np.arange(3, present.size, 3)):
+        buf.push(present[j] / rate, dth[j], dv[j])
+        while i + 1 < len(edges) and buf.ready(edges[i + 1]):
+            taken.append(buf.take(edges[i], edges[i + 1]))
+            i += 1
+        assert buf.index.size <= 10 + 3 + 7
+    while i + 1 < len(edges):
+        assert buf.ready(edges[i + 1], final=True)
+        taken.append(buf.take(edges[i], edges[i + 1]))
+        i += 1
+    for (a, b), got in zip(zip(edges[:-1], edges[1:]), taken):
+        want = tl.block(dth, dv, a, b)
+        assert all(np.array_equal(x, y) for x, y in zip(got[:2], want[:2])) and got[2:] == want[2:]
+
+
+def test_pushed_samples_off_the_grid_or_out_of_order_are_refused():
+    buf = ImuBuffer(0.0, 10.0)
+    buf.push(0.2, np.zeros(3), np.zeros(3))
+    with pytest.raises(ValueError, match=r"ending at 0\.2 s: not after the previous sample"):
+        buf.push(0.2, np.zeros(3), np.zeros(3))
+    with pytest.raises(ValueError, match=r"ending at 0\.305 s: not a whole number"):
+        buf.push(0.305, np.zeros(3), np.zeros(3))
 
 
 def test_timeline_refuses_samples_off_the_grid():

@@ -56,7 +56,7 @@ def test_the_override_changes_the_run_and_is_recorded_in_the_solution(short_run)
 
 def test_initial_state_is_the_streams_nav_init(short_run):
     stream, _ = short_run
-    state = initial_sins_state(stream, -20.0)
+    state = initial_sins_state(stream.nav_init, -20.0)
     init = stream.nav_init
     assert (state.lat, state.lon, state.h, state.t) == (init.lat, init.lon, -20.0, init.t0)
     np.testing.assert_array_equal(state.q_bn, init.q_bn)
