@@ -63,6 +63,7 @@ from ..schema import build_dataclass
 from ..sins import apply_correction, mechanize
 from ..solution import Innovations, Solution, Track
 from ..imu_timeline import ImuBuffer, ImuTimeline
+from ..online import TimeOrder, run_pushed
 from ..start import estimator_scenario, initial_sins_state
 from .error_model import DV, EPS, N_STATES, N_STATES_ACCEL, NABLA, PHI, POS, discretize, system_matrices
 
@@ -264,7 +265,7 @@ class Ekf:
             self.counters["position_fixes"] = 0
         self.state = None             # the SINS state, from the first epoch on (it needs the height)
         self.k = 0                    # IMU grid index of the state
-        self.now = -np.inf            # time of the newest sample pushed
+        self.order = TimeOrder()
         self.imu = ImuBuffer(self.t0, self.rate)
         self.depth_t, self.depth_h = np.empty(0), np.empty(0)
         self.logs, self.gravs = {}, {}         # pending measurements by grid index: (t, value)
@@ -276,26 +277,20 @@ class Ekf:
         self.started = time.perf_counter()
 
     # ---------------------------------------------------------------- input
-    def _arrive(self, t, what):
-        t = float(np.max(t))
-        if t < self.now:
-            raise ValueError(f"{what} sample at {t!r} s is out of time order (a sample at {self.now!r} s came first)")
-        return t
-
     def _grid(self, t):
         return int(np.rint((t - self.t0) * self.rate))
 
     def push_imu(self, t, dtheta, dv):
         """IMU increments (rad, m/s, body frame) of the intervals ending at ``t`` (s; a scalar
         and (3,) vectors, or (N,) and (N, 3) for a block); times on the grid t0 + m / rate."""
-        self.now = self._arrive(np.min(t), "IMU")
+        self.order.check(t, "IMU")
         self.imu.push(t, dtheta, dv)
-        self.now = float(np.max(t))
+        self.order.arrive(t, "IMU")
         self._advance()
 
     def push_log(self, t, v):
         """A log velocity (2,) m/s at ``t`` (paper Eqs. (6)-(8)), in the stream's ``log_model``."""
-        self.now = self._arrive(t, "log")
+        self.order.arrive(t, "log")
         if self.config.use_log and self._grid(t) > 0:
             self.logs[self._grid(t)] = (float(t), np.asarray(v, float))
         self._advance()
@@ -303,7 +298,7 @@ class Ekf:
     def push_gravity(self, t, g):
         """A gravimeter reading ``g`` (m/s^2) at ``t``; one every ``gravity_interval_s`` is used
         (:func:`gravnav_fg.measurements.gravity_sample_mask`)."""
-        self.now = self._arrive(t, "gravimeter")
+        self.order.arrive(t, "gravimeter")
         interval = self.config.gravity_interval_s
         if interval > 0:
             b = int(gravity_bin(t - self.t0, interval))
@@ -316,7 +311,7 @@ class Ekf:
 
     def push_depth(self, t, h):
         """A depth-sensor height ``h`` (m, up) at ``t``."""
-        self.now = self._arrive(t, "depth")
+        self.order.arrive(t, "depth")
         self.depth_t, self.depth_h = np.r_[self.depth_t, float(t)], np.r_[self.depth_h, float(h)]
         self._advance()
 
@@ -341,7 +336,7 @@ class Ekf:
             t_k = self.t0 + k * self.dt
             if k > self.imu.last or not self.imu.ready(k, final):
                 break
-            if not final and (self.now <= t_k + 0.5 * self.dt or not (self.depth_t.size and self.depth_t[-1] >= t_k)):
+            if not final and (self.order.now <= t_k + 0.5 * self.dt or not (self.depth_t.size and self.depth_t[-1] >= t_k)):
                 break
             if not self.depth_t.size:
                 raise ValueError("no depth-sensor sample: the SINS height comes from the depth sensor")
@@ -497,33 +492,6 @@ class Ekf:
                               "states": self.n_states})
 
 
-def stream_samples(stream):
-    """A stream's samples in push order: ``(kind, t, *values)`` with kind ``"imu"`` (a block
-    of increments: (N,) times, (N, 3), (N, 3)), ``"log"``, ``"gravity"`` or ``"depth"``, in
-    time order over all sensors (at equal times: IMU, log, gravimeter, depth)."""
-    kinds = ("log", "gravity", "depth")
-    series = ((stream.log_t, stream.log_v), (stream.grav_t, stream.grav_g), (stream.depth_t, stream.depth_h))
-    t_all = np.concatenate([np.asarray(t, float) for t, _ in series])
-    kind = np.concatenate([np.full(len(t), i) for i, (t, _) in enumerate(series)])
-    row = np.concatenate([np.arange(len(t)) for t, _ in series])
-    order = np.lexsort((kind, t_all))
-    imu_end = np.searchsorted(stream.imu_t, t_all[order], side="right")
-    lo = 0
-    for i, hi in zip(order, imu_end):
-        if hi > lo:
-            yield "imu", stream.imu_t[lo:hi], stream.imu_dtheta[lo:hi], stream.imu_dv[lo:hi]
-            lo = hi
-        t, values = series[kind[i]]
-        yield kinds[kind[i]], float(t[row[i]]), values[row[i]]
-    if lo < len(stream.imu_t):
-        yield "imu", stream.imu_t[lo:], stream.imu_dtheta[lo:], stream.imu_dv[lo:]
-
-
-def push(filt, sample):
-    """Push one :func:`stream_samples` item into an online estimator (``push_<kind>``)."""
-    getattr(filt, f"push_{sample[0]}")(*sample[1:])
-
-
 def run_ekf(stream, map_db, config=None, progress=False, scenario=None, fix=None):
     """Run the closed-loop EKF over a stream: every sample pushed into an :class:`Ekf`.
 
@@ -566,16 +534,7 @@ def run_ekf(stream, map_db, config=None, progress=False, scenario=None, fix=None
     scenario = scenario or estimator_scenario(stream)
     ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz, source=stream.source)   # file's errors
     filt = Ekf(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, config, fix)
-    samples = stream_samples(stream)
-    if progress:
-        from tqdm import tqdm
-        samples = tqdm(samples, desc="ekf", unit="sample", mininterval=1.0,
-                       total=len(stream.log_t) + len(stream.grav_t) + len(stream.depth_t))
-    for sample in samples:
-        push(filt, sample)
-    sol = filt.finish()
-    sol.wall_time_s = time.perf_counter() - filt.started
-    return sol
+    return run_pushed(filt, stream, "ekf" if progress else None)
 
 
 def run_ekf_named(name, stream, map_db, scenario, progress=False):

@@ -22,13 +22,14 @@ prediction into native linear factors (``"once"``); the batch mode's Gauss-Newto
 linearize them at each iterate (see :mod:`.modes`).
 """
 
+import bisect
 from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
 
 from .. import earth, measurements, noise
-from ..imu_timeline import ImuTimeline
+from ..imu_timeline import ImuBuffer, ImuTimeline
 from ..attitude import dcm_from_quat, skew
 from ..measurements import GravityModel
 from ..schema import build_dataclass
@@ -153,23 +154,15 @@ def graph_config_from_scenario(scenario, **overrides):
     return build_dataclass(GraphConfig, table, scenario.source, "estimator.graph")
 
 
-def _per_keyframe(kf, n_kf, values):
-    """Sum and count of ``values`` (J, ...) per keyframe index ``kf`` (J,) in [0, n_kf)."""
-    ok = (kf >= 0) & (kf < n_kf)
-    kf, values = kf[ok], np.asarray(values, float)[ok]
-    count = np.bincount(kf, minlength=n_kf)
-    flat = values.reshape(len(kf), -1)
-    sums = np.stack([np.bincount(kf, weights=flat[:, i], minlength=n_kf) for i in range(flat.shape[1])], -1)
-    return sums.reshape((n_kf,) + values.shape[1:]), count
-
-
 @dataclass
 class KeyframeData:
     """Stream data arranged per keyframe (K keyframes, k = 0..K-1).
 
     ``log_v`` (K, 2), ``grav_g`` (K,), ``depth_h`` (K,) are means of the readings nearest
     each keyframe (NaN where none); ``*_n`` their counts. ``height_mid`` (K-1,) is the depth
-    sensor's height interpolated at each interval's midpoint (NaN without depth data).
+    sensor's height interpolated at each interval's midpoint (NaN without depth data). Arrays
+    of a whole stream (:func:`keyframe_data`), lists while an online run grows them
+    (:class:`KeyframeAccumulator`).
     """
 
     t: np.ndarray
@@ -183,33 +176,134 @@ class KeyframeData:
     height_mid: np.ndarray
 
 
+class KeyframeAccumulator:
+    """Readings arranged per keyframe as they arrive (:class:`KeyframeData` as lists).
+
+    A reading belongs to the keyframe nearest its time (on the IMU grid); one gravimeter
+    sample per ``gravity_interval_s`` is used (:func:`gravnav_fg.measurements.gravity_sample_mask`).
+    Keyframe k is closed (:meth:`close`) once a sample later than any reading that could be
+    nearest to it has arrived (``now``) and the depth sensor has a sample at or after the
+    midpoint of interval k-1 (its height is interpolated there).
+
+    Parameters
+    ----------
+    t0 : float
+        Keyframe 0's time (``nav_init.t0``), s.
+    rate_hz : float
+        IMU rate.
+    dt_kf_s : float
+        Keyframe interval (rounded to whole IMU samples).
+    gravity_interval_s : float
+    """
+
+    def __init__(self, t0, rate_hz, dt_kf_s, gravity_interval_s=0.0):
+        self.t0, self.rate, self.gravity_interval_s = float(t0), float(rate_hz), gravity_interval_s
+        self.step = max(1, int(round(dt_kf_s * rate_hz)))
+        self.data = KeyframeData([], self.step, [], [], [], [], [], [], [])
+        self.now = -np.inf
+        self._open = {}             # keyframe -> [log sum (2,), n, gravity sum, n, depth sum, n]
+        self._grav_bin = None
+        self._depth_t, self._depth_h, self._depth_lo = [], [], 0
+
+    def time(self, k):
+        """Keyframe k's time, s."""
+        return self.t0 + k * self.step / self.rate
+
+    def _slot(self, t):
+        self.now = max(self.now, float(t))
+        k = int(np.rint(np.rint((t - self.t0) * self.rate) / self.step))
+        if k < len(self.data.t) or k < 0:
+            return None             # before keyframe 0, or the keyframe is closed (a late reading)
+        return self._open.setdefault(k, [np.zeros(2), 0, 0.0, 0, 0.0, 0])
+
+    def add_log(self, t, v):
+        slot = self._slot(t)
+        if slot is not None:
+            slot[0] = slot[0] + np.asarray(v, float)
+            slot[1] += 1
+
+    def add_gravity(self, t, g):
+        slot = self._slot(t)
+        if self.gravity_interval_s > 0:
+            b = int(measurements.gravity_bin(t - self.t0, self.gravity_interval_s))
+            first, self._grav_bin = b != self._grav_bin, b
+            if not first:
+                return
+        if slot is not None:
+            slot[2] += float(g)
+            slot[3] += 1
+
+    def add_depth(self, t, h):
+        slot = self._slot(t)
+        self._depth_t.append(float(t))
+        self._depth_h.append(float(h))
+        if slot is not None:
+            slot[4] += float(h)
+            slot[5] += 1
+
+    def closable(self, k, final=False):
+        """Whether keyframe k (the next to close) has all its readings and its interval's
+        midpoint height."""
+        if final:
+            return True
+        bound = self.t0 + ((k + 0.5) * self.step + 0.5) / self.rate     # latest time nearest to k
+        mid = 0.5 * (self.time(k - 1) + self.time(k))
+        return self.now > bound and (k == 0 or (self._depth_t and self._depth_t[-1] >= mid))
+
+    def close(self):
+        """Close the next keyframe: append its means (and interval k-1's midpoint height)."""
+        data, k = self.data, len(self.data.t)
+        log, n_log, grav, n_grav, depth, n_depth = self._open.pop(k, [np.zeros(2), 0, 0.0, 0, 0.0, 0])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            data.log_v.append(log / np.float64(n_log))
+            data.grav_g.append(np.float64(grav) / n_grav)
+            data.depth_h.append(np.float64(depth) / n_depth)
+        data.log_n.append(n_log)
+        data.grav_n.append(n_grav)
+        data.depth_n.append(n_depth)
+        t = self.time(k)
+        if k > 0:
+            data.height_mid.append(self._height_at(0.5 * (t + data.t[-1])))
+        data.t.append(t)
+        return k
+
+    def _height_at(self, t):
+        """Depth height interpolated at ``t`` (np.interp of the bracketing samples, held at the
+        ends; NaN without depth data); forgets the samples before the bracket."""
+        times, heights = self._depth_t, self._depth_h
+        if not times:
+            return np.nan
+        j = bisect.bisect_right(times, t, lo=self._depth_lo)
+        lo = max(self._depth_lo, j - 1)
+        h = float(np.interp(t, times[lo:j + 1], heights[lo:j + 1]))
+        self._depth_lo = lo
+        if lo > 4096:                       # drop the samples behind, now and then
+            del times[:lo], heights[:lo]
+            self._depth_lo = 0
+        return h
+
+    def arrays(self):
+        """The keyframe data as arrays."""
+        d = self.data
+        return KeyframeData(np.array(d.t, float), d.step, np.array(d.log_v, float).reshape(-1, 2),
+                            np.array(d.log_n, np.int64), np.array(d.grav_g, float), np.array(d.grav_n, np.int64),
+                            np.array(d.depth_h, float), np.array(d.depth_n, np.int64),
+                            np.array(d.height_mid, float))
+
+
 def keyframe_data(stream, dt_kf_s, gravity_interval_s=0.0):
     """Arrange a stream's measurements per keyframe (see :class:`KeyframeData`), using one
-    gravimeter sample per ``gravity_interval_s``
-    (:func:`gravnav_fg.measurements.gravity_sample_mask`)."""
-    rate = stream.imu_rate_hz
-    step = max(1, int(round(dt_kf_s * rate)))
-    timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, rate, source=stream.source)
-    n_kf = timeline.n // step + 1
-    t0 = stream.nav_init.t0
-    t = t0 + np.arange(n_kf) * step / rate
-
-    def nearest(times):
-        return np.rint(np.rint((np.asarray(times) - t0) * rate) / step).astype(np.int64)
-
-    def mean(times, values):
-        sums, count = _per_keyframe(nearest(times), n_kf, values)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return sums / (count.reshape((-1,) + (1,) * (sums.ndim - 1))), count
-
-    log_v, log_n = mean(stream.log_t, np.asarray(stream.log_v, float).reshape(-1, 2))
-    keep = measurements.gravity_sample_mask(np.asarray(stream.grav_t) - t0, gravity_interval_s)
-    grav_g, grav_n = mean(np.asarray(stream.grav_t)[keep], np.asarray(stream.grav_g)[keep])
-    depth_h, depth_n = mean(stream.depth_t, stream.depth_h)
-    t_mid = 0.5 * (t[1:] + t[:-1])
-    height_mid = (np.interp(t_mid, stream.depth_t, stream.depth_h) if len(stream.depth_t)
-                  else np.full(len(t_mid), np.nan))
-    return KeyframeData(t, step, log_v, log_n, grav_g, grav_n, depth_h, depth_n, height_mid)
+    gravimeter sample per ``gravity_interval_s``: every reading added to a
+    :class:`KeyframeAccumulator` and every keyframe up to the last IMU sample closed."""
+    timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz, source=stream.source)
+    acc = KeyframeAccumulator(stream.nav_init.t0, stream.imu_rate_hz, dt_kf_s, gravity_interval_s)
+    for add, times, values in ((acc.add_log, stream.log_t, stream.log_v), (acc.add_gravity, stream.grav_t, stream.grav_g),
+                               (acc.add_depth, stream.depth_t, stream.depth_h)):
+        for t, v in zip(np.asarray(times, float), values):
+            add(t, v)
+    for _ in range(timeline.n // acc.step + 1):
+        acc.close()
+    return acc.arrays()
 
 
 class GraphBuilder:
@@ -229,20 +323,40 @@ class GraphBuilder:
     """
 
     def __init__(self, stream, map_db, scenario, config, fix=None):
-        self.stream, self.map_db, self.scenario, self.config = stream, map_db, scenario, config
+        self._setup(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, config, fix)
         self.kf = keyframe_data(stream, config.dt_kf_s, config.gravity_interval_s)
-        self.timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz,
-                                    source=stream.source)
-        self.n_kf = len(self.kf.t)
+        timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz, source=stream.source)
+        self.imu_block = lambda a, b: timeline.block(stream.imu_dtheta, stream.imu_dv, a, b)
+        self.map_error_kf = np.array([self.carries_map_error(k, n) for k, n in enumerate(self.kf.grav_n)], bool)
+        self.map_error_head = np.maximum.accumulate(np.where(self.map_error_kf, np.arange(self.n_kf), 0))
+        self.last_kf = self.n_kf - 1
+        if fix is not None:
+            self.fix_kf = min(self.fix_kf, self.last_kf)
+
+    @classmethod
+    def online(cls, nav_init, imu_rate_hz, log_model, map_db, scenario, config, fix=None):
+        """A builder whose keyframes are added as their readings arrive: ``accumulator``
+        (:class:`KeyframeAccumulator`) takes the readings, ``imu_buffer``
+        (:class:`gravnav_fg.imu_timeline.ImuBuffer`) the IMU samples, :meth:`close_keyframe`
+        appends the next keyframe; ``last_kf`` is None until the caller knows the last one."""
+        self = cls.__new__(cls)
+        self._setup(nav_init, imu_rate_hz, log_model, map_db, scenario, config, fix)
+        self.accumulator = KeyframeAccumulator(nav_init.t0, imu_rate_hz, config.dt_kf_s, config.gravity_interval_s)
+        self.kf = self.accumulator.data
+        self.imu_buffer = ImuBuffer(nav_init.t0, imu_rate_hz)
+        self.imu_block = self.imu_buffer.take
+        self.map_error_kf, self.map_error_head = [], []
+        self.last_kf = None
+        return self
+
+    def _setup(self, nav_init, imu_rate_hz, log_model, map_db, scenario, config, fix):
+        self.nav_init, self.log_model = nav_init, log_model
+        self.map_db, self.scenario, self.config = map_db, scenario, config
         self.imu = noise.imu_noise(scenario.imu)
-        self.dt_imu = 1.0 / stream.imu_rate_hz
+        self.dt_imu = 1.0 / imu_rate_hz
         self.gravity_model = GravityModel(config.lookup, config.gradient)
         self.map_error = (measurements.map_error_model_from_scenario(scenario) if config.map_error_state
                           else measurements.MapErrorModel())
-        #: keyframes holding a map-error state, and for each keyframe the last such one <= it
-        self.map_error_kf = (self.kf.grav_n > 0) & self.map_error.enabled
-        self.map_error_kf[0] = self.map_error.enabled
-        self.map_error_head = np.maximum.accumulate(np.where(self.map_error_kf, np.arange(self.n_kf), 0))
         cfg = config
         grav = (cfg.gravity_sigma_mgal * earth.MGAL if cfg.gravity_sigma_mgal is not None
                 else noise.gravity_sigma(scenario.gravimeter, scenario.map))
@@ -255,8 +369,29 @@ class GraphBuilder:
                          "solver_restarts": 0, "solver_regularized": 0, "step_halvings": 0}
         self.fix = fix
         if fix is not None:
-            self.fix_kf = int(np.clip(np.rint((fix.t_s - self.kf.t[0]) / config.dt_kf_s), 0, self.n_kf - 1))
+            self.fix_kf = max(0, int(np.rint((fix.t_s - nav_init.t0) / config.dt_kf_s)))
             self.counters["position_fixes"] = 0
+
+    @property
+    def n_kf(self):
+        """Number of keyframes (so far, online)."""
+        return len(self.kf.t)
+
+    def carries_map_error(self, k, grav_n):
+        """Whether keyframe k, with ``grav_n`` gravimeter readings, holds a map-error state:
+        keyframe 0 and every keyframe with a reading, with a map-error model."""
+        return bool(self.map_error.enabled and (k == 0 or grav_n > 0))
+
+    def close_keyframe(self):
+        """Online: append the next keyframe (:meth:`KeyframeAccumulator.close`); returns its index."""
+        k = self.accumulator.close()
+        self.map_error_kf.append(self.carries_map_error(k, self.kf.grav_n[k]))
+        self.map_error_head.append(k if self.map_error_kf[k] else self.map_error_head[-1] if k else 0)
+        return k
+
+    def is_last(self, k):
+        """Whether keyframe k is the run's last (known online only once the run has ended)."""
+        return k == self.last_kf
 
     def state_keys(self, k):
         """Keys the estimate at keyframe k needs: X, V, B and, with a map-error model, the
@@ -267,7 +402,7 @@ class GraphBuilder:
 
     def initial_state(self):
         """(NavState, ConstantBias) of keyframe 0 from the stream's ``nav_init``."""
-        n = self.stream.nav_init
+        n = self.nav_init
         return pre.navstate_from_geodetic(n.lat, n.lon, n.h, n.v_enu, n.q_bn), gtsam.imuBias.ConstantBias()
 
     def priors(self, state, bias, k=0, scale=1.0):
@@ -324,7 +459,7 @@ class GraphBuilder:
         a, b = k * self.kf.step, (k + 1) * self.kf.step
         # IMU gaps are bridged as in every estimator (gravnav_fg.imu_timeline); the graph does
         # not add the gap's extra process noise.
-        dtheta, dv, _, _ = self.timeline.block(self.stream.imu_dtheta, self.stream.imu_dv, a, b)
+        dtheta, dv, _, _ = self.imu_block(a, b)
         omega, acc = pre.compensated_rates(dtheta, dv, self.dt_imu)
         params = pre.interval_params(self.imu, np.zeros(3))
         return params, pre.preintegrate(params, omega, acc, np.full(b - a, self.dt_imu), bias)
@@ -363,7 +498,7 @@ class GraphBuilder:
         kf, cfg, out = self.kf, self.config, {}
         if cfg.use_log and kf.log_n[k]:
             noise = factors.noise_model(2, self.measurement_sigma("log", k), cfg.robust, cfg.robust_k)
-            make = factors.log_enu_factor if self.stream.log_model == "enu" else factors.log_body_factor
+            make = factors.log_enu_factor if self.log_model == "enu" else factors.log_body_factor
             out["log"] = make(X(k), V(k), kf.log_v[k], noise)
             self.counters["log_factors"] += 1
         if cfg.use_depth and kf.depth_n[k]:
@@ -437,9 +572,14 @@ class TrackRecorder:
         self.rows.append((t, pose.translation(), pose.rotation().matrix(), np.asarray(vel, float),
                           bias.vector(), pose_cov, vel_cov, bias_cov))
 
-    def track(self):
-        """The Track, sorted by time, with the body-frame bias estimates and covariances."""
-        rows = sorted(self.rows, key=lambda r: r[0])
+    def latest(self):
+        """The Track of the newest row added."""
+        return self.track(self.rows[-1:])
+
+    def track(self, rows=None):
+        """The Track of ``rows`` (default all), sorted by time, with the body-frame bias
+        estimates and covariances."""
+        rows = sorted(self.rows if rows is None else rows, key=lambda r: r[0])
         shapes = [(-1,), (-1, 3), (-1, 3, 3), (-1, 3), (-1, 6), (-1, 6, 6), (-1, 3, 3), (-1, 6, 6)]
         cols = list(zip(*rows)) if rows else [[]] * len(shapes)
         t, r_e, c_be, v_e, bias, pose_cov, vel_cov, bias_cov = (np.array(c, float).reshape(s)

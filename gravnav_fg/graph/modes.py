@@ -50,11 +50,15 @@ at its last keyframe (NaN in between; default 10, i.e. every 10 s): a marginal a
 Bayes tree's root costs more than the update itself.
 """
 
+import contextlib
 import time
+from array import array
 
 import gtsam
 import numpy as np
 
+from ..imu_timeline import ImuTimeline
+from ..online import TimeOrder, run_pushed
 from ..start import estimator_scenario
 from ..solution import Innovations, Solution
 from . import factors
@@ -123,7 +127,7 @@ def _record(recorder, solver, builder, k, state=None):
     solver's estimate), with the solver's marginal covariances every ``covariance_stride``
     keyframes and at the last keyframe."""
     pose, vel, bias = state or _estimate(solver, k)
-    if k % builder.config.covariance_stride == 0 or k == builder.n_kf - 1:
+    if k % builder.config.covariance_stride == 0 or builder.is_last(k):
         recorder.add(builder.kf.t[k], pose, vel, bias, solver.marginalCovariance(X(k)),
                      solver.marginalCovariance(V(k)), solver.marginalCovariance(B(k)))
     else:
@@ -201,12 +205,12 @@ class InnovationRecorder:
         return out
 
 
-def _online(builder, solver, record, progress=None, keep=False):
-    """The keyframe loop shared by the online modes.
+class _OnlineLoop:
+    """The keyframe loop shared by the online modes, one keyframe per :meth:`step`.
 
-    Keyframe 0 gets the priors; each next keyframe the IMU factor and the prediction from the
-    last causal estimate, and its measurement factors (frozen at that prediction with
-    ``linearization = "once"``, :func:`.factors.freeze`). After each
+    Keyframe 0 (:meth:`start`) gets the priors; each next keyframe the IMU factor and the
+    prediction from the last causal estimate, and its measurement factors (frozen at that
+    prediction with ``linearization = "once"``, :func:`.factors.freeze`). After each
     ``solver.update(graph, values, k)``, ``record(k)`` stores the estimates and returns
     keyframe k's causal (pose, velocity, bias). Where innovations are due
     (:class:`InnovationRecorder`), the keyframe is added in two updates: the IMU factor first,
@@ -221,50 +225,61 @@ def _online(builder, solver, record, progress=None, keep=False):
     uncertainty of ``[uncertainty]`` (the keyframe's measurements are dropped); counted in
     ``counters["solver_restarts"]``.
 
-    Returns (latencies (K-1,) s, innovations {kind: Innovations}, kept) where ``kept`` is
-    (native factors, measurement factors, IMU params) of the whole run when ``keep`` (for a
-    final re-linearization), else None: the fixed-lag mode keeps nothing, so its memory does
-    not grow with the run.
+    With ``keep``, the loop keeps (native factors, measurement factors, IMU params) of the
+    whole run in ``kept`` (for a final re-linearization); else nothing: the fixed-lag mode's
+    memory does not grow with the run (the latencies, 8 bytes a keyframe, aside).
     """
-    relinearize = builder.config.linearization == "relinearize"
 
-    def added(meas, values):
+    def __init__(self, builder, solver, record, progress=None, keep=False):
+        self.builder, self.solver, self.record, self.progress, self.keep = builder, solver, record, progress, keep
+        self.relinearize = builder.config.linearization == "relinearize"
+        self.innovations = InnovationRecorder(builder)
+        self.latency = array("d")
+        self.kept = None
+
+    def _added(self, meas, values):
         """Keyframe measurement factors ``{kind: factor}`` as the solver gets them: as they are
         (relinearized by the solver) or frozen at the prediction ``values``."""
-        return meas if relinearize else {kind: factors.freeze(f, values) for kind, f in meas.items()}
+        return meas if self.relinearize else {kind: factors.freeze(f, values) for kind, f in meas.items()}
 
-    state, bias = builder.initial_state()
-    with_map_error = builder.map_error.enabled
-    map_error, travelled_m = (np.zeros(1) if with_map_error else None), 0.0
-    values = keyframe_values(0, state.pose(), state.velocity(), bias, map_error)
-    graph = builder.priors(state, bias)
-    meas = builder.measurement_factors(0, state.pose(), state.velocity())
-    native, custom, imu_params = gtsam.NonlinearFactorGraph(graph), list(meas.values()), []
-    for f in added(meas, values).values():
-        graph.add(f)
-    solver.update(graph, values, 0)
-    pose, vel, bias = record(0)
-    map_error = solver.vector(M(0)) if with_map_error else None
-    # latencies are preallocated (and written through) so that memory does not grow with the run
-    innovations, latency = InnovationRecorder(builder), np.full(builder.n_kf - 1, np.nan)
-    for k in range(builder.n_kf - 1):
+    def start(self):
+        """Keyframe 0: priors and its measurements."""
+        builder, solver = self.builder, self.solver
+        state, bias = builder.initial_state()
+        self.map_error = np.zeros(1) if builder.map_error.enabled else None
+        self.travelled_m = 0.0
+        values = keyframe_values(0, state.pose(), state.velocity(), bias, self.map_error)
+        graph = builder.priors(state, bias)
+        meas = builder.measurement_factors(0, state.pose(), state.velocity())
+        if self.keep:
+            self.kept = (gtsam.NonlinearFactorGraph(graph), list(meas.values()), [])
+        for f in self._added(meas, values).values():
+            graph.add(f)
+        solver.update(graph, values, 0)
+        self.pose, self.vel, self.bias = self.record(0)
+        if self.map_error is not None:
+            self.map_error = solver.vector(M(0))
+
+    def step(self, k):
+        """Add keyframe k + 1."""
+        builder, solver = self.builder, self.solver
         tick = time.perf_counter()
-        imu_factor, params, end = builder.imu_factor(k, gtsam.NavState(pose, vel), bias)
+        imu_factor, params, end = builder.imu_factor(k, gtsam.NavState(self.pose, self.vel), self.bias)
         process, new_map_error = [imu_factor], None
-        if with_map_error:
-            travelled_m += float(np.linalg.norm(end.pose().translation() - pose.translation()))
+        if self.map_error is not None:
+            self.travelled_m += float(np.linalg.norm(end.pose().translation() - self.pose.translation()))
             if builder.map_error_kf[k + 1]:
-                process.append(builder.map_error_link(builder.map_error_head[k], k + 1, travelled_m))
-                new_map_error, travelled_m = builder.predict_map_error(map_error, travelled_m), 0.0
+                process.append(builder.map_error_link(builder.map_error_head[k], k + 1, self.travelled_m))
+                new_map_error, self.travelled_m = builder.predict_map_error(self.map_error, self.travelled_m), 0.0
         meas = builder.measurement_factors(k + 1, end.pose(), end.velocity())
-        values = keyframe_values(k + 1, end.pose(), end.velocity(), bias, new_map_error)
-        measured = added(meas, values)
-        due = innovations.due(k + 1, meas)
+        values = keyframe_values(k + 1, end.pose(), end.velocity(), self.bias, new_map_error)
+        measured = self._added(meas, values)
+        due = self.innovations.due(k + 1, meas)
         try:
             if due:
                 solver.update(_graph(process), values, k + 1)
                 for kind in due:
-                    innovations.add(k + 1, kind, meas[kind], values, solver.marginal)
+                    self.innovations.add(k + 1, kind, meas[kind], values, solver.marginal)
                 solver.update(_graph(measured.values()), gtsam.Values(), None)
             else:
                 solver.update(_graph([*process, *measured.values()]), values, k + 1)
@@ -273,24 +288,32 @@ def _online(builder, solver, record, progress=None, keep=False):
                 raise
             builder.counters["solver_restarts"] += 1
             solver.restart(k + 1)
-            graph, meas = builder.priors(end, bias, k + 1), {}
-            if with_map_error and new_map_error is None:     # the fresh solver needs the latest M
-                values.insert(M(builder.map_error_head[k + 1]), map_error)
-            native.push_back(graph)
+            graph, meas = builder.priors(end, self.bias, k + 1), {}
+            if self.map_error is not None and new_map_error is None:     # the fresh solver needs the latest M
+                values.insert(M(builder.map_error_head[k + 1]), self.map_error)
+            if self.keep:
+                self.kept[0].push_back(graph)
             solver.update(graph, values, k + 1)
-        pose, vel, bias = record(k + 1)
+        self.pose, self.vel, self.bias = self.record(k + 1)
         if new_map_error is not None:
-            map_error = solver.vector(M(k + 1))
-        latency[k] = time.perf_counter() - tick
-        if keep:
+            self.map_error = solver.vector(M(k + 1))
+        self.latency.append(time.perf_counter() - tick)
+        if self.keep:
             for f in process:
-                native.add(f)
-            custom.extend(meas.values())
-            imu_params.append(params)
-        if progress:
-            progress(k + 1)
-    kept = (native, custom, imu_params) if keep else None
-    return latency, innovations.innovations(), kept
+                self.kept[0].add(f)
+            self.kept[1].extend(meas.values())
+            self.kept[2].append(params)
+        if self.progress:
+            self.progress(k + 1)
+
+
+def _run_online(run):
+    """Run an online mode (:class:`_Isam2Run`, :class:`_FixedLagRun`) over every keyframe of a
+    whole-run builder. Returns (tracks, latencies, info)."""
+    run.loop.start()
+    for k in range(run.builder.n_kf - 1):
+        run.loop.step(k)
+    return run.finish()
 
 
 class _Isam2:
@@ -314,25 +337,37 @@ class _Isam2:
         self.isam = gtsam.ISAM2(self.params)
 
 
+class _Isam2Run:
+    """Full-history ISAM2, one update per keyframe; at the end the whole trajectory
+    re-linearized once (one Gauss-Newton step)."""
+
+    def __init__(self, builder, progress=None):
+        self.builder, self.solver, self.causal = builder, _Isam2(builder.config), TrackRecorder()
+        self.loop = _OnlineLoop(builder, self.solver, lambda k: _record(self.causal, self.solver.isam, builder, k),
+                                progress, keep=True)
+
+    def finish(self):
+        """(tracks ``causal`` and ``smoothed``, latencies, info)."""
+        builder, isam = self.builder, self.solver.isam
+        native, custom, imu_params = self.loop.kept
+        info = {"graph_factors": int(isam.getFactorsUnsafe().nrFactors()), "graph_variables": int(isam.size())}
+        causal = self.causal.track()
+        estimate = isam.calculateBestEstimate()
+        if builder.counters["solver_restarts"]:        # keyframes before the last restart: causal
+            estimate = gtsam.Values(estimate)
+            for k, (pose, vel, bias) in enumerate(zip(*states_from_track(causal))):
+                if not estimate.exists(X(k)):
+                    estimate.insert(keyframe_values(k, pose, vel, bias))
+                if builder.map_error_kf[k] and not estimate.exists(M(k)):
+                    estimate.insert(M(k), np.zeros(1))
+        smoothed, _, _ = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
+        info["innovations"] = self.loop.innovations.innovations()
+        return {"causal": causal, "smoothed": smoothed}, np.array(self.loop.latency), info
+
+
 def run_isam2(builder, progress=None):
-    """Full-history ISAM2, one update per keyframe. Returns (tracks, latencies, info)."""
-    solver, causal = _Isam2(builder.config), TrackRecorder()
-    latency, innovations, (native, custom, imu_params) = _online(
-        builder, solver, lambda k: _record(causal, solver.isam, builder, k), progress, keep=True)
-    isam = solver.isam
-    info = {"graph_factors": int(isam.getFactorsUnsafe().nrFactors()), "graph_variables": int(isam.size())}
-    causal = causal.track()
-    estimate = isam.calculateBestEstimate()
-    if builder.counters["solver_restarts"]:        # keyframes before the last restart: causal
-        estimate = gtsam.Values(estimate)
-        for k, (pose, vel, bias) in enumerate(zip(*states_from_track(causal))):
-            if not estimate.exists(X(k)):
-                estimate.insert(keyframe_values(k, pose, vel, bias))
-            if builder.map_error_kf[k] and not estimate.exists(M(k)):
-                estimate.insert(M(k), np.zeros(1))
-    smoothed, _, _ = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
-    info["innovations"] = innovations
-    return {"causal": causal, "smoothed": smoothed}, latency, info
+    """Full-history ISAM2 (:class:`_Isam2Run`). Returns (tracks, latencies, info)."""
+    return _run_online(_Isam2Run(builder, progress))
 
 
 def _regularized(builder, graph, values, solve):
@@ -511,29 +546,42 @@ class _FixedLag:
         self.first = k
 
 
-def run_fixed_lag(builder, progress=None, recorder=TrackRecorder):
-    """IncrementalFixedLagSmoother. Returns (tracks, latencies, info).
+class _FixedLagRun:
+    """GTSAM's IncrementalFixedLagSmoother, one update per keyframe; each keyframe's estimate
+    is recorded right after its update (``causal``) and when it leaves the window
+    (``lagged``); ``recorder``: the class collecting each track (e.g. one that keeps nothing,
+    to measure the smoother's own memory; experiments/long_run_memory.py)."""
 
-    ``recorder``: the class collecting each track (e.g. one that keeps nothing, to measure the
-    smoother's own memory; experiments/long_run_memory.py)."""
-    cfg = builder.config
-    solver = _FixedLag(builder)
-    causal, lagged = recorder(), recorder()
-    lag_kf = max(0, int(np.floor(cfg.lag_s / cfg.dt_kf_s)) - 1)
+    def __init__(self, builder, progress=None, recorder=TrackRecorder):
+        cfg = builder.config
+        self.builder, self.solver = builder, _FixedLag(builder)
+        self.causal, self.lagged = recorder(), recorder()
+        self.lag_kf = max(0, int(np.floor(cfg.lag_s / cfg.dt_kf_s)) - 1)
+        self.loop = _OnlineLoop(builder, self.solver, self.record, progress)
 
-    def record(k):
+    def record(self, k):
+        solver, builder = self.solver, self.builder
         # after a restart, keyframes that left the old smoother un-reported are not reported
-        if k - lag_kf >= solver.first:
-            _record(lagged, solver.smoother, builder, k - lag_kf)
-        return _record(causal, solver.smoother, builder, k)
+        if k - self.lag_kf >= solver.first:
+            _record(self.lagged, solver.smoother, builder, k - self.lag_kf)
+        return _record(self.causal, solver.smoother, builder, k)
 
-    latency, innovations, _ = _online(builder, solver, record, progress)
-    for j in range(max(solver.first, builder.n_kf - lag_kf), builder.n_kf):
-        _record(lagged, solver.smoother, builder, j)
-    smoother = solver.smoother
-    info = {"graph_factors": int(smoother.getFactors().nrFactors()),
-            "graph_variables": int(smoother.calculateEstimate().size()), "innovations": innovations}
-    return {"causal": causal.track(), "lagged": lagged.track()}, latency, info
+    def finish(self):
+        """(tracks ``causal`` and ``lagged``, latencies, info); the last keyframes are
+        reported with the lag they reached."""
+        builder, solver = self.builder, self.solver
+        for j in range(max(solver.first, builder.n_kf - self.lag_kf), builder.n_kf):
+            _record(self.lagged, solver.smoother, builder, j)
+        smoother = solver.smoother
+        info = {"graph_factors": int(smoother.getFactors().nrFactors()),
+                "graph_variables": int(smoother.calculateEstimate().size()),
+                "innovations": self.loop.innovations.innovations()}
+        return {"causal": self.causal.track(), "lagged": self.lagged.track()}, np.array(self.loop.latency), info
+
+
+def run_fixed_lag(builder, progress=None, recorder=TrackRecorder):
+    """IncrementalFixedLagSmoother (:class:`_FixedLagRun`). Returns (tracks, latencies, info)."""
+    return _run_online(_FixedLagRun(builder, progress, recorder))
 
 
 def dead_reckoning(builder):
@@ -617,23 +665,16 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
         raise ValueError(f"unknown smoother mode {mode!r} (expected one of {', '.join(MODES)})")
     scenario = scenario or estimator_scenario(stream)
     config = config or graph_config_from_scenario(scenario)
+    if mode != "batch":
+        timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz, source=stream.source)
+        total = timeline.n // max(1, int(round(config.dt_kf_s * stream.imu_rate_hz)))
+        with _progress_bar(progress, total, mode) as tick:
+            smoother = OnlineSmoother(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, mode,
+                                      config, fix, tick)
+            return run_pushed(smoother, stream)
     builder = GraphBuilder(stream, map_db, scenario, config, fix)
     started = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=builder.n_kf - 1, desc=mode, unit="kf", mininterval=1.0)
-    tick = (lambda n: bar.update(1)) if bar else None
-    meta = {"mode": mode, "dt_kf_s": config.dt_kf_s, "lookup": config.lookup, "gradient": config.gradient,
-            "covariance_stride": config.covariance_stride}
-    if mode == "isam2":
-        tracks, latency, info = run_isam2(builder, tick)
-        primary = "smoothed"
-    elif mode == "fixed-lag":
-        tracks, latency, info = run_fixed_lag(builder, tick)
-        primary = "lagged"
-        meta["lag_s"] = config.lag_s
-    else:
+    with _progress_bar(progress, builder.n_kf - 1, mode) as tick:
         init = None
         if config.batch_init == "fixed-lag":
             init = run_fixed_lag(builder, tick)[0]["lagged"]
@@ -641,18 +682,137 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
             from ..pmf import run_pmf, start_track
             # the nominal track's epochs start one propagation interval after the first keyframe
             init = start_track(run_pmf(stream, map_db, scenario=scenario)).nearest(builder.kf.t)
-        if init is not None:
-            meta["init_wall_s"] = time.perf_counter() - started
+        init_wall_s = time.perf_counter() - started if init is not None else None
         tracks, latency, info = run_batch(builder, init)
-        primary = "smoothed"
-        meta["batch_init"] = config.batch_init
+    meta = {"batch_init": config.batch_init, **({"init_wall_s": init_wall_s} if init_wall_s is not None else {})}
+    return _solution("batch", builder, (tracks, latency, info), "smoothed", started, meta)
+
+
+@contextlib.contextmanager
+def _progress_bar(show, total, desc):
+    """A keyframe progress bar's ``tick(n)`` callable (None without ``show``)."""
+    if not show:
+        yield None
+        return
+    from tqdm import tqdm
+    with tqdm(total=total, desc=desc, unit="kf", mininterval=1.0) as bar:
+        yield lambda n: bar.update(1)
+
+
+def _solution(mode, builder, result, primary, started, meta=None):
+    """The :class:`gravnav_fg.solution.Solution` of a mode's (tracks, latencies, info)."""
+    tracks, latency, info = result
+    cfg = builder.config
+    meta = {"mode": mode, "dt_kf_s": cfg.dt_kf_s, "lookup": cfg.lookup, "gradient": cfg.gradient,
+            "covariance_stride": cfg.covariance_stride, **(meta or {})}
     innovations = info.pop("innovations", {})
     meta.update(info)
-    if bar:
-        bar.close()
     return Solution(estimator=mode, tracks=tracks, primary=primary, innovations=innovations,
                     counters=dict(builder.counters), wall_time_s=time.perf_counter() - started,
                     update_latency_s=latency, meta=meta)
+
+
+class OnlineSmoother:
+    """The ``isam2`` or ``fixed-lag`` smoother fed sample by sample (the online interface;
+    :func:`run` of those modes is a loop over it, :func:`gravnav_fg.online.run_pushed`).
+
+    Push the samples in time order over all sensors (:mod:`gravnav_fg.online`). A keyframe is
+    added (:class:`.builder.KeyframeAccumulator`) once a sample later than every reading
+    nearest to it has arrived, the depth sensor has reached its interval's midpoint and the
+    IMU has reached the next keyframe (so that the last keyframe is known to be last only at
+    :meth:`finish`): the smoother runs about 1.5 keyframe intervals (and at most one depth
+    interval) behind the newest sample. Read :meth:`estimate` whenever wanted.
+
+    Parameters
+    ----------
+    nav_init : gravnav_fg.stream.NavInit
+    imu_rate_hz : float
+    log_model : str
+    map_db : gravnav_fg.gravity.mapdb.MapDatabase
+    scenario : gravnav_fg.scenario.Scenario
+    mode : str
+        ``"fixed-lag"`` (tracks ``causal`` and ``lagged``) or ``"isam2"`` (``causal``; at
+        :meth:`finish` also ``smoothed``).
+    config : GraphConfig, optional
+        Default the scenario's ``[estimator.graph]`` table.
+    fix : gravnav_fg.measurements.PositionFix, optional
+        See :class:`.builder.GraphBuilder`.
+    progress : callable, optional
+        Called with the number of keyframes added.
+    """
+
+    def __init__(self, nav_init, imu_rate_hz, log_model, map_db, scenario, mode="fixed-lag", config=None, fix=None,
+                 progress=None):
+        if mode not in ("isam2", "fixed-lag"):
+            raise ValueError(f"unknown online smoother mode {mode!r} (expected isam2 or fixed-lag)")
+        config = config or graph_config_from_scenario(scenario)
+        self.mode, self.started = mode, time.perf_counter()
+        self.builder = GraphBuilder.online(nav_init, imu_rate_hz, log_model, map_db, scenario, config, fix)
+        self.run = (_FixedLagRun if mode == "fixed-lag" else _Isam2Run)(self.builder, progress)
+        self.order = TimeOrder()
+        self.added = 0            # keyframes added to the smoother
+
+    def push_imu(self, t, dtheta, dv):
+        """IMU increments ending at ``t`` (a scalar and (3,) vectors, or a block (N,), (N, 3))."""
+        self.order.check(t, "IMU")
+        self.builder.imu_buffer.push(t, dtheta, dv)
+        self.order.arrive(t, "IMU")
+        self.builder.accumulator.now = self.order.now
+        self._advance()
+
+    def push_log(self, t, v):
+        """A log velocity (2,) m/s at ``t``."""
+        self.order.arrive(t, "log")
+        self.builder.accumulator.add_log(t, v)
+        self._advance()
+
+    def push_gravity(self, t, g):
+        """A gravimeter reading (m/s^2) at ``t``."""
+        self.order.arrive(t, "gravimeter")
+        self.builder.accumulator.add_gravity(t, g)
+        self._advance()
+
+    def push_depth(self, t, h):
+        """A depth-sensor height (m, up) at ``t``."""
+        self.order.arrive(t, "depth")
+        self.builder.accumulator.add_depth(t, h)
+        self._advance()
+
+    def _advance(self, final=False):
+        builder = self.builder
+        acc, imu, step = builder.accumulator, builder.imu_buffer, builder.accumulator.step
+        while builder.n_kf * step <= imu.last and acc.closable(builder.n_kf, final):
+            builder.close_keyframe()
+        if final:
+            builder.last_kf = builder.n_kf - 1
+            if builder.fix is not None:
+                builder.fix_kf = min(builder.fix_kf, builder.last_kf)
+        while self.added < builder.n_kf:
+            k = self.added
+            if not final and imu.last < (k + 1) * step:      # not known yet whether k is the last
+                break
+            if k and not imu.ready(k * step, final):
+                break
+            if k:
+                self.run.loop.step(k - 1)
+            else:
+                self.run.loop.start()
+            self.added += 1
+
+    def estimate(self):
+        """The newest estimates: {track name: one-epoch Track} (``causal``, and ``lagged`` in
+        the fixed-lag mode; empty before the first keyframe)."""
+        recorders = {"causal": self.run.causal} | ({"lagged": self.run.lagged} if self.mode == "fixed-lag" else {})
+        return {name: rec.latest() for name, rec in recorders.items() if rec.rows}
+
+    def finish(self):
+        """Add the keyframes still waiting and return the :class:`gravnav_fg.solution.Solution`."""
+        if not self.builder.imu_buffer.last:
+            raise ValueError("no IMU sample was pushed; the smoother needs at least one keyframe")
+        self._advance(final=True)
+        meta = {"lag_s": self.builder.config.lag_s} if self.mode == "fixed-lag" else {}
+        return _solution(self.mode, self.builder, self.run.finish(),
+                         "lagged" if self.mode == "fixed-lag" else "smoothed", self.started, meta)
 
 
 def run_graph(name, stream, map_db, scenario, lag_s=None, progress=False):

@@ -142,7 +142,8 @@ def test_pushing_sample_by_sample_equals_the_file_runner(faulty_stream, name):
     """The online interface fed one IMU sample at a time gives the file runner's solution bit
     for bit, and the estimate read while pushing is already final (causal) and at most one
     depth interval plus one propagation step behind the newest sample."""
-    from gravnav_fg.ekf.filter import Ekf, stream_samples
+    from gravnav_fg.ekf.filter import Ekf
+    from gravnav_fg.online import stream_samples
     from gravnav_fg.start import estimator_scenario
 
     stream, map_db = faulty_stream

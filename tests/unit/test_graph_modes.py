@@ -419,3 +419,66 @@ def test_batch_from_the_point_mass_filter_converges_on_the_map_matching_scenario
     err = metrics.track_errors(sol.tracks["smoothed"], stream.truth)
     cell = metrics.map_cell_m(map_db, float(np.mean(stream.truth.lat)))
     assert np.all(np.abs(err.pos_m[-300:]) < cell), err.pos_m[-300:].max(axis=0)
+
+
+@pytest.fixture(scope="module")
+def faulty_stream():
+    """A seeded 10-min paper run with an IMU gap and a log dropout."""
+    from _paper import paper_scenario
+
+    faults = ("\n[[faults.imu_gap]]\nstart_s = 200.0\nduration_s = 12.0\n"
+              "[[faults.log_dropout]]\nstart_s = 300.0\nduration_s = 40.0\n")
+    return simulate(paper_scenario(600.0, extra=faults), seed=8)
+
+
+@pytest.mark.parametrize("mode", ["fixed-lag", "isam2"])
+def test_pushing_sample_by_sample_equals_the_file_runner(faulty_stream, mode):
+    """The online smoother fed one IMU sample at a time gives the file runner's solution bit
+    for bit (every track, innovation and counter), and the causal estimate read while pushing
+    is already final and about 1.5 keyframe intervals (at most a depth interval more) behind
+    the newest sample; the whole-run builder's keyframes (the batch's) are the pushed ones."""
+    from gravnav_fg.graph.builder import GraphBuilder
+    from gravnav_fg.online import stream_samples
+
+    stream, map_db = faulty_stream
+    want = modes.run(stream, map_db, mode=mode)
+    scenario = estimator_scenario(stream)
+    smoother = modes.OnlineSmoother(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, mode)
+    early, lag = [], []
+    for kind, t, *values in stream_samples(stream):
+        if kind == "imu":
+            for i in range(len(t)):
+                smoother.push_imu(t[i], values[0][i], values[1][i])
+        else:
+            getattr(smoother, f"push_{kind}")(t, *values)
+        newest = smoother.estimate()
+        if newest and len(early) < 300:
+            early.append(newest["causal"])
+            lag.append(np.max(t) - early[-1].t[0])
+    got = smoother.finish()
+    assert set(got.tracks) == set(want.tracks) and got.primary == want.primary
+    for name, a in want.tracks.items():
+        b = got.tracks[name]
+        for key in ("t", "lat", "lon", "h", "v_enu", "q_bn", "att_cov_rad2", "pos_cov_m2", "accel_bias_m_s2"):
+            assert np.array_equal(getattr(a, key), getattr(b, key), equal_nan=True), (name, key)
+    for kind in want.innovations:
+        assert np.array_equal(want.innovations[kind].z, got.innovations[kind].z)
+    assert want.counters == got.counters
+    causal = want.tracks["causal"]
+    i = np.searchsorted(causal.t, [e.t[0] for e in early])
+    assert np.array_equal(causal.lon[i], [e.lon[0] for e in early])
+    config = graph_config_from_scenario(scenario)
+    assert max(lag) <= 1.5 * config.dt_kf_s + np.max(np.diff(stream.depth_t)) + 1e-9, max(lag)
+    whole = GraphBuilder(stream, map_db, scenario, config)
+    assert np.array_equal(whole.kf.t, smoother.builder.kf.t)
+    assert np.array_equal(whole.kf.height_mid, smoother.builder.kf.height_mid, equal_nan=True)
+
+
+def test_online_smoother_refuses_samples_out_of_time_order(faulty_stream):
+    stream, map_db = faulty_stream
+    smoother = modes.OnlineSmoother(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db,
+                                    estimator_scenario(stream))
+    smoother.push_depth(stream.imu_t[20], -5.0)
+    with pytest.raises(ValueError, match=r"IMU sample at .* s is out of time order"):
+        smoother.push_imu(stream.imu_t[:10], stream.imu_dtheta[:10], stream.imu_dv[:10])
+    assert smoother.builder.imu_buffer.last == 0          # nothing of the refused block was taken

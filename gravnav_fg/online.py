@@ -1,0 +1,73 @@
+"""Feeding the online estimators sample by sample.
+
+The online estimators (:class:`gravnav_fg.ekf.filter.Ekf`,
+:class:`gravnav_fg.graph.modes.OnlineSmoother`) take each sensor's samples with their times
+through ``push_imu(t, dtheta, dv)``, ``push_log(t, v)``, ``push_gravity(t, g)`` and
+``push_depth(t, h)``, in time order over all sensors, and return their solution from
+``finish()``. :func:`stream_samples` turns a stream file into that sequence; the file runners
+are loops over it (:func:`run_pushed`), so file and push give the same solution.
+"""
+
+import numpy as np
+
+#: Push order of the measurement kinds at equal times (after the IMU).
+KINDS = ("log", "gravity", "depth")
+
+
+class TimeOrder:
+    """The time-order check of an online estimator's input: ``now`` is the newest sample's time."""
+
+    def __init__(self):
+        self.now = -np.inf
+
+    def check(self, t, what):
+        """Raise ValueError if samples at times ``t`` (a scalar or an increasing block) from
+        sensor ``what`` come before the newest sample."""
+        first = float(np.min(t))
+        if first < self.now:
+            raise ValueError(f"{what} sample at {first!r} s is out of time order "
+                             f"(a sample at {self.now!r} s came first)")
+
+    def arrive(self, t, what):
+        """:meth:`check`, then make the newest of ``t`` the newest sample's time."""
+        self.check(t, what)
+        self.now = float(np.max(t))
+
+
+def stream_samples(stream):
+    """A stream's samples in push order: ``(kind, t, *values)`` with kind ``"imu"`` (a block
+    of increments: (N,) times, (N, 3), (N, 3)), ``"log"``, ``"gravity"`` or ``"depth"``, in
+    time order over all sensors (at equal times: IMU, log, gravimeter, depth)."""
+    series = ((stream.log_t, stream.log_v), (stream.grav_t, stream.grav_g), (stream.depth_t, stream.depth_h))
+    t_all = np.concatenate([np.asarray(t, float) for t, _ in series])
+    kind = np.concatenate([np.full(len(t), i) for i, (t, _) in enumerate(series)])
+    row = np.concatenate([np.arange(len(t)) for t, _ in series])
+    order = np.lexsort((kind, t_all))
+    imu_end = np.searchsorted(stream.imu_t, t_all[order], side="right")
+    lo = 0
+    for i, hi in zip(order, imu_end):
+        if hi > lo:
+            yield "imu", stream.imu_t[lo:hi], stream.imu_dtheta[lo:hi], stream.imu_dv[lo:hi]
+            lo = hi
+        t, values = series[kind[i]]
+        yield KINDS[kind[i]], float(t[row[i]]), values[row[i]]
+    if lo < len(stream.imu_t):
+        yield "imu", stream.imu_t[lo:], stream.imu_dtheta[lo:], stream.imu_dv[lo:]
+
+
+def push(estimator, sample):
+    """Push one :func:`stream_samples` item into an online estimator (``push_<kind>``)."""
+    getattr(estimator, f"push_{sample[0]}")(*sample[1:])
+
+
+def run_pushed(estimator, stream, progress=None):
+    """Push every sample of ``stream`` into ``estimator`` and return ``estimator.finish()``;
+    ``progress``: a tqdm description, or None."""
+    samples = stream_samples(stream)
+    if progress:
+        from tqdm import tqdm
+        samples = tqdm(samples, desc=progress, unit="sample", mininterval=1.0,
+                       total=len(stream.log_t) + len(stream.grav_t) + len(stream.depth_t))
+    for sample in samples:
+        push(estimator, sample)
+    return estimator.finish()
