@@ -3,8 +3,9 @@
 Subcommands: ``simulate`` (scenario -> stream file), ``run`` (stream -> solution file with
 one estimator), ``evaluate`` (a solution's metrics against the truth), ``plot`` (its track
 on the map and its errors), ``export`` (a solution's track as CSV), ``compare`` (Monte Carlo study of several estimators on identical
-streams, with a report), ``import`` (recorded CSV files -> stream file), ``map`` (gravity map
-tools). User errors print one line naming the file, key and value, and exit with status 2
+streams, with a report), ``import`` (recorded CSV files -> stream file), ``live`` (an online
+estimator on a feed of protocol lines) and ``replay`` (a stream file as that feed), ``map``
+(gravity map tools). User errors print one line naming the file, key and value, and exit with status 2
 (no traceback); Ctrl-C exits with status 130.
 """
 
@@ -223,6 +224,59 @@ def _cmd_import(args):
     return 0
 
 
+def _cmd_live(args):
+    from .live import LiveRun, parse_address, serve
+    from .scenario import load_scenario
+
+    address = parse_address(args.from_, "--from")
+    check_output_file(args.out)
+    if args.solution:
+        check_output_file(args.solution, "--solution")
+    scenario = load_scenario(args.scenario)
+    if args.map:
+        from .gravity.io import read_grid
+        map_db = read_grid(args.map)
+    else:
+        from .simulation import build_field_and_map
+        map_db = build_field_and_map(scenario)[1]
+    tty = sys.stderr.isatty()
+
+    def status(line):
+        print(("\r" if tty else "") + line, end="" if tty else "\n", file=sys.stderr, flush=True)
+
+    def listening(where):
+        print(f"gravnav live: {args.estimator} listening on tcp://{where[0]}:{where[1]}", file=sys.stderr, flush=True)
+
+    with open(args.out, "w") as out:
+        run = LiveRun(args.estimator, scenario, map_db, out, flush_s=args.flush_s)
+        solution = serve(run, address, args.allow_remote, None if args.quiet else status, args.status_s, listening)
+    if tty and not args.quiet:
+        print(file=sys.stderr)
+    if run.rejected:
+        print("gravnav live: refused " + ", ".join(f"{k} {v}" for k, v in sorted(run.rejected.items())),
+              file=sys.stderr)
+    if solution is not None and args.solution:
+        from .solution import write_solution
+        write_solution(solution, args.solution)
+    print(f"wrote {args.out}: {run.epochs} estimates from {run.samples} samples"
+          + ("" if run.ended else " (the input ended without 'end')"))
+    return 0
+
+
+def _cmd_replay(args):
+    from .live import parse_address, replay
+    from .stream import read_stream
+
+    address = parse_address(args.to, "--to")
+    if args.speed < 0:
+        raise InputError(f"--speed {args.speed!r}: must be >= 0 (0: as fast as possible)")
+    stream = read_stream(args.stream)
+    sent = replay(stream, address, args.speed, out=sys.stdout.buffer)
+    if address is not None:
+        print(f"replayed {args.stream}: {sent} lines", file=sys.stderr)
+    return 0
+
+
 def _import_description():
     """``gravnav import --help``: the CSV layout, from the importer's own documentation."""
     from . import importer
@@ -318,10 +372,42 @@ def build_parser():
     p.add_argument("--map", type=Path, help="map database the data will be processed with (records its identity)")
     p.add_argument("--out", type=Path, required=True, help="stream file to write")
     p.set_defaults(func=_cmd_import)
+    _add_live_parsers(sub)
 
     from .gravity.commands import add_map_commands
     add_map_commands(sub)
     return parser
+
+
+def _add_live_parsers(sub):
+    from .live import ONLINE_ESTIMATORS
+
+    p = sub.add_parser("live", help="run an online estimator on a live feed (line protocol over TCP or stdin)",
+                       description="Run an online estimator on samples arriving as protocol lines (see "
+                                   "gravnav_fg.live: init, imu, log, grav, depth, end) and append each estimate "
+                                   "to a CSV file as it is made. Malformed, oversized or out-of-order lines are "
+                                   "refused and counted.")
+    p.add_argument("--from", dest="from_", required=True, metavar="ADDRESS",
+                   help="tcp://HOST:PORT to listen on (one connection; the loopback only unless "
+                        "--allow-remote; port 0 picks a free one), or - for standard input")
+    p.add_argument("--scenario", type=Path, required=True,
+                   help="scenario TOML: sensor specifications, initial uncertainty, [estimator.*] settings")
+    p.add_argument("--map", type=Path, help="map database file (default: built from the scenario)")
+    p.add_argument("--estimator", default="fixed-lag", choices=ONLINE_ESTIMATORS,
+                   help="the online estimator (default fixed-lag; the CSV holds its causal and lagged tracks)")
+    p.add_argument("--out", type=Path, required=True, help="CSV file of the estimates")
+    p.add_argument("--solution", type=Path, help="also write the final solution file (NetCDF)")
+    p.add_argument("--flush-s", type=float, default=1.0, help="flush the CSV file at most this often (s)")
+    p.add_argument("--status-s", type=float, default=1.0, help="status line interval (s)")
+    p.add_argument("--allow-remote", action="store_true", help="allow listening on a non-loopback interface")
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    p.set_defaults(func=_cmd_live)
+
+    p = sub.add_parser("replay", help="send a stream file as protocol lines to a live estimator")
+    p.add_argument("stream", type=Path, help="stream file")
+    p.add_argument("--to", required=True, metavar="ADDRESS", help="tcp://HOST:PORT, or - for standard output")
+    p.add_argument("--speed", type=float, default=0.0, help="times real time (default 0: as fast as possible)")
+    p.set_defaults(func=_cmd_replay)
 
 
 def _interrupted(command):

@@ -16,6 +16,7 @@ unknown constant acceleration (rate) sigma at the gap's end.
 import numpy as np
 
 from .errors import StreamError
+from .online import SampleRefused
 
 #: Length (s) of the stretch of real IMU samples whose mean increment fills a gap.
 FILL_WINDOW_S = 1.0
@@ -151,7 +152,7 @@ class ImuBuffer:
 
         Raises
         ------
-        ValueError
+        gravnav_fg.online.SampleRefused
             If a time is not on the grid t0 + m dt (m >= 1) or not after the newest sample's.
         """
         t = np.atleast_1d(np.asarray(t, float))
@@ -163,7 +164,7 @@ class ImuBuffer:
             i = int(np.argmax(off | late))
             why = (f"not a whole number (>= 1) of IMU periods {self.dt!r} s after t0 = {self.t0!r} s"
                    if off[i] else f"not after the previous sample (grid index {int(np.r_[self.last, m][i])})")
-            raise ValueError(f"IMU sample ending at {float(t[i])!r} s: {why}")
+            raise SampleRefused("off_grid" if off[i] else "out_of_order", f"IMU sample ending at {float(t[i])!r} s: {why}")
         self.index = np.concatenate([self.index, m])
         self.dtheta = np.concatenate([self.dtheta, np.reshape(dtheta, (-1, 3))])
         self.dv = np.concatenate([self.dv, np.reshape(dv, (-1, 3))])

@@ -14,6 +14,15 @@ import numpy as np
 KINDS = ("log", "gravity", "depth")
 
 
+class SampleRefused(ValueError):
+    """A pushed sample the estimator cannot take; ``reason`` is ``"out_of_order"`` or
+    ``"off_grid"`` (an IMU time not on the grid t0 + m / rate)."""
+
+    def __init__(self, reason, message):
+        super().__init__(message)
+        self.reason = reason
+
+
 class TimeOrder:
     """The time-order check of an online estimator's input: ``now`` is the newest sample's time."""
 
@@ -21,11 +30,11 @@ class TimeOrder:
         self.now = -np.inf
 
     def check(self, t, what):
-        """Raise ValueError if samples at times ``t`` (a scalar or an increasing block) from
-        sensor ``what`` come before the newest sample."""
+        """Raise :class:`SampleRefused` if samples at times ``t`` (a scalar or an increasing
+        block) from sensor ``what`` come before the newest sample."""
         first = float(np.min(t))
         if first < self.now:
-            raise ValueError(f"{what} sample at {first!r} s is out of time order "
+            raise SampleRefused("out_of_order", f"{what} sample at {first!r} s is out of time order "
                              f"(a sample at {self.now!r} s came first)")
 
     def arrive(self, t, what):
@@ -62,12 +71,16 @@ def push(estimator, sample):
 
 def run_pushed(estimator, stream, progress=None):
     """Push every sample of ``stream`` into ``estimator`` and return ``estimator.finish()``;
-    ``progress``: a tqdm description, or None."""
-    samples = stream_samples(stream)
-    if progress:
-        from tqdm import tqdm
-        samples = tqdm(samples, desc=progress, unit="sample", mininterval=1.0,
-                       total=len(stream.log_t) + len(stream.grav_t) + len(stream.depth_t))
-    for sample in samples:
-        push(estimator, sample)
-    return estimator.finish()
+    ``progress``: a tqdm description (a bar over the stream's seconds), or None."""
+    if not progress:
+        for sample in stream_samples(stream):
+            push(estimator, sample)
+        return estimator.finish()
+    from tqdm import tqdm
+
+    t0 = stream.nav_init.t0
+    with tqdm(total=round(float(stream.imu_t[-1] - t0)), desc=progress, unit="s", mininterval=1.0) as bar:
+        for sample in stream_samples(stream):
+            push(estimator, sample)
+            bar.update(max(0, int(np.max(sample[1]) - t0) - bar.n))
+        return estimator.finish()

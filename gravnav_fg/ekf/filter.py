@@ -467,6 +467,14 @@ class Ekf:
                      accel_bias_cov_m2_s4=part["bacov"].reshape(-1, 3, 3) if acc else None,
                      extra={"sigma_state": part["sig"].reshape(-1, n)})
 
+    def recorded(self):
+        """{track name: epochs recorded so far} (the one track, ``filtered``)."""
+        return {"filtered": len(self.rec["t"])}
+
+    def track_rows(self, name, start):
+        """Track ``name`` (``filtered``) from epoch ``start`` on."""
+        return self.track(start)
+
     def estimate(self):
         """The newest propagation epoch's estimate (a one-epoch :class:`Track`; empty before the
         first)."""

@@ -1,7 +1,9 @@
 """Smoother modes on one graph builder: ``isam2``, ``fixed-lag`` and ``batch``.
 
 One interface, :func:`run` (``run(stream, map_db, config) -> Solution``), and the dispatcher
-entry :func:`run_graph` used by :mod:`gravnav_fg.estimators`. Tracks in the solution:
+entry :func:`run_graph` used by :mod:`gravnav_fg.estimators`; the online modes also take
+samples pushed one by one (:class:`OnlineSmoother`, of which :func:`run` is a loop; the batch
+works on a whole stream). Tracks in the solution:
 
 - ``isam2``: ``causal`` (the estimate of each keyframe right after its own update, i.e.
   filtered) and ``smoothed`` (the whole trajectory at the end, refined by one Gauss-Newton
@@ -317,7 +319,7 @@ def _run_online(run):
 
 
 class _Isam2:
-    """Full-history ISAM2 as an online solver of :func:`_online` (wildfire off: only the
+    """Full-history ISAM2 as an online solver of :class:`_OnlineLoop` (wildfire off: only the
     newest keyframe's estimate is kept up to date, see :func:`isam2_params`)."""
 
     def __init__(self, config):
@@ -504,7 +506,7 @@ def _set_all_gravitation(builder, imu_params, values):
 
 
 class _FixedLag:
-    """GTSAM's IncrementalFixedLagSmoother as an online solver of :func:`_online`."""
+    """GTSAM's IncrementalFixedLagSmoother as an online solver of :class:`_OnlineLoop`."""
 
     def __init__(self, builder):
         self.lag_s, self.t, self.keys = builder.config.lag_s, builder.kf.t, builder.state_keys
@@ -799,11 +801,22 @@ class OnlineSmoother:
                 self.run.loop.start()
             self.added += 1
 
+    def _recorders(self):
+        return {"causal": self.run.causal} | ({"lagged": self.run.lagged} if self.mode == "fixed-lag" else {})
+
     def estimate(self):
         """The newest estimates: {track name: one-epoch Track} (``causal``, and ``lagged`` in
         the fixed-lag mode; empty before the first keyframe)."""
-        recorders = {"causal": self.run.causal} | ({"lagged": self.run.lagged} if self.mode == "fixed-lag" else {})
-        return {name: rec.latest() for name, rec in recorders.items() if rec.rows}
+        return {name: rec.latest() for name, rec in self._recorders().items() if rec.rows}
+
+    def recorded(self):
+        """{track name: epochs recorded so far}."""
+        return {name: len(rec.rows) for name, rec in self._recorders().items()}
+
+    def track_rows(self, name, start):
+        """Track ``name``'s epochs from ``start`` on (in the order recorded)."""
+        rec = self._recorders()[name]
+        return rec.track(rec.rows[start:])
 
     def finish(self):
         """Add the keyframes still waiting and return the :class:`gravnav_fg.solution.Solution`."""
