@@ -1,7 +1,7 @@
 """Online operation: the fixed-lag smoother fed through a localhost socket, its per-sample
 latency, and its memory over a long run fed sample block by sample block.
 
-    python experiments/bench_online.py [--quick] [--seed 3]
+    python experiments/bench_online.py [--quick] [--seed 3] [--hours H]
 
 1. Simulates the paper scenario (``paper-nav-grade.toml``) for 60 min (``--quick``: 10 min),
    replays it as fast as possible (``gravnav_fg.live.replay``, one protocol line per sample)
@@ -11,7 +11,7 @@ latency, and its memory over a long run fed sample block by sample block.
    ``figure: live_p99_latency_ms`` (99th percentile over the samples of the time from a
    line's arrival to its push returning, estimates written; queueing in the socket is not
    counted). The run must write the file runner's estimates (checked; exit 1 otherwise).
-2. Simulates the paper scenario for 24 h (``--quick``: 3 h) and pushes it, in the blocks of
+2. Simulates the paper scenario for 24 h (``--quick``: 3 h; ``--hours`` sets it) and pushes it, in the blocks of
    :func:`gravnav_fg.online.stream_samples`, into the fixed-lag smoother while the process's
    peak resident set is measured (``gravnav_fg.study.tasks.measured``):
    ``figure: fixedlag_24h_peak_rss_mb`` (the stream held in memory is part of it; with
@@ -73,9 +73,12 @@ def long_run(stream, map_db):
 
 def main(argv=None):
     parser = argument_parser(__doc__, "10-min live replay, 3-h long run", seed=3)
+    parser.add_argument("--hours", type=float, help="length of the long run (default 24, --quick 3)")
     args = parser.parse_args(argv)
     text = PAPER_SCENARIO.read_text()
     live_s, long_s = (600.0, 3 * 3600.0) if args.quick else (3600.0, 24 * 3600.0)
+    if args.hours is not None:
+        long_s = args.hours * 3600.0
     stream, map_db = simulate(parse_scenario(with_duration(text, live_s, str(PAPER_SCENARIO))), seed=args.seed)
     ratio, p99, equal = live_figures(stream, map_db)
     ok = print_figure("live_realtime_ratio", ratio, "x")
@@ -87,8 +90,8 @@ def main(argv=None):
     rss, long_ratio = long_run(stream, map_db)
     ok &= print_figure("fixedlag_24h_peak_rss_mb", rss, "MB")
     ok &= print_figure("fixedlag_24h_realtime_ratio", long_ratio, "x")
-    if args.quick:
-        print(f"(--quick: the long run is {long_s / 3600:g} h; the '24h' figures hold its values)")
+    if long_s != 24 * 3600.0:
+        print(f"(the long run is {long_s / 3600:g} h; the '24h' figures hold its values)")
     return 0 if ok else 1
 
 

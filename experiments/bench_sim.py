@@ -39,7 +39,7 @@ def main(argv=None):
     block = int(round(stream.imu_rate_hz))
 
     def blocked():
-        state = initial_sins_state(stream, heights[0])
+        state = initial_sins_state(stream.nav_init, heights[0])
         for i in range(0, len(stream.imu_t), block):
             j = min(i + block, len(stream.imu_t))
             state, _ = sins.mechanize(state, stream.imu_dtheta[i:j], stream.imu_dv[i:j], heights[i:j + 1], dt)

@@ -244,6 +244,12 @@ class LiveRun:
             self.out.flush()
             return None
         solution = self.estimator.finish()
+        self._write_new()
+        for name, track in solution.tracks.items():      # made at the end (isam2's smoothed track)
+            if name not in self.written:
+                self._write(name, track)
+                self.written[name] = len(track.t)
+                self.epochs += len(track.t)
         self._write_new(final=True)
         return solution
 

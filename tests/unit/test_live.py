@@ -81,10 +81,11 @@ def _expected(track):
     return np.column_stack([track.t, np.rad2deg(track.lat), np.rad2deg(track.lon), track.h, track.v_enu, sigma])
 
 
-@pytest.mark.parametrize("name", ["ekf", "fixed-lag"])
+@pytest.mark.parametrize("name", ["ekf", "fixed-lag", "isam2"])
 def test_a_stream_replayed_through_a_socket_gives_the_file_runners_estimates(short_stream, name, monkeypatch):
-    """Every estimate written as it is made equals the file runner's, to the last bit (NaN
-    where the file runner has no covariance); refused lines are counted, not fatal."""
+    """Every estimate written as it is made (isam2's smoothed track: at the end) equals the
+    file runner's, to the last bit (NaN where the file runner has no covariance); refused
+    lines are counted, not fatal."""
     stream, map_db = short_stream
     want = run_estimator(name, stream, map_db)
     out, bound = io.StringIO(), queue.Queue()
