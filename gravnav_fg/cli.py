@@ -225,7 +225,7 @@ def _cmd_import(args):
 
 
 def _cmd_live(args):
-    from .live import LiveRun, parse_address, serve
+    from .live import LiveRun, parse_address, resume, serve
     from .scenario import load_scenario
 
     address = parse_address(args.from_, "--from")
@@ -247,9 +247,25 @@ def _cmd_live(args):
     def listening(where):
         print(f"gravnav live: {args.estimator} listening on tcp://{where[0]}:{where[1]}", file=sys.stderr, flush=True)
 
-    with open(args.out, "w") as out:
-        run = LiveRun(args.estimator, scenario, map_db, out, flush_s=args.flush_s)
-        solution = serve(run, address, args.allow_remote, None if args.quiet else status, args.status_s, listening)
+    def make_run(out, journal=None, present=None):
+        return LiveRun(args.estimator, scenario, map_db, out, args.flush_s, journal, present)
+
+    if args.checkpoint:
+        run, files = resume(args.checkpoint, args.out, make_run)
+        if run.lines:
+            print(f"gravnav live: resumed from {args.checkpoint} after {run.lines} lines", file=sys.stderr)
+    else:
+        files = (open(args.out, "w"),)
+        run = make_run(files[0])
+    try:
+        if run.ended:                   # the journal holds the whole run
+            solution = run.finish()
+        else:
+            solution = serve(run, address, args.allow_remote, None if args.quiet else status, args.status_s,
+                             listening)
+    finally:
+        for f in files:
+            f.close()
     if tty and not args.quiet:
         print(file=sys.stderr)
     if run.rejected:
@@ -398,6 +414,9 @@ def _add_live_parsers(sub):
     p.add_argument("--out", type=Path, required=True, help="CSV file of the estimates")
     p.add_argument("--solution", type=Path, help="also write the final solution file (NetCDF)")
     p.add_argument("--flush-s", type=float, default=1.0, help="flush the CSV file at most this often (s)")
+    p.add_argument("--checkpoint", type=Path,
+                   help="directory journaling every line received; a restart with the same --checkpoint and "
+                        "--out continues the run (the journal fed again, the sender asked to resume after it)")
     p.add_argument("--status-s", type=float, default=1.0, help="status line interval (s)")
     p.add_argument("--allow-remote", action="store_true", help="allow listening on a non-loopback interface")
     p.add_argument("--quiet", action="store_true", help="no status line")

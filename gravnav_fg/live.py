@@ -23,7 +23,10 @@ Nothing in a message is executed or unpickled. Floats written by :func:`format_l
 
 :class:`LiveRun` feeds the parsed samples into an online estimator
 (:mod:`gravnav_fg.online`) and appends each estimate, as soon as it is made, to a CSV file
-(:data:`CSV_COLUMNS`; flushed every ``flush_s``).
+(:data:`CSV_COLUMNS`; flushed every ``flush_s``). Restart (:func:`resume`): every line received
+is journaled before it is used; a restarted run feeds the journal again (the estimators are
+deterministic), writes only the estimates the file lacks and tells the sender, on connecting,
+how many lines it already has (``resume N``), so that no epoch is lost or written twice.
 """
 
 import collections
@@ -164,22 +167,34 @@ class LiveRun:
         Text file the estimates are written to (a header first).
     flush_s : float
         Flush ``out`` at most this often (wall time, s).
+    journal : binary file object, optional
+        Every line received is appended to it (and flushed to the operating system) before it
+        is used: the run can be restarted from it (:func:`resume`).
+    present : dict, optional
+        {track: rows} already in ``out`` (a restart): those are not written again, nor the
+        header.
     """
 
-    def __init__(self, estimator, scenario, map_db, out, flush_s=1.0):
+    def __init__(self, estimator, scenario, map_db, out, flush_s=1.0, journal=None, present=None):
         self.name, self.scenario, self.map_db, self.out, self.flush_s = estimator, scenario, map_db, out, flush_s
+        self.journal, self.present = journal, dict(present or {})
         self.estimator = None
         self.rejected = collections.Counter()
-        self.samples, self.epochs, self.written = 0, 0, {}
+        self.lines, self.samples, self.epochs, self.written = 0, 0, 0, {}
         self.latency_s = []               # per accepted sample: wall time until its push returned
         self.newest_t = self.estimate_t = math.nan
         self.ended = False
         self._flushed = time.monotonic()
-        out.write(",".join(CSV_COLUMNS) + "\n")
+        if present is None:
+            out.write(",".join(CSV_COLUMNS) + "\n")
 
     def feed(self, raw):
         """Take one protocol line; returns False once ``end`` came."""
         tick = time.perf_counter()
+        self.lines += 1
+        if self.journal is not None:
+            self.journal.write(raw if raw.endswith(b"\n") else raw + b"\n")
+            self.journal.flush()
         try:
             parsed = parse_line(raw)
         except ProtocolError as exc:
@@ -220,7 +235,7 @@ class LiveRun:
         for name, count in self.estimator.recorded().items():
             start = self.written.get(name, 0)
             if count > start:
-                self._write(name, self.estimator.track_rows(name, start))
+                self._write(name, self.estimator.track_rows(name, start), start)
                 self.written[name] = count
                 self.epochs += count - start
         now = time.monotonic()
@@ -228,10 +243,12 @@ class LiveRun:
             self.out.flush()
             self._flushed = now
 
-    def _write(self, name, track):
+    def _write(self, name, track, first=0):
+        """Write ``track``'s epochs, the first of which is the track's epoch ``first``, except
+        those already in the file (a restart)."""
         sigma = np.sqrt(np.diagonal(track.pos_cov_m2, axis1=1, axis2=2))
         lat, lon = np.rad2deg(track.lat), np.rad2deg(track.lon)
-        for i in range(len(track.t)):
+        for i in range(max(0, self.present.get(name, 0) - first), len(track.t)):
             row = (track.t[i], lat[i], lon[i], track.h[i], *track.v_enu[i], *sigma[i])
             self.out.write(",".join([name, *(repr(float(v)) for v in row)]) + "\n")
         if len(track.t):                    # the newest estimate of any track
@@ -288,8 +305,9 @@ LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 def serve(run, address, allow_remote=False, status=None, status_s=1.0, on_listening=None):
     """Feed ``run`` (:class:`LiveRun`) from ``address`` ((host, port): listen there and take
-    one connection; None: standard input) until ``end`` or the end of the input, then
-    :meth:`LiveRun.finish`. ``status``: called with a status line every ``status_s``;
+    one connection, to which it first sends ``resume N``, N the lines it has already taken
+    (non-zero after a restart, :func:`resume`); None: standard input) until ``end`` or the end
+    of the input, then :meth:`LiveRun.finish`. ``status``: called with a status line every ``status_s``;
     ``on_listening``: called with the (host, port) bound (port 0 picks a free one).
 
     Raises
@@ -327,6 +345,7 @@ def serve(run, address, allow_remote=False, status=None, status_s=1.0, on_listen
             if on_listening:
                 on_listening(server.getsockname()[:2])
             conn, _ = server.accept()
+            conn.sendall(f"resume {run.lines}\n".encode())       # lines already taken (a restart)
             with conn, conn.makefile("rb") as binary:
                 consume(binary)
     solution = run.finish()
@@ -337,13 +356,15 @@ def serve(run, address, allow_remote=False, status=None, status_s=1.0, on_listen
 
 def replay(stream, address, speed=0.0, connect_timeout_s=10.0, out=None):
     """Send a stream file as protocol lines (:func:`stream_lines`) to ``address`` ((host,
-    port), connecting, retried until ``connect_timeout_s``) or to ``out`` (a binary file),
-    paced at ``speed`` times real time (0: as fast as possible). Returns the lines sent."""
+    port), connecting, retried until ``connect_timeout_s``; the lines the receiver says it
+    already has, ``resume N``, are skipped) or to ``out`` (a binary file), paced at ``speed``
+    times real time (0: as fast as possible). Returns the lines sent."""
+    import itertools
     import socket
 
-    def send_all(binary):
+    def send_all(binary, skip=0):
         t_first, start, sent = None, time.monotonic(), 0
-        for line in stream_lines(stream):
+        for line in itertools.islice(stream_lines(stream), skip, None):
             if speed > 0 and not line.startswith((b"init", b"end")):
                 t = float(line.split(b" ", 2)[1])
                 t_first = t if t_first is None else t_first
@@ -367,5 +388,61 @@ def replay(stream, address, speed=0.0, connect_timeout_s=10.0, out=None):
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.05)
-    with conn, conn.makefile("wb", buffering=1 << 16) as binary:
-        return send_all(binary)
+    with conn, conn.makefile("rb") as reply, conn.makefile("wb", buffering=1 << 16) as binary:
+        greeting = reply.readline(64).split()
+        skip = int(greeting[1]) if len(greeting) == 2 and greeting[0] == b"resume" and greeting[1].isdigit() else 0
+        return send_all(binary, skip)
+
+
+JOURNAL = "journal.lines"
+
+
+def _complete_lines(path):
+    """Cut a file written line by line back to its last complete line (a kill -9 may have
+    left half a line); returns its lines."""
+    data = path.read_bytes()
+    end = data.rfind(b"\n") + 1
+    if end < len(data):
+        with open(path, "r+b") as f:
+            f.truncate(end)
+    return data[:end].splitlines(keepends=True)
+
+
+def resume(checkpoint, out_path, make_run):
+    """Restart a live run from its checkpoint directory: the estimates file cut to its last
+    complete line, every journaled line fed again into a fresh run (the estimator is
+    deterministic, so it reaches the state it had; the estimates already in the file are
+    not written again), the journal kept open for the lines to come.
+
+    Parameters
+    ----------
+    checkpoint : pathlib.Path
+        The directory (created if new: then a fresh run).
+    out_path : pathlib.Path
+        The estimates file (CSV).
+    make_run : callable
+        ``make_run(out, journal, present) -> LiveRun``.
+
+    Returns
+    -------
+    run : LiveRun
+    files : tuple
+        The open (out, journal) files, for the caller to close.
+    """
+    checkpoint.mkdir(parents=True, exist_ok=True)
+    journal_path = checkpoint / JOURNAL
+    if not journal_path.exists() or not out_path.exists():
+        out, journal = open(out_path, "w"), open(journal_path, "wb")
+        return make_run(out, journal, None), (out, journal)
+    written = _complete_lines(out_path)
+    if not written:                     # killed before the header was out: start afresh
+        out, journal = open(out_path, "w"), open(journal_path, "wb")
+        return make_run(out, journal, None), (out, journal)
+    present = collections.Counter(line.split(b",", 1)[0].decode() for line in written[1:])
+    lines = _complete_lines(journal_path)
+    out = open(out_path, "a")
+    run = make_run(out, None, present)
+    for line in lines:
+        run.feed(line)
+    run.journal = open(journal_path, "ab")
+    return run, (out, run.journal)
