@@ -1,7 +1,7 @@
 """Online operation: the fixed-lag smoother fed through a localhost socket, its per-sample
 latency, and its memory over a long run fed sample block by sample block.
 
-    python experiments/bench_online.py [--quick] [--seed 3] [--hours H]
+    python experiments/bench_online.py [--quick] [--seed 3] [--hours H] [--worker-minutes M]
 
 1. Simulates the paper scenario (``paper-nav-grade.toml``) for 60 min (``--quick``: 10 min),
    replays it as fast as possible (``gravnav_fg.live.replay``, one protocol line per sample)
@@ -16,6 +16,10 @@ latency, and its memory over a long run fed sample block by sample block.
    peak resident set is measured (``gravnav_fg.study.tasks.measured``):
    ``figure: fixedlag_24h_peak_rss_mb`` (the stream held in memory is part of it; with
    ``--quick`` the figure holds the 3-h value) and ``fixedlag_24h_realtime_ratio``.
+3. Simulates the paper scenario for 300 min (``--quick``: 30 min; ``--worker-minutes`` sets it)
+   into a stream file and, as a study worker does, reads it in a fresh process and runs one
+   estimator (each of :data:`WORKER_ESTIMATORS` in turn): ``figure: study_worker_peak_rss_mb``,
+   the largest lifetime peak resident set of those processes (each one's is printed).
 
 Exits 1 when a figure could not be measured.
 """
@@ -71,9 +75,44 @@ def long_run(stream, map_db):
     return cost["peak_rss_mb"], float(stream.imu_t[-1] - stream.nav_init.t0) / cost["wall_s"]
 
 
+#: The estimators of the worker-memory measurement (a study's).
+WORKER_ESTIMATORS = ("ekf", "ekf-full", "fixed-lag", "isam2", "batch")
+#: A study worker: read the stream, rebuild its map, run one estimator, print the process's peak RSS.
+WORKER = """
+import sys
+from gravnav_fg.cli import load_map_for_stream
+from gravnav_fg.estimators import run_estimator
+from gravnav_fg.stream import read_stream
+from gravnav_fg.study.tasks import proc_status_mb
+stream = read_stream(sys.argv[1])
+run_estimator(sys.argv[2], stream, load_map_for_stream(stream))
+print(proc_status_mb("VmHWM"))
+"""
+
+
+def worker_peaks(minutes, seed, directory):
+    """{estimator: peak RSS MB} of study-worker processes on a ``minutes``-long stream file."""
+    import subprocess
+    from pathlib import Path
+
+    path = Path(directory) / "worker.nc"
+    subprocess.run([sys.executable, "-m", "gravnav_fg.cli", "simulate", str(PAPER_SCENARIO), "--seed", str(seed),
+                    "--duration", str(minutes * 60.0), "--out", str(path), "--quiet"], check=True,
+                   capture_output=True)
+    peaks = {}
+    for name in WORKER_ESTIMATORS:
+        done = subprocess.run([sys.executable, "-c", WORKER, str(path), name], capture_output=True, text=True)
+        peaks[name] = float(done.stdout.split()[-1]) if done.returncode == 0 else float("nan")
+        print(f"study worker, {name}: peak RSS {peaks[name]:.0f} MB" + ("" if done.returncode == 0 else
+                                                                         f" (failed: {done.stderr[-300:]})"))
+    return peaks
+
+
 def main(argv=None):
     parser = argument_parser(__doc__, "10-min live replay, 3-h long run", seed=3)
     parser.add_argument("--hours", type=float, help="length of the long run (default 24, --quick 3)")
+    parser.add_argument("--worker-minutes", type=float, help="stream length of the worker-memory runs "
+                                                             "(default 300, --quick 30)")
     args = parser.parse_args(argv)
     text = PAPER_SCENARIO.read_text()
     live_s, long_s = (600.0, 3 * 3600.0) if args.quick else (3600.0, 24 * 3600.0)
@@ -92,6 +131,14 @@ def main(argv=None):
     ok &= print_figure("fixedlag_24h_realtime_ratio", long_ratio, "x")
     if long_s != 24 * 3600.0:
         print(f"(the long run is {long_s / 3600:g} h; the '24h' figures hold its values)")
+    del stream
+    minutes = args.worker_minutes or (30.0 if args.quick else 300.0)
+    import tempfile
+    with tempfile.TemporaryDirectory() as directory:
+        peaks = worker_peaks(minutes, args.seed, directory)
+    ok &= print_figure("study_worker_peak_rss_mb", max(peaks.values()), "MB")
+    if minutes != 300.0:
+        print(f"(worker streams of {minutes:g} min; the figure is for 300 min by name)")
     return 0 if ok else 1
 
 

@@ -285,7 +285,7 @@ def _cmd_replay(args):
 
     address = parse_address(args.to, "--to")
     if args.speed < 0:
-        raise InputError(f"--speed {args.speed!r}: must be >= 0 (0: as fast as possible)")
+        raise InputError("--speed", args.speed, "must be >= 0 (0: as fast as possible)")
     stream = read_stream(args.stream)
     sent = replay(stream, address, args.speed, out=sys.stdout.buffer)
     if address is not None:

@@ -293,10 +293,10 @@ def parse_address(text, option):
     if text == "-":
         return None
     if not text.startswith("tcp://") or ":" not in text[6:]:
-        raise InputError(f"{option} {text!r}: expected tcp://HOST:PORT or - (standard input/output)")
+        raise InputError(option, text, "expected tcp://HOST:PORT or - (standard input/output)")
     host, _, port = text[6:].rpartition(":")
     if not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise InputError(f"{option} {text!r}: the port must be a number 0-65535")
+        raise InputError(option, text, "the port must be a number 0-65535")
     return host.strip("[]"), int(port)
 
 
@@ -321,8 +321,7 @@ def serve(run, address, allow_remote=False, status=None, status_s=1.0, on_listen
     from .errors import InputError
 
     if address is not None and address[0] not in LOOPBACK and not allow_remote:
-        raise InputError(f"--from: {address[0]!r} is not the loopback interface; listening there takes "
-                         "--allow-remote")
+        raise InputError("--from", address[0], "not the loopback interface; listening there takes --allow-remote")
     shown = time.monotonic()
 
     def consume(binary):

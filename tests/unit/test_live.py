@@ -105,3 +105,17 @@ def test_a_stream_replayed_through_a_socket_gives_the_file_runners_estimates(sho
     assert set(got) == set(want.tracks)
     for track_name, track in want.tracks.items():
         np.testing.assert_array_equal(got[track_name], _expected(track))
+
+
+def test_addresses_are_checked_and_only_the_loopback_listens_by_default():
+    from gravnav_fg.errors import InputError
+    from gravnav_fg.live import parse_address
+
+    assert parse_address("tcp://127.0.0.1:5760", "--from") == ("127.0.0.1", 5760)
+    assert parse_address("-", "--from") is None
+    for bad in ("udp://x:1", "tcp://host", "tcp://host:99999", "tcp://host:port"):
+        with pytest.raises(InputError, match=r"--from"):
+            parse_address(bad, "--from")
+    run = LiveRun("ekf", None, None, io.StringIO())
+    with pytest.raises(InputError, match=r"not the loopback interface; listening there takes --allow-remote"):
+        serve(run, ("0.0.0.0", 0))
