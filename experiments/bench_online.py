@@ -17,9 +17,10 @@ latency, and its memory over a long run fed sample block by sample block.
    ``figure: fixedlag_24h_peak_rss_mb`` (the stream held in memory is part of it; with
    ``--quick`` the figure holds the 3-h value) and ``fixedlag_24h_realtime_ratio``.
 3. Simulates the paper scenario for 300 min (``--quick``: 30 min; ``--worker-minutes`` sets it)
-   into a stream file and, as a study worker does, reads it in a fresh process and runs one
-   estimator (each of :data:`WORKER_ESTIMATORS` in turn): ``figure: study_worker_peak_rss_mb``,
-   the largest lifetime peak resident set of those processes (each one's is printed).
+   into a stream file and a map file and, as a study worker does, reads both in a fresh process
+   and runs one estimator (each of :data:`WORKER_ESTIMATORS` in turn):
+   ``figure: study_worker_peak_rss_mb``, the largest lifetime peak resident set of those
+   processes (each one's is printed, with the resident set after the imports alone).
 
 Exits 1 when a figure could not be measured.
 """
@@ -77,16 +78,19 @@ def long_run(stream, map_db):
 
 #: The estimators of the worker-memory measurement (a study's).
 WORKER_ESTIMATORS = ("ekf", "ekf-full", "fixed-lag", "isam2", "batch")
-#: A study worker: read the stream, rebuild its map, run one estimator, print the process's peak RSS.
+#: A study worker: read the stream and the map, run one estimator, print the resident set after the
+#: imports and the process's peak.
 WORKER = """
 import sys
-from gravnav_fg.cli import load_map_for_stream
 from gravnav_fg.estimators import run_estimator
+from gravnav_fg.gravity.io import read_grid
+from gravnav_fg.simulation import check_map_identity
 from gravnav_fg.stream import read_stream
 from gravnav_fg.study.tasks import proc_status_mb
+libs = proc_status_mb("VmRSS")
 stream = read_stream(sys.argv[1])
-run_estimator(sys.argv[2], stream, load_map_for_stream(stream))
-print(proc_status_mb("VmHWM"))
+run_estimator(sys.argv[3], stream, check_map_identity(stream, read_grid(sys.argv[2])))
+print(libs, proc_status_mb("VmHWM"))
 """
 
 
@@ -95,16 +99,17 @@ def worker_peaks(minutes, seed, directory):
     import subprocess
     from pathlib import Path
 
-    path = Path(directory) / "worker.nc"
+    path, map_path = Path(directory) / "worker.nc", Path(directory) / "map.nc"
     subprocess.run([sys.executable, "-m", "gravnav_fg.cli", "simulate", str(PAPER_SCENARIO), "--seed", str(seed),
-                    "--duration", str(minutes * 60.0), "--out", str(path), "--quiet"], check=True,
-                   capture_output=True)
+                    "--duration", str(minutes * 60.0), "--out", str(path), "--map-out", str(map_path), "--quiet"],
+                   check=True, capture_output=True)
     peaks = {}
     for name in WORKER_ESTIMATORS:
-        done = subprocess.run([sys.executable, "-c", WORKER, str(path), name], capture_output=True, text=True)
-        peaks[name] = float(done.stdout.split()[-1]) if done.returncode == 0 else float("nan")
-        print(f"study worker, {name}: peak RSS {peaks[name]:.0f} MB" + ("" if done.returncode == 0 else
-                                                                         f" (failed: {done.stderr[-300:]})"))
+        done = subprocess.run([sys.executable, "-c", WORKER, str(path), str(map_path), name], capture_output=True,
+                              text=True)
+        libs, peaks[name] = (float(v) for v in done.stdout.split()[-2:]) if done.returncode == 0 else (np.nan, np.nan)
+        print(f"study worker, {name}: peak RSS {peaks[name]:.0f} MB (after the imports {libs:.0f} MB)"
+              + ("" if done.returncode == 0 else f" (failed: {done.stderr[-300:]})"))
     return peaks
 
 
