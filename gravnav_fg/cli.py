@@ -225,10 +225,11 @@ def _cmd_import(args):
 
 
 def _cmd_live(args):
-    from .live import LiveRun, parse_address, resume, serve
+    from .live import LiveRun, check_listening, parse_address, resume, serve
     from .scenario import load_scenario
 
     address = parse_address(args.from_, "--from")
+    check_listening(address, args.allow_remote)
     check_output_file(args.out)
     if args.solution:
         check_output_file(args.solution, "--solution")

@@ -303,6 +303,15 @@ def parse_address(text, option):
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
+def check_listening(address, allow_remote=False):
+    """Refuse (InputError naming ``--from``) to listen on a host other than the loopback
+    unless ``allow_remote``."""
+    from .errors import InputError
+
+    if address is not None and address[0] not in LOOPBACK and not allow_remote:
+        raise InputError("--from", address[0], "not the loopback interface; listening there takes --allow-remote")
+
+
 def serve(run, address, allow_remote=False, status=None, status_s=1.0, on_listening=None):
     """Feed ``run`` (:class:`LiveRun`) from ``address`` ((host, port): listen there and take
     one connection, to which it first sends ``resume N``, N the lines it has already taken
@@ -318,10 +327,7 @@ def serve(run, address, allow_remote=False, status=None, status_s=1.0, on_listen
     import socket
     import sys
 
-    from .errors import InputError
-
-    if address is not None and address[0] not in LOOPBACK and not allow_remote:
-        raise InputError("--from", address[0], "not the loopback interface; listening there takes --allow-remote")
+    check_listening(address, allow_remote)
     shown = time.monotonic()
 
     def consume(binary):

@@ -1,5 +1,6 @@
-"""The paper's closed-loop 10-state EKF (section 1; Eqs. (1)-(8)) run on a stream file, and
-its extensions with the factor graph's model.
+"""The paper's closed-loop 10-state EKF (section 1; Eqs. (1)-(8)), fed sample by sample
+(:class:`Ekf`) or run on a stream file (:func:`run_ekf`, a loop over it), and its extensions
+with the factor graph's model.
 
 Three estimators share this filter (:func:`run_ekf_named`): ``ekf`` is the paper's 10 states;
 ``ekf-map`` adds the map-error state; ``ekf-full`` carries the factor graph's model: the

@@ -217,12 +217,14 @@ class KeyframeAccumulator:
         return self._open.setdefault(k, [np.zeros(2), 0, 0.0, 0, 0.0, 0])
 
     def add_log(self, t, v):
+        """A log velocity (2,) m/s at ``t``."""
         slot = self._slot(t)
         if slot is not None:
             slot[0] = slot[0] + np.asarray(v, float)
             slot[1] += 1
 
     def add_gravity(self, t, g):
+        """A gravimeter reading (m/s^2) at ``t`` (used if it is its interval's first)."""
         slot = self._slot(t)
         if self.gravity_interval_s > 0:
             b = int(measurements.gravity_bin(t - self.t0, self.gravity_interval_s))
@@ -234,6 +236,7 @@ class KeyframeAccumulator:
             slot[3] += 1
 
     def add_depth(self, t, h):
+        """A depth-sensor height (m, up) at ``t``."""
         slot = self._slot(t)
         self._depth_t.append(float(t))
         self._depth_h.append(float(h))

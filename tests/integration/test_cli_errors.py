@@ -89,6 +89,13 @@ BAD_INPUTS = {
     "map units wrong": (["map", "inspect", "mislabelled.nc"], "mislabelled.nc"),
     "corrupt stream in a study": (["compare", "corrupt.nc", "--estimators", "ekf", "--out", "st_corrupt",
                                    "--workers", "1"], "corrupt.nc: <file>: cannot be read"),
+    "live from a bad address": (["live", "--from", "udp://127.0.0.1:9", "--scenario", "short.toml", "--out", "l.csv"],
+                                "--from: udp://127.0.0.1:9: expected tcp://HOST:PORT"),
+    "live on a remote interface": (["live", "--from", "tcp://0.0.0.0:0", "--scenario", "short.toml", "--out",
+                                    "l.csv"], "--from: 0.0.0.0: not the loopback interface"),
+    "live into missing directory": (["live", "--from", "-", "--scenario", "short.toml", "--out", "nodir/l.csv"],
+                                    "nodir/l.csv: --out"),
+    "replay at negative speed": (["replay", "s.nc", "--to", "-", "--speed", "-2"], "--speed: -2.0: must be >= 0"),
 }
 
 
