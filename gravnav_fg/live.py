@@ -109,12 +109,8 @@ def stream_lines(stream):
     n = stream.nav_init
     yield format_line("init", n.t0, n.lat, n.lon, n.h, *n.v_enu, *n.q_bn, stream.imu_rate_hz, stream.log_model)
     kind_of = {"imu": "imu", "log": "log", "gravity": "grav", "depth": "depth"}
-    for kind, t, *values in stream_samples(stream):
-        if kind == "imu":
-            for i in range(len(t)):
-                yield format_line("imu", t[i], *values[0][i], *values[1][i])
-        else:
-            yield format_line(kind_of[kind], t, *np.atleast_1d(values[0]))
+    for kind, t, *values in stream_samples(stream, single=True):
+        yield format_line(kind_of[kind], t, *(v for value in values for v in np.atleast_1d(value)))
     yield format_line("end")
 
 

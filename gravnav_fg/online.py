@@ -43,10 +43,20 @@ class TimeOrder:
         self.now = float(np.max(t))
 
 
-def stream_samples(stream):
+def stream_samples(stream, single=False):
     """A stream's samples in push order: ``(kind, t, *values)`` with kind ``"imu"`` (a block
-    of increments: (N,) times, (N, 3), (N, 3)), ``"log"``, ``"gravity"`` or ``"depth"``, in
-    time order over all sensors (at equal times: IMU, log, gravimeter, depth)."""
+    of increments: (N,) times, (N, 3), (N, 3); with ``single`` one sample each: a time and two
+    (3,) vectors), ``"log"``, ``"gravity"`` or ``"depth"``, in time order over all sensors (at
+    equal times: IMU, log, gravimeter, depth)."""
+    for sample in _stream_blocks(stream):
+        if single and sample[0] == "imu":
+            for i in range(len(sample[1])):
+                yield "imu", sample[1][i], sample[2][i], sample[3][i]
+        else:
+            yield sample
+
+
+def _stream_blocks(stream):
     series = ((stream.log_t, stream.log_v), (stream.grav_t, stream.grav_g), (stream.depth_t, stream.depth_h))
     t_all = np.concatenate([np.asarray(t, float) for t, _ in series])
     kind = np.concatenate([np.full(len(t), i) for i, (t, _) in enumerate(series)])

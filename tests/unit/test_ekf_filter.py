@@ -143,7 +143,7 @@ def test_pushing_sample_by_sample_equals_the_file_runner(faulty_stream, name):
     for bit, and the estimate read while pushing is already final (causal) and at most one
     depth interval plus one propagation step behind the newest sample."""
     from gravnav_fg.ekf.filter import Ekf
-    from gravnav_fg.online import stream_samples
+    from gravnav_fg.online import push, stream_samples
     from gravnav_fg.start import estimator_scenario
 
     stream, map_db = faulty_stream
@@ -153,12 +153,9 @@ def test_pushing_sample_by_sample_equals_the_file_runner(faulty_stream, name):
               "ekf-full": EkfConfig(model="full", map_error_state=True)}[name]
     filt = Ekf(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, config)
     early, lag = [], []
-    for kind, t, *values in stream_samples(stream):
-        if kind == "imu":
-            for i in range(len(t)):
-                filt.push_imu(t[i], values[0][i], values[1][i])
-        else:
-            getattr(filt, f"push_{kind}")(t, *values)
+    for sample in stream_samples(stream, single=True):
+        push(filt, sample)
+        t = sample[1]
         if len(early) < 500 and filt.rec["t"]:
             early.append(filt.estimate())
             lag.append(np.max(t) - early[-1].t[0])

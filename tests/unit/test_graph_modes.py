@@ -438,19 +438,16 @@ def test_pushing_sample_by_sample_equals_the_file_runner(faulty_stream, mode):
     is already final and about 1.5 keyframe intervals (at most a depth interval more) behind
     the newest sample; the whole-run builder's keyframes (the batch's) are the pushed ones."""
     from gravnav_fg.graph.builder import GraphBuilder
-    from gravnav_fg.online import stream_samples
+    from gravnav_fg.online import push, stream_samples
 
     stream, map_db = faulty_stream
     want = modes.run(stream, map_db, mode=mode)
     scenario = estimator_scenario(stream)
     smoother = modes.OnlineSmoother(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, mode)
     early, lag = [], []
-    for kind, t, *values in stream_samples(stream):
-        if kind == "imu":
-            for i in range(len(t)):
-                smoother.push_imu(t[i], values[0][i], values[1][i])
-        else:
-            getattr(smoother, f"push_{kind}")(t, *values)
+    for sample in stream_samples(stream, single=True):
+        push(smoother, sample)
+        t = sample[1]
         newest = smoother.estimate()
         if newest and len(early) < 300:
             early.append(newest["causal"])
