@@ -13,7 +13,7 @@ AIDED = ("ekf", "ekf-map", "ekf-full", "isam2", "fixed-lag", "batch", "pmf", "pm
 ESTIMATORS = (REFERENCE, *AIDED)
 
 
-def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None):
+def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None, batch_start=None):
     """Run estimator ``name`` (one of :data:`ESTIMATORS`) on a stream with a map database.
 
     Parameters
@@ -27,6 +27,9 @@ def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None)
         Show a progress bar.
     config : dict, optional
         ``[estimator.*]`` tables laid over the stream's (:func:`gravnav_fg.start.read_estimator_config`).
+    batch_start : gravnav_fg.solution.Solution, optional
+        For ``batch``: the fixed-lag solution of the same stream and configuration to start
+        from instead of running that smoother again (:func:`gravnav_fg.graph.modes.run`).
 
     Returns
     -------
@@ -37,6 +40,8 @@ def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None)
 
     if name not in ESTIMATORS:
         raise ValueError(f"unknown estimator {name!r} (expected one of {', '.join(ESTIMATORS)})")
+    if batch_start is not None and name != "batch":
+        raise ValueError(f"batch_start is the batch's start; {name!r} takes none")
     scenario = estimator_scenario(stream, config)
     if name == REFERENCE:
         from .free_inertial import run_free_inertial
@@ -52,6 +57,6 @@ def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None)
         solution = run_handover(name[len("pmf-"):], stream, map_db, progress=progress, scenario=scenario)
     else:
         from .graph.modes import run_graph
-        solution = run_graph(name, stream, map_db, scenario, lag_s=lag_s, progress=progress)
+        solution = run_graph(name, stream, map_db, scenario, lag_s=lag_s, progress=progress, batch_start=batch_start)
     solution.meta["estimator_config"] = json.dumps(scenario.estimator, sort_keys=True)
     return solution

@@ -640,7 +640,7 @@ def run_batch(builder, init_track=None, progress=None):
     return {"smoothed": smoothed}, times, info
 
 
-def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None, fix=None):
+def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None, fix=None, batch_start=None):
     """Run one smoother mode on a stream.
 
     Parameters
@@ -658,6 +658,11 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
         As for :func:`gravnav_fg.ekf.filter.run_ekf`.
     fix : gravnav_fg.measurements.PositionFix, optional
         A handed-over position fix (:class:`gravnav_fg.graph.builder.GraphBuilder`).
+    batch_start : gravnav_fg.solution.Solution, optional
+        The batch's start when ``batch_init`` is ``"fixed-lag"``: that smoother's solution of
+        the same stream with the same configuration (a study's fixed-lag run), whose lagged
+        track is the start the batch would otherwise compute itself; its wall time is counted
+        in the batch's (``meta["init_wall_s"]``).
 
     Returns
     -------
@@ -677,8 +682,11 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
     builder = GraphBuilder(stream, map_db, scenario, config, fix)
     started = time.perf_counter()
     with _progress_bar(progress, builder.n_kf - 1, mode) as tick:
-        init = None
-        if config.batch_init == "fixed-lag":
+        init, given = None, config.batch_init == "fixed-lag" and batch_start is not None
+        if given:
+            _check_batch_start(batch_start, builder)
+            init, started = batch_start.tracks["lagged"], started - batch_start.wall_time_s
+        elif config.batch_init == "fixed-lag":
             init = run_fixed_lag(builder, tick)[0]["lagged"]
         elif config.batch_init == "pmf":
             from ..pmf import run_pmf, start_track
@@ -686,8 +694,18 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
             init = start_track(run_pmf(stream, map_db, scenario=scenario)).nearest(builder.kf.t)
         init_wall_s = time.perf_counter() - started if init is not None else None
         tracks, latency, info = run_batch(builder, init)
-    meta = {"batch_init": config.batch_init, **({"init_wall_s": init_wall_s} if init_wall_s is not None else {})}
+    meta = {"batch_init": config.batch_init, "batch_start_given": given,
+            **({"init_wall_s": init_wall_s} if init_wall_s is not None else {})}
     return _solution("batch", builder, (tracks, latency, info), "smoothed", started, meta)
+
+
+def _check_batch_start(solution, builder):
+    """Refuse a batch start that is not a fixed-lag solution with one lagged estimate per
+    keyframe of ``builder`` at its times."""
+    lagged = solution.tracks.get("lagged")
+    if solution.estimator != "fixed-lag" or lagged is None or not np.array_equal(lagged.t, builder.kf.t):
+        raise ValueError(f"the batch's start must be a fixed-lag solution of the same stream (keyframes at "
+                         f"{builder.kf.t[0]!r}..{builder.kf.t[-1]!r} s, {builder.n_kf}); got {solution.estimator!r}")
 
 
 @contextlib.contextmanager
@@ -828,8 +846,9 @@ class OnlineSmoother:
                          "lagged" if self.mode == "fixed-lag" else "smoothed", self.started, meta)
 
 
-def run_graph(name, stream, map_db, scenario, lag_s=None, progress=False):
+def run_graph(name, stream, map_db, scenario, lag_s=None, progress=False, batch_start=None):
     """Entry point of :func:`gravnav_fg.estimators.run_estimator` for the smoother modes
-    (``lag_s``, if given, overrides the ``[estimator.graph]`` table's)."""
+    (``lag_s``, if given, overrides the ``[estimator.graph]`` table's; ``batch_start`` as for
+    :func:`run`)."""
     return run(stream, map_db, graph_config_from_scenario(scenario, lag_s=lag_s), mode=name, progress=progress,
-               scenario=scenario)
+               scenario=scenario, batch_start=batch_start)

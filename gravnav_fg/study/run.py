@@ -129,7 +129,11 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
     with make_executor(executor, workers, scheduler) as pool, \
             tqdm(total=spec.n_runs * (len(spec.estimators) + spec.bounds), desc="compare", unit="task",
                  disable=not progress) as bar:
-        pending = {}
+        pending, after_fixed_lag = {}, {}
+
+        def submit(run, name, stream_file, sha):
+            task = (bound_task, spec, run) if name == BOUND else (estimate_task, spec, run, name)
+            pending[pool.submit(*task, stream_file, sha)] = ("estimate", run, name)
 
         def schedule(run, stream_file, sha):
             for name in spec.estimators + ((BOUND,) if spec.bounds else ()):
@@ -137,10 +141,10 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
                 if path.exists():
                     done[(run, name)] = path
                     bar.update(1)
-                elif name == BOUND:
-                    pending[pool.submit(bound_task, spec, run, stream_file, sha)] = ("estimate", run, name)
+                elif name == "batch" and "fixed-lag" in spec.estimators and (run, "fixed-lag") not in done:
+                    after_fixed_lag[run] = (stream_file, sha)  # the batch starts from its solution
                 else:
-                    pending[pool.submit(estimate_task, spec, run, name, stream_file, sha)] = ("estimate", run, name)
+                    submit(run, name, stream_file, sha)
 
         for run in range(spec.n_runs):
             path = stream_path(spec, run)
@@ -153,6 +157,8 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
                 finished, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
                 for future in finished:
                     kind, run, name = pending.pop(future)
+                    if name == "fixed-lag" and run in after_fixed_lag:  # done or failed: the batch may go
+                        submit(run, "batch", *after_fixed_lag.pop(run))
                     try:
                         value = future.result()
                     except InputError:

@@ -172,15 +172,31 @@ def test_every_task_runs_in_a_new_process_after_a_warm_up(study):
     assert all(s["warmup_s"] > 0 for s in study.summaries)
 
 
+def test_the_batch_starts_from_the_runs_fixed_lag_solution(study):
+    """The driver runs each run's batch after its fixed-lag smoother, and the batch starts
+    from that solution instead of running the smoother again; its cost includes that
+    solution's wall time."""
+    from gravnav_fg.solution import read_solution
+    from gravnav_fg.study import solution_path
+
+    summary = {(s["run"], s["estimator"]): s for s in study.summaries}
+    for run in range(study.spec.n_runs):
+        fixed_lag = read_solution(solution_path(study.spec, run, "fixed-lag"))
+        assert read_solution(solution_path(study.spec, run, "batch")).meta["batch_start_given"]
+        batch = summary[(run, "batch")]
+        assert batch["init_wall_s"] == fixed_lag.wall_time_s
+        assert batch["wall_s"] > batch["init_wall_s"] > 0
+
+
 def test_the_warm_up_runs_first_on_the_head_of_the_stream(study, monkeypatch, tmp_path):
     from gravnav_fg.study import tasks
 
     spec = study.spec
     seen = []
 
-    def fake_run_estimator(name, stream, map_db, lag_s, config):
+    def fake_run_estimator(name, stream, map_db, lag_s, config, batch_start=None):
         seen.append(float(stream.imu_t[-1]))
-        return real(name, stream, map_db, lag_s=lag_s, config=config)
+        return real(name, stream, map_db, lag_s=lag_s, config=config, batch_start=batch_start)
 
     real = tasks.run_estimator
     monkeypatch.setattr(tasks, "run_estimator", fake_run_estimator)

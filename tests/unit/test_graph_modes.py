@@ -479,3 +479,28 @@ def test_online_smoother_refuses_samples_out_of_time_order(faulty_stream):
     with pytest.raises(ValueError, match=r"IMU sample at .* s is out of time order"):
         smoother.push_imu(stream.imu_t[:10], stream.imu_dtheta[:10], stream.imu_dv[:10])
     assert smoother.builder.imu_buffer.last == 0          # nothing of the refused block was taken
+
+
+def test_batch_from_a_saved_fixed_lag_solution_equals_its_own_start(faulty_stream, tmp_path):
+    """The batch started from the fixed-lag solution of the same stream, written to a
+    solution file and read back (a study's fixed-lag run), gives the batch that runs that
+    smoother itself, bit for bit, and counts the given solution's wall time as its own; a
+    solution of another estimator or stream is refused."""
+    from gravnav_fg.solution import read_solution, write_solution
+    from gravnav_fg.stream import stream_head
+
+    stream, map_db = faulty_stream
+    want = modes.run(stream, map_db, mode="batch")
+    write_solution(modes.run(stream, map_db, mode="fixed-lag"), tmp_path / "fl.nc")
+    start = read_solution(tmp_path / "fl.nc")
+    got = modes.run(stream, map_db, mode="batch", batch_start=start)
+    for key in ("t", "lat", "lon", "h", "v_enu", "q_bn", "pos_cov_m2", "gyro_bias_rad_s"):
+        assert np.array_equal(getattr(want.tracks["smoothed"], key), getattr(got.tracks["smoothed"], key),
+                              equal_nan=True), key
+    assert want.counters == got.counters and want.meta["iterations"] == got.meta["iterations"]
+    assert got.meta["batch_start_given"] and not want.meta["batch_start_given"]
+    assert got.meta["init_wall_s"] >= start.wall_time_s and got.wall_time_s > start.wall_time_s
+    with pytest.raises(ValueError, match="fixed-lag solution of the same stream"):
+        modes.run(stream_head(stream, 300.0), map_db, mode="batch", batch_start=start)
+    with pytest.raises(ValueError, match="fixed-lag solution"):
+        modes.run(stream, map_db, mode="batch", batch_start=want)
