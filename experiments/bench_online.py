@@ -11,16 +11,18 @@ latency, and its memory over a long run fed sample block by sample block.
    ``figure: live_p99_latency_ms`` (99th percentile over the samples of the time from a
    line's arrival to its push returning, estimates written; queueing in the socket is not
    counted). The run must write the file runner's estimates (checked; exit 1 otherwise).
-2. Simulates the paper scenario for 24 h (``--quick``: 3 h; ``--hours`` sets it) and pushes it, in the blocks of
-   :func:`gravnav_fg.online.stream_samples`, into the fixed-lag smoother while the process's
-   peak resident set is measured (``gravnav_fg.study.tasks.measured``):
-   ``figure: fixedlag_24h_peak_rss_mb`` (the stream held in memory is part of it; with
-   ``--quick`` the figure holds the 3-h value) and ``fixedlag_24h_realtime_ratio``.
+2. Simulates the paper scenario for 24 h (``--quick``: 3 h; ``--hours`` sets it) into a
+   stream file without truth (as a recorded stream) and runs the fixed-lag smoother on it in a
+   fresh process, as ``gravnav run`` does (the IMU read in chunks): ``figure:
+   fixedlag_24h_peak_rss_mb`` (the process's lifetime peak resident set; with ``--quick`` the
+   figure holds the 3-h value) and ``fixedlag_24h_realtime_ratio``.
 3. Simulates the paper scenario for 300 min (``--quick``: 30 min; ``--worker-minutes`` sets it)
    into a stream file and a map file and, as a study worker does, reads both in a fresh process
    and runs one estimator (each of :data:`WORKER_ESTIMATORS` in turn):
    ``figure: study_worker_peak_rss_mb``, the largest lifetime peak resident set of those
-   processes (each one's is printed, with the resident set after the imports alone).
+   processes (each one's is printed, with the resident set after the imports alone), and
+   ``figure: streaming_worker_peak_rss_mb``, the largest of the estimators whose memory does
+   not grow with the run (all but ``isam2`` and ``batch``, which hold the whole run's graph).
 
 Exits 1 when a figure could not be measured.
 """
@@ -28,6 +30,7 @@ Exits 1 when a figure could not be measured.
 import io
 import queue
 import sys
+import tempfile
 import threading
 import time
 
@@ -39,7 +42,6 @@ from gravnav_fg.live import LiveRun, replay, serve
 from gravnav_fg.scenario import parse_scenario, with_duration
 from gravnav_fg.simulation import simulate
 from gravnav_fg.start import estimator_scenario
-from gravnav_fg.study.tasks import measured
 
 
 def live_figures(stream, map_db):
@@ -62,26 +64,14 @@ def live_figures(stream, map_db):
     return duration / wall, 1e3 * float(np.percentile(run.latency_s, 99)), equal
 
 
-def long_run(stream, map_db):
-    """(peak RSS MB, realtime ratio) of the fixed-lag smoother fed the whole stream."""
-    from gravnav_fg.graph.modes import OnlineSmoother
-    from gravnav_fg.online import run_pushed
-
-    def feed():
-        smoother = OnlineSmoother(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db,
-                                  estimator_scenario(stream), "fixed-lag")
-        return run_pushed(smoother, stream, progress="fixed-lag")
-
-    _, cost = measured(feed)
-    return cost["peak_rss_mb"], float(stream.imu_t[-1] - stream.nav_init.t0) / cost["wall_s"]
-
-
 #: The estimators of the worker-memory measurement (a study's).
-WORKER_ESTIMATORS = ("ekf", "ekf-full", "fixed-lag", "isam2", "batch")
-#: A study worker: read the stream and the map, run one estimator, print the resident set after the
-#: imports and the process's peak.
+WORKER_ESTIMATORS = ("free-inertial", "ekf", "ekf-full", "pmf-ekf", "fixed-lag", "isam2", "batch")
+#: Those that keep the whole run's factor graph (their memory grows with it).
+WHOLE_RUN = ("isam2", "batch")
+#: A study worker: read the stream and the map, run one estimator, print the resident set after
+#: the imports, the process's peak and the run's wall time (s).
 WORKER = """
-import sys
+import sys, time
 from gravnav_fg.estimators import run_estimator
 from gravnav_fg.gravity.io import read_grid
 from gravnav_fg.simulation import check_map_identity
@@ -89,28 +79,40 @@ from gravnav_fg.stream import read_stream
 from gravnav_fg.study.tasks import proc_status_mb
 libs = proc_status_mb("VmRSS")
 stream = read_stream(sys.argv[1])
+started = time.perf_counter()
 run_estimator(sys.argv[3], stream, check_map_identity(stream, read_grid(sys.argv[2])))
-print(libs, proc_status_mb("VmHWM"))
+print(libs, proc_status_mb("VmHWM"), time.perf_counter() - started)
 """
 
 
-def worker_peaks(minutes, seed, directory):
-    """{estimator: peak RSS MB} of study-worker processes on a ``minutes``-long stream file."""
+def simulated_files(seconds, seed, directory, truth=True):
+    """(stream file, map file) of a ``seconds``-long paper run in ``directory`` (``gravnav simulate``)."""
     import subprocess
     from pathlib import Path
 
-    path, map_path = Path(directory) / "worker.nc", Path(directory) / "map.nc"
+    path, map_path = Path(directory) / f"stream_{seconds:g}.nc", Path(directory) / "map.nc"
     subprocess.run([sys.executable, "-m", "gravnav_fg.cli", "simulate", str(PAPER_SCENARIO), "--seed", str(seed),
-                    "--duration", str(minutes * 60.0), "--out", str(path), "--map-out", str(map_path), "--quiet"],
+                    "--duration", str(seconds), "--out", str(path), "--map-out", str(map_path), "--quiet"],
                    check=True, capture_output=True)
-    peaks = {}
-    for name in WORKER_ESTIMATORS:
-        done = subprocess.run([sys.executable, "-c", WORKER, str(path), str(map_path), name], capture_output=True,
-                              text=True)
-        libs, peaks[name] = (float(v) for v in done.stdout.split()[-2:]) if done.returncode == 0 else (np.nan, np.nan)
-        print(f"study worker, {name}: peak RSS {peaks[name]:.0f} MB (after the imports {libs:.0f} MB)"
-              + ("" if done.returncode == 0 else f" (failed: {done.stderr[-300:]})"))
-    return peaks
+    if not truth:
+        from dataclasses import replace
+
+        from gravnav_fg.stream import read_stream, write_stream
+        write_stream(replace(read_stream(path, imu_in_memory=True), truth=None), path)
+    return path, map_path
+
+
+def worker(path, map_path, name):
+    """(RSS after the imports MB, lifetime peak RSS MB, run wall s) of a fresh process running
+    estimator ``name`` on a stream file; NaN (and the error printed) if it failed."""
+    import subprocess
+
+    done = subprocess.run([sys.executable, "-c", WORKER, str(path), str(map_path), name], capture_output=True,
+                          text=True)
+    if done.returncode != 0:
+        print(f"{name} worker failed: {done.stderr[-300:]}")
+        return np.nan, np.nan, np.nan
+    return tuple(float(v) for v in done.stdout.split()[-3:])
 
 
 def main(argv=None):
@@ -130,20 +132,23 @@ def main(argv=None):
     print(f"live estimates equal to the file runner's: {equal}")
     ok &= bool(equal)
     del stream
-    stream, map_db = simulate(parse_scenario(with_duration(text, long_s, str(PAPER_SCENARIO))), seed=args.seed)
-    rss, long_ratio = long_run(stream, map_db)
+    with tempfile.TemporaryDirectory() as directory:
+        _, rss, wall = worker(*simulated_files(long_s, args.seed, directory, truth=False), "fixed-lag")
     ok &= print_figure("fixedlag_24h_peak_rss_mb", rss, "MB")
-    ok &= print_figure("fixedlag_24h_realtime_ratio", long_ratio, "x")
+    ok &= print_figure("fixedlag_24h_realtime_ratio", long_s / wall, "x")
     if long_s != 24 * 3600.0:
         print(f"(the long run is {long_s / 3600:g} h; the '24h' figures hold its values)")
-    del stream
     minutes = args.worker_minutes or (30.0 if args.quick else 300.0)
-    import tempfile
+    peaks = {}
     with tempfile.TemporaryDirectory() as directory:
-        peaks = worker_peaks(minutes, args.seed, directory)
+        files = simulated_files(minutes * 60.0, args.seed, directory)
+        for name in WORKER_ESTIMATORS:
+            libs, peaks[name], _ = worker(*files, name)
+            print(f"study worker, {name}: peak RSS {peaks[name]:.0f} MB (after the imports {libs:.0f} MB)")
     ok &= print_figure("study_worker_peak_rss_mb", max(peaks.values()), "MB")
+    ok &= print_figure("streaming_worker_peak_rss_mb", max(v for k, v in peaks.items() if k not in WHOLE_RUN), "MB")
     if minutes != 300.0:
-        print(f"(worker streams of {minutes:g} min; the figure is for 300 min by name)")
+        print(f"(worker streams of {minutes:g} min; the figures are for 300 min by name)")
     return 0 if ok else 1
 
 

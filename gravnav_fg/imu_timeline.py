@@ -24,6 +24,26 @@ FILL_WINDOW_S = 1.0
 GRID_TOLERANCE = 1e-6
 
 
+def grid_indices(imu_t, t0, rate_hz, source="<stream>", offset=0):
+    """Grid indices m of IMU sample end times ``imu_t`` = t0 + m / rate_hz.
+
+    Raises
+    ------
+    StreamError
+        (variable ``imu_t`` of ``source``) if a time is off the grid or m < 1; the sample is
+        named by its index, counted from ``offset``.
+    """
+    k = (imu_t - t0) * rate_hz
+    m = np.rint(k).astype(np.int64)
+    bad = (np.abs(k - m) > GRID_TOLERANCE * np.maximum(np.abs(k), 1.0)) | (m < 1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise StreamError(source, "imu_t", f"sample {i + offset} ends at {float(imu_t[i])!r} s, not a whole "
+                                           f"number (>= 1) of IMU periods {1.0 / rate_hz!r} s after "
+                                           f"nav_init_t0 = {t0!r} s")
+    return m
+
+
 class ImuTimeline:
     """A stream's IMU samples on their uniform grid t0 + m dt (m = 0..n), gaps bridged.
 
@@ -59,14 +79,7 @@ class ImuTimeline:
         self.t0 = float(t0)
         if imu_t.size == 0:
             raise StreamError(source, "imu_t", "no IMU samples; an estimator needs at least one")
-        k = (imu_t - self.t0) * rate_hz
-        m = np.rint(k).astype(np.int64)
-        off = np.abs(k - m) > GRID_TOLERANCE * np.maximum(np.abs(k), 1.0)
-        if off.any() or m[0] < 1:
-            i = int(np.argmax(off)) if off.any() else 0
-            raise StreamError(source, "imu_t", f"sample {i} ends at {float(imu_t[i])!r} s, not a whole "
-                                               f"number (>= 1) of IMU periods {self.dt!r} s after "
-                                               f"nav_init_t0 = {self.t0!r} s")
+        m = grid_indices(imu_t, self.t0, rate_hz, source)
         self.index = m
         self.n = int(m[-1])
         self.gap_s = (self.n - m.size) * self.dt

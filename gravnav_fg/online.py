@@ -56,22 +56,40 @@ def stream_samples(stream, single=False):
             yield sample
 
 
-def _stream_blocks(stream):
+#: IMU samples taken from a stream at a time (:func:`stream_samples`): a stream file's IMU is
+#: read in pieces of this size (:class:`gravnav_fg.stream.StreamColumn`).
+IMU_CHUNK = 1 << 16
+
+
+def _stream_blocks(stream, chunk=IMU_CHUNK):
     series = ((stream.log_t, stream.log_v), (stream.grav_t, stream.grav_g), (stream.depth_t, stream.depth_h))
     t_all = np.concatenate([np.asarray(t, float) for t, _ in series])
     kind = np.concatenate([np.full(len(t), i) for i, (t, _) in enumerate(series)])
     row = np.concatenate([np.arange(len(t)) for t, _ in series])
     order = np.lexsort((kind, t_all))
-    imu_end = np.searchsorted(stream.imu_t, t_all[order], side="right")
-    lo = 0
-    for i, hi in zip(order, imu_end):
-        if hi > lo:
-            yield "imu", stream.imu_t[lo:hi], stream.imu_dtheta[lo:hi], stream.imu_dv[lo:hi]
-            lo = hi
+    t_sorted, e = t_all[order], 0
+
+    def measurement(i):
         t, values = series[kind[i]]
-        yield KINDS[kind[i]], float(t[row[i]]), values[row[i]]
-    if lo < len(stream.imu_t):
-        yield "imu", stream.imu_t[lo:], stream.imu_dtheta[lo:], stream.imu_dv[lo:]
+        return KINDS[kind[i]], float(t[row[i]]), values[row[i]]
+
+    for start in range(0, len(stream.imu_t), chunk):
+        t = stream.imu_t[start:start + chunk]
+        dtheta, dv = stream.imu_dtheta[start:start + chunk], stream.imu_dv[start:start + chunk]
+        lo = 0
+        # a measurement comes after the IMU samples up to its time: those before this chunk's
+        # last sample are placed here, the others once the next chunk is read
+        while e < len(order) and t_sorted[e] < t[-1]:
+            hi = int(np.searchsorted(t, t_sorted[e], side="right"))
+            if hi > lo:
+                yield "imu", t[lo:hi], dtheta[lo:hi], dv[lo:hi]
+                lo = hi
+            yield measurement(order[e])
+            e += 1
+        if lo < len(t):
+            yield "imu", t[lo:], dtheta[lo:], dv[lo:]
+    for i in order[e:]:
+        yield measurement(i)
 
 
 def push(estimator, sample):

@@ -69,6 +69,8 @@ import xarray as xr
 
 from .cf import global_attributes, with_cf_attributes
 from .errors import StreamError
+from .imu_timeline import grid_indices
+from .online import IMU_CHUNK
 from .trajectory import TruthSamples
 
 #: Version of the stream layout written by :func:`write_stream`.
@@ -77,6 +79,8 @@ FORMAT_VERSION = 1
 TRUTH_STRIDE = 10
 #: Relative tolerance on IMU steps being whole multiples of the IMU period.
 IMU_STEP_TOLERANCE = 1e-6
+#: The IMU variables (read in chunks, :func:`read_stream`).
+IMU_VARIABLES = ("imu_t", "imu_dtheta", "imu_dv")
 
 STREAM_VARIABLES = {
     "imu_t": ("imu",), "imu_dtheta": ("imu", "xyz"), "imu_dv": ("imu", "xyz"),
@@ -254,6 +258,32 @@ def _time_vectors(ds):
     return times
 
 
+def _refuse_non_finite(path, name, values, bad, time_name=None, times=None, offset=0):
+    """Refuse ``values`` of variable ``name`` if ``bad`` (a mask of its shape) has a value:
+    name the first bad index (rows counted from ``offset``) and, with ``time_name``, its time
+    (``times``: that variable's values of the same rows)."""
+    if not bad.any():
+        return
+    flat = int(np.argmax(bad.ravel()))
+    index = np.unravel_index(flat, values.shape)
+    where = f"index {tuple(int(i) + (offset if d == 0 else 0) for d, i in enumerate(index))}"
+    if time_name is not None and time_name != name:
+        where += f" ({time_name} = {float(times[index[0]])!r} s)"
+    raise StreamError(path, name, f"non-finite value {float(values.ravel()[flat])!r} at "
+                                  f"{where}; all values must be finite")
+
+
+def _refuse_not_increasing(path, name, t, offset=0):
+    """Refuse a time vector ``t`` (its rows counted from ``offset``) that is not strictly
+    increasing."""
+    step = np.diff(t)
+    if np.any(step <= 0):
+        i = int(np.argmax(step <= 0)) + 1
+        what = "duplicated timestamp" if step[i - 1] == 0 else "time goes backwards"
+        raise StreamError(path, name, f"{what} at index {i + offset}: {float(t[i - 1])!r} s then "
+                                      f"{float(t[i])!r} s; times must be strictly increasing")
+
+
 def _check_values(ds, path, nan_allowed=None):
     """Refuse non-finite numbers (naming the first bad index and its time) and time vectors
     that are not strictly increasing. Variables for which ``nan_allowed(name)`` is true may
@@ -264,26 +294,13 @@ def _check_values(ds, path, nan_allowed=None):
             continue
         values = var.values
         bad = np.isinf(values) if nan_allowed and nan_allowed(name) else ~np.isfinite(values)
-        if bad.any():
-            flat = int(np.argmax(bad.ravel()))
-            index = np.unravel_index(flat, values.shape)
-            where = f"index {tuple(int(i) for i in index)}"
-            time_name = times.get(var.dims[0]) if var.ndim > 0 else None
-            if time_name is not None and time_name != name:
-                where += f" ({time_name} = {float(ds[time_name].values[index[0]])!r} s)"
-            raise StreamError(path, name, f"non-finite value {float(values.ravel()[flat])!r} at "
-                                          f"{where}; all values must be finite")
+        time_name = times.get(var.dims[0]) if var.ndim > 0 else None
+        _refuse_non_finite(path, name, values, bad, time_name, ds[time_name].values if time_name else None)
     for name in times.values():
-        t = ds[name].values
-        step = np.diff(t)
-        if np.any(step <= 0):
-            i = int(np.argmax(step <= 0)) + 1
-            what = "duplicated timestamp" if step[i - 1] == 0 else "time goes backwards"
-            raise StreamError(path, name, f"{what} at index {i}: {float(t[i - 1])!r} s then "
-                                          f"{float(t[i])!r} s; times must be strictly increasing")
+        _refuse_not_increasing(path, name, ds[name].values)
 
 
-def read_dataset(path, required, kind="stream", nan_allowed=None):
+def read_dataset(path, required, kind="stream", nan_allowed=None, unloaded=()):
     """Open and validate a NetCDF4/HDF5 file written by :func:`write_dataset_atomic`.
 
     Parameters
@@ -297,11 +314,15 @@ def read_dataset(path, required, kind="stream", nan_allowed=None):
     nan_allowed : callable, optional
         ``nan_allowed(variable_name) -> bool``: variables where NaN is a value (e.g. a
         solution's 1-sigma "not computed at this epoch"); infinities are refused there too.
+    unloaded : sequence of str
+        Required variables whose presence and dimensions are checked but which are neither
+        loaded nor value-checked (the caller reads them; a stream's IMU, read in chunks).
 
     Returns
     -------
     xarray.Dataset
-        Fully loaded (the file is closed again), undecoded (raw values, no CF decoding).
+        Loaded but for ``unloaded`` (the file is closed again), undecoded (raw values, no CF
+        decoding).
 
     Raises
     ------
@@ -314,18 +335,25 @@ def read_dataset(path, required, kind="stream", nan_allowed=None):
     if not path.is_file():
         raise StreamError(path, "<file>",
                           f"does not exist or is not a file (expected a {kind} file)")
+    def unreadable(exc):
+        return StreamError(path, "<file>", f"cannot be read as a NetCDF4/HDF5 {kind} file (truncated "
+                                           f"or corrupt?): {type(exc).__name__}: {exc}")
+
     try:
         with h5py.File(path, "r") as f:
             dict(f.attrs)  # h5netcdf's constructor leaks errors on unreadable root attributes
-        with xr.open_dataset(path, engine="h5netcdf", decode_cf=False) as ds:
-            ds = ds.load()
+        opened = xr.open_dataset(path, engine="h5netcdf", decode_cf=False)
     except Exception as exc:  # noqa: BLE001 -- whatever the parser hits, the file is at fault
-        raise StreamError(path, "<file>", f"cannot be read as a NetCDF4/HDF5 {kind} file (truncated "
-                                          f"or corrupt?): {type(exc).__name__}: {exc}") from None
-    found = ds.attrs.get("gravnav_kind")
-    if found != kind:
-        raise StreamError(path, "gravnav_kind", f"attribute is {found!r}, expected {kind!r}")
-    check_variables(ds, path, required)
+        raise unreadable(exc) from None
+    with opened:
+        found = opened.attrs.get("gravnav_kind")
+        if found != kind:
+            raise StreamError(path, "gravnav_kind", f"attribute is {found!r}, expected {kind!r}")
+        check_variables(opened, path, required)
+        try:
+            ds = opened.drop_vars(list(unloaded)).load()
+        except Exception as exc:  # noqa: BLE001
+            raise unreadable(exc) from None
     _check_values(ds, path, nan_allowed)
     return ds
 
@@ -440,24 +468,85 @@ def _numbers(ds, path, name):
     return np.asarray(values, dtype=float)
 
 
-def _check_imu_steps(t, rate_hz, path):
+def _check_imu_steps(t, rate_hz, path, offset=0):
     """IMU steps must be whole multiples (>= 1) of the IMU period: a gap (a missing stretch
-    of samples) is allowed, a rate change is not."""
+    of samples) is allowed, a rate change is not (``t``'s rows counted from ``offset``)."""
     k = np.diff(t) * rate_hz
     bad = np.abs(k - np.round(k)) > IMU_STEP_TOLERANCE * np.maximum(k, 1.0)
     if bad.any():
         i = int(np.argmax(bad)) + 1
-        raise StreamError(path, "imu_t", f"step {float(t[i] - t[i - 1])!r} s at index {i} "
+        raise StreamError(path, "imu_t", f"step {float(t[i] - t[i - 1])!r} s at index {i + offset} "
                                          f"(t = {float(t[i])!r} s) is not a whole multiple of the "
                                          f"IMU period 1/imu_rate_hz = {1.0 / rate_hz!r} s")
 
 
-def read_stream(path):
+class StreamColumn:
+    """An IMU variable of a stream file, read on demand: an integer index or a slice reads
+    only those rows (an array), ``len`` reads nothing, ``np.asarray`` reads it all. It keeps
+    the file open for reading; pickled, it is reopened by name."""
+
+    def __init__(self, path, name):
+        self.path, self.name = str(path), name
+        self._file = h5py.File(path, "r")
+        self._data = self._file[name]
+        self.shape, self.ndim, self.dtype = self._data.shape, self._data.ndim, np.dtype(float)
+
+    def __len__(self):
+        return self.shape[0]
+
+    def __getitem__(self, index):
+        return np.asarray(self._data[index], dtype=float)
+
+    def __array__(self, dtype=None, copy=None):
+        return np.asarray(self._data[()], dtype=dtype or float)
+
+    def __reduce__(self):
+        return StreamColumn, (self.path, self.name)
+
+
+def _read_imu(path, rate_hz, t0, in_memory):
+    """The IMU variables of a stream file, validated in chunks of :data:`gravnav_fg.online.IMU_CHUNK` samples
+    (each chunk read once; the messages name the index in the whole variable): numbers,
+    finite, times strictly increasing on the grid ``t0`` + m / ``rate_hz``, m >= 1, steps
+    whole multiples of the period. Returns arrays (``in_memory``) or :class:`StreamColumn`."""
+    chunks = {name: [] for name in IMU_VARIABLES}
+    with h5py.File(path, "r") as f:
+        for name in IMU_VARIABLES:
+            if f[name].dtype.kind not in "fiu":
+                raise StreamError(path, name, f"expected numbers, got data of type {f[name].dtype}")
+        n, last = len(f["imu_t"]), np.zeros(0)
+        if n == 0:
+            raise StreamError(path, "imu_t", "no IMU samples; an estimator needs at least one")
+        for lo in range(0, n, IMU_CHUNK):
+            rows = slice(lo, min(n, lo + IMU_CHUNK))
+            block = {name: np.asarray(f[name][rows], dtype=float) for name in IMU_VARIABLES}
+            t = block["imu_t"]
+            for name, values in block.items():
+                _refuse_non_finite(path, name, values, ~np.isfinite(values), "imu_t", t, offset=lo)
+            joined = np.concatenate([last, t])      # the step into this chunk is checked too
+            _refuse_not_increasing(path, "imu_t", joined, offset=lo - len(last))
+            _check_imu_steps(joined, rate_hz, path, offset=lo - len(last))
+            grid_indices(t, t0, rate_hz, path, offset=lo)
+            last = t[-1:]
+            if in_memory:
+                for name, values in block.items():
+                    chunks[name].append(values)
+    if in_memory:
+        return {name: np.concatenate(parts) for name, parts in chunks.items()}
+    return {name: StreamColumn(path, name) for name in IMU_VARIABLES}
+
+
+def read_stream(path, imu_in_memory=False):
     """Read and validate a stream file written by :func:`write_stream`.
 
     Parameters
     ----------
     path : path-like
+    imu_in_memory : bool
+        Read the IMU variables into arrays; by default they stay in the file
+        (:class:`StreamColumn`) and the estimators read them in chunks, so that the memory of a
+        run does not grow with the stream's length (a 300-min 100-Hz stream holds 100 MB of
+        IMU data). Either way they are validated in chunks.
 
     Returns
     -------
@@ -471,7 +560,7 @@ def read_stream(path):
         multiples of the IMU period.
     """
     path = Path(path)
-    ds = read_dataset(path, STREAM_VARIABLES, kind="stream")
+    ds = read_dataset(path, STREAM_VARIABLES, kind="stream", unloaded=IMU_VARIABLES)
     has_truth = any(name in ds.variables for name in TRUTH_VARIABLES)
     for dim, size in FIXED_SIZES.items():
         if dim in ds.sizes and ds.sizes[dim] != size:
@@ -489,8 +578,9 @@ def read_stream(path):
         truth_vars = {**TRUTH_VARIABLES, **{name: dims for name, dims in TRUTH_BIAS_VARIABLES.items()
                                             if name in ds.variables}}
         check_variables(ds, path, truth_vars)
-    arrays = {name: _numbers(ds, path, name) for name in (*STREAM_VARIABLES, *truth_vars) if name != "scenario_text"}
-    _check_imu_steps(arrays["imu_t"], rate, path)
+    arrays = {name: _numbers(ds, path, name) for name in (*STREAM_VARIABLES, *truth_vars)
+              if name != "scenario_text" and name not in IMU_VARIABLES}
+    arrays.update(_read_imu(path, rate, float(arrays["nav_init_t0"]), imu_in_memory))
     truth = TruthSamples(**{name[len("truth_"):]: arrays[name] for name in truth_vars}) if has_truth else None
     nav = NavInit(t0=float(arrays["nav_init_t0"]), lat=float(arrays["nav_init_lat"]),
                   lon=float(arrays["nav_init_lon"]), h=float(arrays["nav_init_h"]),

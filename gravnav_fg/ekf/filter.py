@@ -63,8 +63,9 @@ from ..measurements import (GRAVITY_INTERVAL_S, GravityModel, gravity_bin, gravi
 from ..schema import build_dataclass
 from ..sins import apply_correction, mechanize
 from ..solution import Innovations, Solution, Track
-from ..imu_timeline import ImuBuffer, ImuTimeline
+from ..imu_timeline import ImuBuffer
 from ..online import TimeOrder, run_pushed
+from ..rows import RowTable
 from ..start import estimator_scenario, initial_sins_state
 from .error_model import DV, EPS, N_STATES, N_STATES_ACCEL, NABLA, PHI, POS, discretize, system_matrices
 
@@ -271,8 +272,9 @@ class Ekf:
         self.depth_t, self.depth_h = np.empty(0), np.empty(0)
         self.logs, self.gravs = {}, {}         # pending measurements by grid index: (t, value)
         self.grav_bin = None
-        self.rec = {k: [] for k in ("t", "lat", "lon", "h", "v", "q", "sig", "acov", "vcov", "pcov", "bg", "ba",
-                                    "bgcov", "bacov")}
+        self.rec = RowTable(t=(), lat=(), lon=(), h=(), v=(3,), q=(4,), sig=(self.n_states,), acov=(3, 3),
+                            vcov=(2, 2), pcov=(2, 2), bg=(3,), bgcov=(3, 3),
+                            **({"ba": (3,), "bacov": (3, 3)} if self.accel_bias_states else {}))
         self.inn = {"gravity": ([], [], [], []), "log": ([], [], [], [])}
         self.latency = []
         self.started = time.perf_counter()
@@ -436,41 +438,26 @@ class Ekf:
             self._record(t_k)
 
     def _record(self, t):
-        state, p, rec = self.state, self.p, self.rec
-        rec["t"].append(t)
-        rec["lat"].append(state.lat)
-        rec["lon"].append(state.lon)
-        rec["h"].append(state.h)
-        rec["v"].append(state.v_enu.copy())
-        rec["q"].append(state.q_bn.copy())
-        rec["sig"].append(np.sqrt(np.diag(p)))
-        rec["bg"].append(state.gyro_bias_rad_s.copy())
-        rec["ba"].append(state.accel_bias_m_s2.copy())
-        rec["bgcov"].append(p[EPS, EPS].copy())
-        if self.accel_bias_states:
-            rec["bacov"].append(p[NABLA, NABLA].copy())
-        rec["acov"].append(p[PHI, PHI].copy())
-        rec["vcov"].append(p[DV, DV].copy())
+        state, p = self.state, self.p
         jpos = position_jacobian_m(state.lat, state.h)
-        rec["pcov"].append(jpos @ p[POS, POS] @ jpos.T)
+        accel = {"ba": state.accel_bias_m_s2, "bacov": p[NABLA, NABLA]} if self.accel_bias_states else {}
+        self.rec.append(t=t, lat=state.lat, lon=state.lon, h=state.h, v=state.v_enu, q=state.q_bn,
+                        sig=np.sqrt(np.diag(p)), acov=p[PHI, PHI], vcov=p[DV, DV], pcov=jpos @ p[POS, POS] @ jpos.T,
+                        bg=state.gyro_bias_rad_s, bgcov=p[EPS, EPS], **accel)
 
     # ---------------------------------------------------------------- output
     def track(self, start=0):
         """The filtered track from propagation epoch ``start`` (0: all so far; -1: the newest)."""
-        rec, n, acc = self.rec, self.n_states, self.accel_bias_states
-        part = {key: np.array(val[slice(start, None)]) for key, val in rec.items()}
-        return Track(t=part["t"].reshape(-1), lat=part["lat"].reshape(-1), lon=part["lon"].reshape(-1),
-                     h=part["h"].reshape(-1), v_enu=part["v"].reshape(-1, 3), q_bn=part["q"].reshape(-1, 4),
-                     att_cov_rad2=part["acov"].reshape(-1, 3, 3), vel_cov_m2_s2=part["vcov"].reshape(-1, 2, 2),
-                     pos_cov_m2=part["pcov"].reshape(-1, 2, 2), gyro_bias_rad_s=part["bg"].reshape(-1, 3),
-                     gyro_bias_cov_rad2_s2=part["bgcov"].reshape(-1, 3, 3),
-                     accel_bias_m_s2=part["ba"].reshape(-1, 3) if acc else None,
-                     accel_bias_cov_m2_s4=part["bacov"].reshape(-1, 3, 3) if acc else None,
-                     extra={"sigma_state": part["sig"].reshape(-1, n)})
+        part = self.rec.columns(start)
+        return Track(t=part["t"], lat=part["lat"], lon=part["lon"], h=part["h"], v_enu=part["v"], q_bn=part["q"],
+                     att_cov_rad2=part["acov"], vel_cov_m2_s2=part["vcov"], pos_cov_m2=part["pcov"],
+                     gyro_bias_rad_s=part["bg"], gyro_bias_cov_rad2_s2=part["bgcov"],
+                     accel_bias_m_s2=part.get("ba"), accel_bias_cov_m2_s4=part.get("bacov"),
+                     extra={"sigma_state": part["sig"]})
 
     def recorded(self):
         """{track name: epochs recorded so far} (the one track, ``filtered``)."""
-        return {"filtered": len(self.rec["t"])}
+        return {"filtered": len(self.rec)}
 
     def track_rows(self, name, start):
         """Track ``name`` (``filtered``) from epoch ``start`` on."""
@@ -479,7 +466,7 @@ class Ekf:
     def estimate(self):
         """The newest propagation epoch's estimate (a one-epoch :class:`Track`; empty before the
         first)."""
-        return self.track(-1) if self.rec["t"] else self.track()
+        return self.track(-1)
 
     def innovations(self):
         """Gravity and log innovations so far: {kind: :class:`gravnav_fg.solution.Innovations`}."""
@@ -541,7 +528,6 @@ def run_ekf(stream, map_db, config=None, progress=False, scenario=None, fix=None
     is propagated over the distance travelled, phi = exp(-|v_h| dt / L).
     """
     scenario = scenario or estimator_scenario(stream)
-    ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz, source=stream.source)   # file's errors
     filt = Ekf(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, config, fix)
     return run_pushed(filt, stream, "ekf" if progress else None)
 

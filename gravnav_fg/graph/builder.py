@@ -32,6 +32,7 @@ from .. import earth, measurements, noise
 from ..imu_timeline import ImuBuffer, ImuTimeline
 from ..attitude import dcm_from_quat, skew
 from ..measurements import GravityModel
+from ..rows import RowTable
 from ..schema import build_dataclass
 from ..solution import Track
 from . import factors, preintegration as pre
@@ -555,38 +556,46 @@ def enu_covariances(r_e, c_be, pose_cov, vel_cov):
     return att, vel[..., :2, :2], pos[..., :2, :2]
 
 
-#: Covariance placeholders of keyframes recorded without marginals (read-only, shared).
-_NO_POSE_COV, _NO_VEL_COV, _NO_BIAS_COV = np.full((6, 6), np.nan), np.full((3, 3), np.nan), np.full((6, 6), np.nan)
-_NO_POSE_COV.flags.writeable = _NO_VEL_COV.flags.writeable = _NO_BIAS_COV.flags.writeable = False
-
-
 class TrackRecorder:
-    """Collects keyframe estimates (and optional marginal covariances) in ECEF and turns
-    them into an ENU Track in one vectorized pass at the end."""
+    """Collects keyframe estimates in ECEF, with marginal covariances where they were computed
+    (:class:`gravnav_fg.rows.RowTable`: a row costs its numbers only), and turns them into an
+    ENU Track in one vectorized pass."""
 
     def __init__(self):
-        self.rows = []
+        self.rows = RowTable(t=(), r_e=(3,), c_be=(3, 3), v_e=(3,), bias=(6,))
+        self.covs = RowTable(pose=(6, 6), vel=(3, 3), bias=(6, 6))
+        self.cov_rows = []        # the row of each covariance entry
+
+    def __len__(self):
+        return len(self.rows)
 
     def add(self, t, pose, vel, bias, pose_cov=None, vel_cov=None, bias_cov=None):
         """Keyframe estimates at time ``t`` (s); the covariances are GTSAM marginals of X, V and
         B (tangent order: Pose3 [rotation, translation], bias [accelerometer, gyro])."""
-        if pose_cov is None:              # shared read-only placeholders, copied by track()
-            pose_cov, vel_cov, bias_cov = _NO_POSE_COV, _NO_VEL_COV, _NO_BIAS_COV
-        self.rows.append((t, pose.translation(), pose.rotation().matrix(), np.asarray(vel, float),
-                          bias.vector(), pose_cov, vel_cov, bias_cov))
+        if pose_cov is not None:
+            self.cov_rows.append(len(self.rows))
+            self.covs.append(pose=pose_cov, vel=vel_cov, bias=bias_cov)
+        self.rows.append(t=t, r_e=pose.translation(), c_be=pose.rotation().matrix(), v_e=vel, bias=bias.vector())
 
     def latest(self):
         """The Track of the newest row added."""
-        return self.track(self.rows[-1:])
+        return self.track(-1)
 
-    def track(self, rows=None):
-        """The Track of ``rows`` (default all), sorted by time, with the body-frame bias
-        estimates and covariances."""
-        rows = sorted(self.rows if rows is None else rows, key=lambda r: r[0])
-        shapes = [(-1,), (-1, 3), (-1, 3, 3), (-1, 3), (-1, 6), (-1, 6, 6), (-1, 3, 3), (-1, 6, 6)]
-        cols = list(zip(*rows)) if rows else [[]] * len(shapes)
-        t, r_e, c_be, v_e, bias, pose_cov, vel_cov, bias_cov = (np.array(c, float).reshape(s)
-                                                                for c, s in zip(cols, shapes))
+    def track(self, start=0):
+        """The Track of the rows from ``start`` on (negative: from the end; default all), sorted
+        by time, with the body-frame bias estimates and covariances (NaN where none were
+        computed)."""
+        rows = self.rows.columns(start)
+        n, first = len(rows["t"]), len(self.rows) - len(rows["t"])
+        at = bisect.bisect_left(self.cov_rows, first)
+        covs, where = self.covs.columns(at), np.array(self.cov_rows[at:], dtype=int) - first
+        full = {}
+        for name, shape in self.covs.shapes.items():
+            full[name] = np.full((n, *shape), np.nan)
+            full[name][where] = covs[name]
+        order = np.argsort(rows["t"], kind="stable")
+        t, r_e, c_be, v_e, bias = (rows[name][order] for name in ("t", "r_e", "c_be", "v_e", "bias"))
+        pose_cov, vel_cov, bias_cov = (full[name][order] for name in ("pose", "vel", "bias"))
         lat, lon, h, v_enu, q_bn = pre.geodetic_from_ecef(r_e, v_e, c_be)
         att_cov, vel_cov, pos_cov = enu_covariances(r_e, c_be, pose_cov, vel_cov)
         return Track(t=t, lat=np.atleast_1d(lat), lon=np.atleast_1d(lon), h=np.atleast_1d(h), v_enu=v_enu,

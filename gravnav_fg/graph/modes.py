@@ -59,7 +59,6 @@ from array import array
 import gtsam
 import numpy as np
 
-from ..imu_timeline import ImuTimeline
 from ..online import TimeOrder, run_pushed
 from ..start import estimator_scenario
 from ..solution import Innovations, Solution
@@ -673,8 +672,7 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
     scenario = scenario or estimator_scenario(stream)
     config = config or graph_config_from_scenario(scenario)
     if mode != "batch":
-        timeline = ImuTimeline(stream.imu_t, stream.nav_init.t0, stream.imu_rate_hz, source=stream.source)
-        total = timeline.n // max(1, int(round(config.dt_kf_s * stream.imu_rate_hz)))
+        total = int(round((float(stream.imu_t[-1]) - stream.nav_init.t0) / config.dt_kf_s))
         with _progress_bar(progress, total, mode) as tick:
             smoother = OnlineSmoother(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, mode,
                                       config, fix, tick)
@@ -825,16 +823,15 @@ class OnlineSmoother:
     def estimate(self):
         """The newest estimates: {track name: one-epoch Track} (``causal``, and ``lagged`` in
         the fixed-lag mode; empty before the first keyframe)."""
-        return {name: rec.latest() for name, rec in self._recorders().items() if rec.rows}
+        return {name: rec.latest() for name, rec in self._recorders().items() if len(rec)}
 
     def recorded(self):
         """{track name: epochs recorded so far}."""
-        return {name: len(rec.rows) for name, rec in self._recorders().items()}
+        return {name: len(rec) for name, rec in self._recorders().items()}
 
     def track_rows(self, name, start):
         """Track ``name``'s epochs from ``start`` on (in the order recorded)."""
-        rec = self._recorders()[name]
-        return rec.track(rec.rows[start:])
+        return self._recorders()[name].track(start)
 
     def finish(self):
         """Add the keyframes still waiting and return the :class:`gravnav_fg.solution.Solution`."""

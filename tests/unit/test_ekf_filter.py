@@ -156,7 +156,7 @@ def test_pushing_sample_by_sample_equals_the_file_runner(faulty_stream, name):
     for sample in stream_samples(stream, single=True):
         push(filt, sample)
         t = sample[1]
-        if len(early) < 500 and filt.rec["t"]:
+        if len(early) < 500 and len(filt.rec):
             early.append(filt.estimate())
             lag.append(np.max(t) - early[-1].t[0])
     got = filt.finish()
