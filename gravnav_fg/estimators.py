@@ -11,9 +11,13 @@ REFERENCE = "free-inertial"
 #: filter handing over to the EKF or an online smoother once its posterior is unimodal and compact.
 AIDED = ("ekf", "ekf-map", "ekf-full", "isam2", "fixed-lag", "batch", "pmf", "pmf-ekf", "pmf-isam2", "pmf-fixed-lag")
 ESTIMATORS = (REFERENCE, *AIDED)
+#: The estimator whose solution of the same stream each of these starts from (the batch's
+#: fixed-lag start, with ``[estimator.graph] batch_init = "fixed-lag"``; the handovers' point-mass
+#: filter): given to :func:`run_estimator` as ``start``, it is not computed again.
+STARTS_FROM = {"batch": "fixed-lag", "pmf-ekf": "pmf", "pmf-isam2": "pmf", "pmf-fixed-lag": "pmf"}
 
 
-def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None, batch_start=None):
+def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None, start=None):
     """Run estimator ``name`` (one of :data:`ESTIMATORS`) on a stream with a map database.
 
     Parameters
@@ -27,9 +31,10 @@ def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None,
         Show a progress bar.
     config : dict, optional
         ``[estimator.*]`` tables laid over the stream's (:func:`gravnav_fg.start.read_estimator_config`).
-    batch_start : gravnav_fg.solution.Solution, optional
-        For ``batch``: the fixed-lag solution of the same stream and configuration to start
-        from instead of running that smoother again (:func:`gravnav_fg.graph.modes.run`).
+    start : gravnav_fg.solution.Solution, optional
+        For the estimators of :data:`STARTS_FROM`: that estimator's solution of the same stream
+        with the same configuration, used instead of computing it again (a study runs it
+        first); its wall time is counted in the solution's.
 
     Returns
     -------
@@ -40,8 +45,8 @@ def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None,
 
     if name not in ESTIMATORS:
         raise ValueError(f"unknown estimator {name!r} (expected one of {', '.join(ESTIMATORS)})")
-    if batch_start is not None and name != "batch":
-        raise ValueError(f"batch_start is the batch's start; {name!r} takes none")
+    if start is not None and name not in STARTS_FROM:
+        raise ValueError(f"estimator {name!r} starts from no other estimator's solution; a start was given")
     scenario = estimator_scenario(stream, config)
     if name == REFERENCE:
         from .free_inertial import run_free_inertial
@@ -54,9 +59,9 @@ def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None,
         solution = run_pmf(stream, map_db, progress=progress, scenario=scenario)
     elif name.startswith("pmf-"):
         from .pmf import run_handover
-        solution = run_handover(name[len("pmf-"):], stream, map_db, progress=progress, scenario=scenario)
+        solution = run_handover(name[len("pmf-"):], stream, map_db, progress=progress, scenario=scenario, pmf=start)
     else:
         from .graph.modes import run_graph
-        solution = run_graph(name, stream, map_db, scenario, lag_s=lag_s, progress=progress, batch_start=batch_start)
+        solution = run_graph(name, stream, map_db, scenario, lag_s=lag_s, progress=progress, batch_start=start)
     solution.meta["estimator_config"] = json.dumps(scenario.estimator, sort_keys=True)
     return solution

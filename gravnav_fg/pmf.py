@@ -412,14 +412,17 @@ def handover_fix(solution):
 HANDOVER_TARGETS = ("ekf", "isam2", "fixed-lag")
 
 
-def run_handover(target, stream, map_db, progress=False, scenario=None):
+def run_handover(target, stream, map_db, progress=False, scenario=None, pmf=None):
     """The point-mass filter handing over to ``target`` (estimator ``pmf-<target>``; module
     docstring).
 
     ``target`` is one of :data:`HANDOVER_TARGETS`: the scenario's ``[estimator.ekf]`` filter or
     an online mode of the factor graph with its ``[estimator.graph]`` settings. It starts from
     the scenario's prior, leaves out the gravimeter until the handover and fuses the fix of
-    :func:`handover_fix` then.
+    :func:`handover_fix` then. ``pmf``: the point-mass filter's solution of the same stream
+    with the same configuration (:func:`run_pmf`; a study's ``pmf`` run), used instead of
+    running the filter again; its wall time is counted in the handover's
+    (``meta["init_wall_s"]``, ``meta["start_given"]``).
 
     Returns
     -------
@@ -438,13 +441,20 @@ def run_handover(target, stream, map_db, progress=False, scenario=None):
     if target not in HANDOVER_TARGETS:
         raise ValueError(f"unknown handover target {target!r} (expected one of {', '.join(HANDOVER_TARGETS)})")
     scenario = scenario or estimator_scenario(stream)
-    started = time.perf_counter()
-    pmf = run_pmf(stream, map_db, progress=progress, scenario=scenario)
+    started, given = time.perf_counter(), pmf is not None
+    if given:
+        if pmf.estimator != "pmf" or "handover" not in pmf.meta:
+            raise ValueError(f"the handover's start must be a point-mass filter solution (estimator 'pmf'); "
+                             f"got {pmf.estimator!r}")
+        started -= pmf.wall_time_s
+    else:
+        pmf = run_pmf(stream, map_db, progress=progress, scenario=scenario)
+    start_meta = {"start_given": given, "init_wall_s": time.perf_counter() - started}
     fix = handover_fix(pmf)
     name = f"pmf-{target}"
     if fix is None:
         return replace(pmf, estimator=name, wall_time_s=time.perf_counter() - started,
-                       meta={**pmf.meta, "handover_s": np.nan})
+                       meta={**pmf.meta, "handover_s": np.nan, **start_meta})
     if target == "ekf":
         after = run_ekf(stream, map_db, progress=progress, scenario=scenario, fix=fix)
     else:
@@ -453,7 +463,7 @@ def run_handover(target, stream, map_db, progress=False, scenario=None):
     tracks = {key: replace(before.nearest(track.t), t=track.t).until(fix.t_s, track) for key, track in after.tracks.items()}
     return replace(after, estimator=name, tracks=tracks, wall_time_s=time.perf_counter() - started,
                    update_latency_s=np.concatenate([pmf.update_latency_s, after.update_latency_s]),
-                   meta={**after.meta, "handover_s": fix.t_s, "pmf_grid_points": pmf.meta["grid_points"]})
+                   meta={**after.meta, "handover_s": fix.t_s, "pmf_grid_points": pmf.meta["grid_points"], **start_meta})
 
 
 def _psd(cov):

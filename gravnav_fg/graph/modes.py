@@ -692,7 +692,7 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
             init = start_track(run_pmf(stream, map_db, scenario=scenario)).nearest(builder.kf.t)
         init_wall_s = time.perf_counter() - started if init is not None else None
         tracks, latency, info = run_batch(builder, init)
-    meta = {"batch_init": config.batch_init, "batch_start_given": given,
+    meta = {"batch_init": config.batch_init, "start_given": given,
             **({"init_wall_s": init_wall_s} if init_wall_s is not None else {})}
     return _solution("batch", builder, (tracks, latency, info), "smoothed", started, meta)
 

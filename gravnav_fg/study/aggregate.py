@@ -7,11 +7,13 @@ from .. import metrics
 from .spec import BOUND
 from .tasks import read_result
 
-#: The bound each estimator is measured against: filters against the filtering bound, the
-#: fixed-lag smoother's lagged estimate against the fixed-lag bound, smoothed estimates
-#: against the smoothing bound.
+#: The bound each estimator is measured against, by the track it reports: filters (the EKFs,
+#: the point-mass filter and its handover to the EKF) against the filtering bound, the fixed-lag
+#: smoother's lagged estimate (after a handover too) against the fixed-lag bound, smoothed
+#: estimates against the smoothing bound.
 MATCHING_BOUND = {"ekf": "filter", "ekf-map": "filter", "ekf-full": "filter", "fixed-lag": "fixed-lag",
-                  "isam2": "smoother", "batch": "smoother"}
+                  "isam2": "smoother", "batch": "smoother", "pmf": "filter", "pmf-ekf": "filter",
+                  "pmf-fixed-lag": "fixed-lag", "pmf-isam2": "smoother"}
 
 
 class RunAverage:

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..errors import InputError
+from ..estimators import STARTS_FROM
 from ..report.html import write_text_atomic
 from ..report.study import write_study_report
 from ..stream import stream_hash
@@ -129,20 +130,25 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
     with make_executor(executor, workers, scheduler) as pool, \
             tqdm(total=spec.n_runs * (len(spec.estimators) + spec.bounds), desc="compare", unit="task",
                  disable=not progress) as bar:
-        pending, after_fixed_lag = {}, {}
+        pending, waiting = {}, {}     # (run, estimator) -> the tasks that start from its solution
 
         def submit(run, name, stream_file, sha):
             task = (bound_task, spec, run) if name == BOUND else (estimate_task, spec, run, name)
             pending[pool.submit(*task, stream_file, sha)] = ("estimate", run, name)
 
         def schedule(run, stream_file, sha):
-            for name in spec.estimators + ((BOUND,) if spec.bounds else ()):
+            names = spec.estimators + ((BOUND,) if spec.bounds else ())
+            for name in names:
                 path = result_path(spec, run, name, sha)
                 if path.exists():
                     done[(run, name)] = path
                     bar.update(1)
-                elif name == "batch" and "fixed-lag" in spec.estimators and (run, "fixed-lag") not in done:
-                    after_fixed_lag[run] = (stream_file, sha)  # the batch starts from its solution
+            for name in names:
+                source = STARTS_FROM.get(name)
+                if (run, name) in done:
+                    continue
+                if source in spec.estimators and (run, source) not in done:
+                    waiting.setdefault((run, source), []).append((name, stream_file, sha))
                 else:
                     submit(run, name, stream_file, sha)
 
@@ -157,8 +163,8 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
                 finished, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
                 for future in finished:
                     kind, run, name = pending.pop(future)
-                    if name == "fixed-lag" and run in after_fixed_lag:  # done or failed: the batch may go
-                        submit(run, "batch", *after_fixed_lag.pop(run))
+                    for after in waiting.pop((run, name), ()):      # done or failed: those may go
+                        submit(run, *after)
                     try:
                         value = future.result()
                     except InputError:

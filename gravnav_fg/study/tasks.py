@@ -24,7 +24,7 @@ import xarray as xr
 
 from .. import metrics
 from ..cf import with_cf_attributes
-from ..estimators import run_estimator
+from ..estimators import STARTS_FROM, run_estimator
 from ..evaluate import solution_metrics
 from ..provenance import portable_path
 from ..scenario import parse_scenario
@@ -155,13 +155,14 @@ def evaluate(solution, stream, map_db, cost):
     return with_cf_attributes(xr.Dataset(data, attrs={"gravnav_kind": "compare-result"})), summary
 
 
-def _batch_start(spec, run, sha256):
-    """The run's fixed-lag solution, if the study has it for this stream (the batch's start;
-    it carries its own wall time), else None."""
+def _start(spec, run, estimator, sha256):
+    """The run's solution of the estimator ``estimator`` starts from (:data:`STARTS_FROM`), if
+    the study has it for this stream (it carries its own wall time), else None."""
     from ..solution import read_solution
 
-    path = solution_path(spec, run, "fixed-lag")
-    if "fixed-lag" not in spec.estimators or not path.exists():
+    source = STARTS_FROM.get(estimator)
+    path = solution_path(spec, run, source) if source else None
+    if source not in spec.estimators or not path.exists():
         return None
     solution = read_solution(path)
     return solution if solution.stream_hash == sha256 else None
@@ -171,9 +172,11 @@ def estimate_task(spec, run, estimator, stream_file, sha256):
     """Run ``estimator`` on run ``run``'s saved stream; write its solution and result files.
 
     Refuses a stream whose bytes no longer hash to ``sha256`` (every estimator of a run must
-    see the identical file). The batch starts from the run's fixed-lag solution when the study
-    has it (its configured start; the driver runs it first), and its cost then includes that
-    solution's wall time (``init_wall_s``). Returns the run's summary dict.
+    see the identical file). The estimators of :data:`STARTS_FROM` start from the run's
+    solution of the estimator named there when the study has it (the driver runs that one
+    first: the batch from the fixed-lag's, the handovers from the point-mass filter's), and
+    their cost then includes that solution's wall time (``init_wall_s``). Returns the run's
+    summary dict.
     """
     stream = read_stream(stream_file)
     if stream_hash(stream_file) != sha256:
@@ -183,11 +186,11 @@ def estimate_task(spec, run, estimator, stream_file, sha256):
     config = spec.estimator_tables
     run_estimator(estimator, stream_head(stream, WARMUP_S), map_db, lag_s=spec.lag_s, config=config)
     warmup_s = time.perf_counter() - started
-    start = _batch_start(spec, run, sha256) if estimator == "batch" else None
+    start = _start(spec, run, estimator, sha256)
     solution, cost = measured(lambda: run_estimator(estimator, stream, map_db, lag_s=spec.lag_s, config=config,
-                                                    batch_start=start))
+                                                    start=start))
     cost["warmup_s"] = warmup_s
-    if solution.meta.get("batch_start_given"):
+    if solution.meta.get("start_given"):
         cost["init_wall_s"] = start.wall_time_s
         cost["wall_s"] += start.wall_time_s
     solution.stream_hash = sha256

@@ -25,7 +25,7 @@ from gravnav_fg.stream import read_stream, stream_hash, write_stream
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "data" / "scenarios" / "paper-nav-grade.toml"
 #: Estimators of the full study test: every aided estimator.
-STUDY_ESTIMATORS = ("ekf", "ekf-full", "isam2", "fixed-lag", "batch")
+STUDY_ESTIMATORS = ("ekf", "ekf-full", "isam2", "pmf-ekf", "batch", "fixed-lag", "pmf")
 STUDY_DURATION_S = 180.0
 
 
@@ -172,20 +172,22 @@ def test_every_task_runs_in_a_new_process_after_a_warm_up(study):
     assert all(s["warmup_s"] > 0 for s in study.summaries)
 
 
-def test_the_batch_starts_from_the_runs_fixed_lag_solution(study):
-    """The driver runs each run's batch after its fixed-lag smoother, and the batch starts
-    from that solution instead of running the smoother again; its cost includes that
-    solution's wall time."""
+def test_each_estimator_starts_from_the_runs_solution_it_needs(study):
+    """The driver runs each run's batch after its fixed-lag smoother and its ``pmf-ekf`` after
+    its point-mass filter (although the study lists them first), and each starts from that
+    solution instead of computing it again; its cost includes that solution's wall time."""
+    from gravnav_fg.estimators import STARTS_FROM
     from gravnav_fg.solution import read_solution
     from gravnav_fg.study import solution_path
 
     summary = {(s["run"], s["estimator"]): s for s in study.summaries}
     for run in range(study.spec.n_runs):
-        fixed_lag = read_solution(solution_path(study.spec, run, "fixed-lag"))
-        assert read_solution(solution_path(study.spec, run, "batch")).meta["batch_start_given"]
-        batch = summary[(run, "batch")]
-        assert batch["init_wall_s"] == fixed_lag.wall_time_s
-        assert batch["wall_s"] > batch["init_wall_s"] > 0
+        for name in ("batch", "pmf-ekf"):
+            source = read_solution(solution_path(study.spec, run, STARTS_FROM[name]))
+            assert read_solution(solution_path(study.spec, run, name)).meta["start_given"], name
+            cost = summary[(run, name)]
+            assert cost["init_wall_s"] == source.wall_time_s
+            assert cost["wall_s"] > cost["init_wall_s"] > 0
 
 
 def test_the_warm_up_runs_first_on_the_head_of_the_stream(study, monkeypatch, tmp_path):
@@ -194,9 +196,9 @@ def test_the_warm_up_runs_first_on_the_head_of_the_stream(study, monkeypatch, tm
     spec = study.spec
     seen = []
 
-    def fake_run_estimator(name, stream, map_db, lag_s, config, batch_start=None):
+    def fake_run_estimator(name, stream, map_db, lag_s, config, start=None):
         seen.append(float(stream.imu_t[-1]))
-        return real(name, stream, map_db, lag_s=lag_s, config=config, batch_start=batch_start)
+        return real(name, stream, map_db, lag_s=lag_s, config=config, start=start)
 
     real = tasks.run_estimator
     monkeypatch.setattr(tasks, "run_estimator", fake_run_estimator)

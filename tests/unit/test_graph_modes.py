@@ -498,7 +498,7 @@ def test_batch_from_a_saved_fixed_lag_solution_equals_its_own_start(faulty_strea
         assert np.array_equal(getattr(want.tracks["smoothed"], key), getattr(got.tracks["smoothed"], key),
                               equal_nan=True), key
     assert want.counters == got.counters and want.meta["iterations"] == got.meta["iterations"]
-    assert got.meta["batch_start_given"] and not want.meta["batch_start_given"]
+    assert got.meta["start_given"] and not want.meta["start_given"]
     assert got.meta["init_wall_s"] >= start.wall_time_s and got.wall_time_s > start.wall_time_s
     with pytest.raises(ValueError, match="fixed-lag solution of the same stream"):
         modes.run(stream_head(stream, 300.0), map_db, mode="batch", batch_start=start)

@@ -189,3 +189,27 @@ def test_the_target_takes_over_the_point_mass_posterior_at_the_handover(handover
     used = handed.counters.get("gravity_factors", handed.counters.get("gravity_updates", 0) +
                                handed.counters.get("gravity_rejected", 0))
     assert used == np.sum(stream.grav_t[keep] > t_h)
+
+
+def test_a_handover_from_a_saved_point_mass_solution_equals_its_own(handover_run, tmp_path):
+    """``pmf-ekf`` started from the point-mass filter's solution of the same stream, written
+    and read back (a study's ``pmf`` run), is the handover that runs the filter itself, bit for
+    bit, and counts the given solution's wall time as its own; another estimator's solution is
+    refused."""
+    from gravnav_fg.solution import read_solution, write_solution
+
+    stream, map_db, pmf = handover_run
+    write_solution(pmf, tmp_path / "pmf.nc")
+    start = read_solution(tmp_path / "pmf.nc")
+    want = run_estimator("pmf-ekf", stream, map_db)
+    got = run_estimator("pmf-ekf", stream, map_db, start=start)
+    assert got.meta["handover_s"] == want.meta["handover_s"]
+    for key in ("t", "lat", "lon", "h", "v_enu", "q_bn", "pos_cov_m2"):
+        assert np.array_equal(getattr(want.tracks["filtered"], key), getattr(got.tracks["filtered"], key),
+                              equal_nan=True), key
+    assert got.meta["start_given"] and not want.meta["start_given"]
+    assert got.meta["init_wall_s"] >= start.wall_time_s and got.wall_time_s > start.wall_time_s
+    with pytest.raises(ValueError, match="point-mass filter solution"):
+        run_estimator("pmf-ekf", stream, map_db, start=want)
+    with pytest.raises(ValueError, match="starts from no other estimator"):
+        run_estimator("ekf", stream, map_db, start=start)
