@@ -32,7 +32,7 @@ from .. import earth, measurements, noise
 from ..imu_timeline import ImuBuffer, ImuTimeline
 from ..attitude import dcm_from_quat, skew
 from ..measurements import GravityModel
-from ..rows import RowTable
+from ..rows import Column, RowTable
 from ..schema import build_dataclass
 from ..solution import Track
 from . import factors, preintegration as pre
@@ -178,7 +178,7 @@ class KeyframeData:
 
 
 class KeyframeAccumulator:
-    """Readings arranged per keyframe as they arrive (:class:`KeyframeData` as lists).
+    """Readings arranged per keyframe as they arrive (:class:`KeyframeData` as growing columns).
 
     A reading belongs to the keyframe nearest its time (on the IMU grid); one gravimeter
     sample per ``gravity_interval_s`` is used (:func:`gravnav_fg.measurements.gravity_sample_mask`).
@@ -200,7 +200,8 @@ class KeyframeAccumulator:
     def __init__(self, t0, rate_hz, dt_kf_s, gravity_interval_s=0.0):
         self.t0, self.rate, self.gravity_interval_s = float(t0), float(rate_hz), gravity_interval_s
         self.step = max(1, int(round(dt_kf_s * rate_hz)))
-        self.data = KeyframeData([], self.step, [], [], [], [], [], [], [])
+        self.data = KeyframeData(Column(), self.step, Column((2,)), Column((), np.int64), Column(),
+                                 Column((), np.int64), Column(), Column((), np.int64), Column())
         self.now = -np.inf
         self._open = {}             # keyframe -> [log sum (2,), n, gravity sum, n, depth sum, n]
         self._grav_bin = None
@@ -289,10 +290,9 @@ class KeyframeAccumulator:
     def arrays(self):
         """The keyframe data as arrays."""
         d = self.data
-        return KeyframeData(np.array(d.t, float), d.step, np.array(d.log_v, float).reshape(-1, 2),
-                            np.array(d.log_n, np.int64), np.array(d.grav_g, float), np.array(d.grav_n, np.int64),
-                            np.array(d.depth_h, float), np.array(d.depth_n, np.int64),
-                            np.array(d.height_mid, float))
+        return KeyframeData(np.asarray(d.t), d.step, np.asarray(d.log_v), np.asarray(d.log_n), np.asarray(d.grav_g),
+                            np.asarray(d.grav_n), np.asarray(d.depth_h), np.asarray(d.depth_n),
+                            np.asarray(d.height_mid))
 
 
 def keyframe_data(stream, dt_kf_s, gravity_interval_s=0.0):
@@ -349,7 +349,7 @@ class GraphBuilder:
         self.kf = self.accumulator.data
         self.imu_buffer = ImuBuffer(nav_init.t0, imu_rate_hz)
         self.imu_block = self.imu_buffer.take
-        self.map_error_kf, self.map_error_head = [], []
+        self.map_error_kf, self.map_error_head = Column((), bool), Column((), np.int64)
         self.last_kf = None
         return self
 
@@ -584,24 +584,31 @@ class TrackRecorder:
     def track(self, start=0):
         """The Track of the rows from ``start`` on (negative: from the end; default all), sorted
         by time, with the body-frame bias estimates and covariances (NaN where none were
-        computed)."""
+        computed; the ENU covariances are computed at the covariance rows only)."""
         rows = self.rows.columns(start)
         n, first = len(rows["t"]), len(self.rows) - len(rows["t"])
         at = bisect.bisect_left(self.cov_rows, first)
         covs, where = self.covs.columns(at), np.array(self.cov_rows[at:], dtype=int) - first
-        full = {}
-        for name, shape in self.covs.shapes.items():
-            full[name] = np.full((n, *shape), np.nan)
-            full[name][where] = covs[name]
-        order = np.argsort(rows["t"], kind="stable")
-        t, r_e, c_be, v_e, bias = (rows[name][order] for name in ("t", "r_e", "c_be", "v_e", "bias"))
-        pose_cov, vel_cov, bias_cov = (full[name][order] for name in ("pose", "vel", "bias"))
+        t, r_e, c_be, v_e, bias = (rows[name] for name in ("t", "r_e", "c_be", "v_e", "bias"))
         lat, lon, h, v_enu, q_bn = pre.geodetic_from_ecef(r_e, v_e, c_be)
-        att_cov, vel_cov, pos_cov = enu_covariances(r_e, c_be, pose_cov, vel_cov)
-        return Track(t=t, lat=np.atleast_1d(lat), lon=np.atleast_1d(lon), h=np.atleast_1d(h), v_enu=v_enu,
-                     q_bn=q_bn, att_cov_rad2=att_cov, vel_cov_m2_s2=vel_cov, pos_cov_m2=pos_cov,
-                     accel_bias_m_s2=bias[:, :3], gyro_bias_rad_s=bias[:, 3:],
-                     accel_bias_cov_m2_s4=bias_cov[:, :3, :3], gyro_bias_cov_rad2_s2=bias_cov[:, 3:, 3:])
+        enu = enu_covariances(r_e[where], c_be[where], covs["pose"], covs["vel"])
+        att_cov, vel_cov, pos_cov, accel_cov, gyro_cov = (
+            _rows_at(n, where, cov) for cov in (*enu, covs["bias"][:, :3, :3], covs["bias"][:, 3:, 3:]))
+        columns = dict(t=t, lat=np.atleast_1d(lat), lon=np.atleast_1d(lon), h=np.atleast_1d(h), v_enu=v_enu,
+                       q_bn=q_bn, att_cov_rad2=att_cov, vel_cov_m2_s2=vel_cov, pos_cov_m2=pos_cov,
+                       accel_bias_m_s2=bias[:, :3], gyro_bias_rad_s=bias[:, 3:],
+                       accel_bias_cov_m2_s4=accel_cov, gyro_bias_cov_rad2_s2=gyro_cov)
+        if np.any(np.diff(t) < 0):
+            order = np.argsort(t, kind="stable")
+            columns = {name: value[order] for name, value in columns.items()}
+        return Track(**columns)
+
+
+def _rows_at(n, where, values):
+    """``values`` (m, ...) placed at rows ``where`` of n rows, NaN elsewhere."""
+    full = np.full((n, *values.shape[1:]), np.nan)
+    full[where] = values
+    return full
 
 
 def states_from_track(track):

@@ -61,7 +61,13 @@ def geodetic_jacobian(pose, v_e):
     return q, jac
 
 
-@lru_cache(maxsize=2**15)
+#: Points kept by :func:`_geodetic_jacobian`'s cache: a keyframe's factors are evaluated at the
+#: same point a few times in a row (error, Jacobian, innovation); a larger cache only grows an
+#: online run's memory (~0.7 kB a point).
+GEODETIC_CACHE_SIZE = 1024
+
+
+@lru_cache(maxsize=GEODETIC_CACHE_SIZE)
 def _geodetic_jacobian(r_e, rot, v_e):
     rot = np.array(rot).reshape(3, 3)
     v_e = np.array(v_e)
@@ -162,11 +168,18 @@ def gravity_error(map_db, pose, v_e, g_meas, model=measurements.GravityModel()):
 
 def _custom(noise_model, keys, error_fn):
     """Wrap ``error_fn(pose, v_e, *vectors) -> (error, [J_pose, J_vel, ...])`` into a
-    gtsam.CustomFactor on ``keys`` (a Pose3 key, then vector keys)."""
+    gtsam.CustomFactor on ``keys`` (a Pose3 key, then vector keys). The factor keeps its last
+    evaluation: GTSAM's solvers evaluate a factor at the same values more than once (the error
+    after the linearization, the linearization at the step taken)."""
+    last = {}
 
     def callback(this, values, jacobians):
         keys = this.keys()
-        err, jac = error_fn(values.atPose3(keys[0]), *(values.atVector(key) for key in keys[1:]))
+        pose, vectors = values.atPose3(keys[0]), [values.atVector(key) for key in keys[1:]]
+        point = (pose.matrix().tobytes(), *(v.tobytes() for v in vectors))
+        if last.get("point") != point:
+            last["point"], last["value"] = point, error_fn(pose, *vectors)
+        err, jac = last["value"]
         if jacobians is not None:
             for i, block in enumerate(jac):
                 jacobians[i] = block

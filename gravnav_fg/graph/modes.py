@@ -340,7 +340,8 @@ class _Isam2:
 
 class _Isam2Run:
     """Full-history ISAM2, one update per keyframe; at the end the whole trajectory
-    re-linearized once (one Gauss-Newton step)."""
+    re-linearized once (one Gauss-Newton step), after the ISAM2 is released (the step's
+    linear system and the ISAM2's Bayes tree are each about as large as the whole run)."""
 
     def __init__(self, builder, progress=None):
         self.builder, self.solver, self.causal = builder, _Isam2(builder.config), TrackRecorder()
@@ -354,6 +355,7 @@ class _Isam2Run:
         info = {"graph_factors": int(isam.getFactorsUnsafe().nrFactors()), "graph_variables": int(isam.size())}
         causal = self.causal.track()
         estimate = isam.calculateBestEstimate()
+        self.solver.isam = isam = None      # free its Bayes tree before the whole run is re-linearized
         if builder.counters["solver_restarts"]:        # keyframes before the last restart: causal
             estimate = gtsam.Values(estimate)
             for k, (pose, vel, bias) in enumerate(zip(*states_from_track(causal))):

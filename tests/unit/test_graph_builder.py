@@ -1,10 +1,11 @@
-"""The graph builder's priors against the simulator's initial-error draw."""
+"""The graph builder's priors against the simulator's initial-error draw; its track recorder."""
 
 import gtsam
+import pytest
 import numpy as np
 
 from gravnav_fg import earth
-from gravnav_fg.graph.builder import GraphBuilder, graph_config_from_scenario
+from gravnav_fg.graph.builder import GraphBuilder, TrackRecorder, enu_covariances, graph_config_from_scenario
 from gravnav_fg.graph.preintegration import navstate_from_geodetic
 from gravnav_fg.scenario import parse_scenario, with_value
 from gravnav_fg.simulation import draw_initial_error, simulate
@@ -46,3 +47,39 @@ def test_pose_and_velocity_priors_hold_the_simulated_initial_error():
         nees_vel.append(dv @ np.linalg.solve(vel_cov, dv))
     assert abs(np.mean(nees_pose) / 5.0 - 1.0) < 0.05, np.mean(nees_pose)
     assert np.mean(nees_vel) < 3.0, np.mean(nees_vel)
+
+
+def test_track_recorder_sorts_rows_and_puts_each_covariance_at_its_row():
+    """Rows added out of time order, covariances at some: the Track is in time order, each
+    covariance is the ENU rotation of its own row's marginals (:func:`enu_covariances` of that
+    row alone), NaN at the rows without; a tail (``start``) holds the last rows only."""
+    rng = np.random.default_rng(3)
+    recorder, added = TrackRecorder(), {}
+    for t in (0.0, 2.0, 1.0, 3.0, 5.0, 4.0):
+        state = navstate_from_geodetic(np.radians(30 + t / 100), np.radians(124.0), -5.0, rng.normal(size=3),
+                                       np.array([1.0, 0.0, 0.0, 0.0]))
+        bias = gtsam.imuBias.ConstantBias(rng.normal(size=3), rng.normal(size=3))
+        covs = None
+        if t in (2.0, 5.0):
+            covs = [a @ a.T for a in (rng.normal(size=(6, 6)), rng.normal(size=(3, 3)), rng.normal(size=(6, 6)))]
+        recorder.add(t, state.pose(), state.velocity(), bias, *(covs or ()))
+        added[t] = (state, covs)
+    track = recorder.track()
+    np.testing.assert_array_equal(track.t, np.arange(6.0))
+    for i, t in enumerate(track.t):
+        state, covs = added[t]
+        lat, _, _ = earth.ecef_to_geodetic(*state.pose().translation())
+        assert track.lat[i] == pytest.approx(lat, abs=1e-12)
+        if covs is None:
+            assert np.isnan(track.pos_cov_m2[i]).all() and np.isnan(track.gyro_bias_cov_rad2_s2[i]).all()
+            continue
+        att, vel, pos = enu_covariances(state.pose().translation(), state.pose().rotation().matrix(), *covs[:2])
+        np.testing.assert_allclose(track.att_cov_rad2[i], att, rtol=1e-12)
+        np.testing.assert_allclose(track.vel_cov_m2_s2[i], vel, rtol=1e-12)
+        np.testing.assert_allclose(track.pos_cov_m2[i], pos, rtol=1e-12)
+        np.testing.assert_array_equal(track.accel_bias_cov_m2_s4[i], covs[2][:3, :3])
+        np.testing.assert_array_equal(track.gyro_bias_cov_rad2_s2[i], covs[2][3:, 3:])
+    tail = recorder.track(-2)
+    np.testing.assert_array_equal(tail.t, [4.0, 5.0])
+    np.testing.assert_array_equal(tail.pos_cov_m2[1], track.pos_cov_m2[5])
+    assert np.isnan(tail.pos_cov_m2[0]).all()

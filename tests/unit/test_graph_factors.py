@@ -187,6 +187,27 @@ def test_custom_factor_whitening_and_freeze():
     assert abs(frozen.error(moved) - fac.error(values)) > 1e-3 * fac.error(values)
 
 
+def test_a_custom_factor_kept_evaluation_follows_the_values():
+    """A factor evaluated at A, then B, then A again gives at each point what a fresh factor
+    gives there (error and linearization): its kept last evaluation is never stale."""
+    rng = np.random.default_rng(8)
+    map_db = random_map(rng, smooth=True)
+    pose, vel = pose_vel(random_state(rng))
+    points = []
+    for shift, dv in ((np.zeros(6), np.zeros(3)), (np.array([0, 0, 1e-3, 40.0, -25.0, 2.0]), np.array([0.3, 0, 0]))):
+        values = gtsam.Values()
+        values.insert(X0, pose.retract(shift))
+        values.insert(V0, vel + dv)
+        points.append(values)
+    make = lambda: factors.gravity_factor(X0, V0, map_db, 9.79, factors.noise_model(1, 5e-5))  # noqa: E731
+    kept = make()
+    for values in (points[0], points[1], points[0], points[1]):
+        fresh = make()
+        assert kept.error(values) == fresh.error(values)
+        np.testing.assert_array_equal(kept.linearize(values).jacobian()[0], fresh.linearize(values).jacobian()[0])
+    assert kept.error(points[0]) != kept.error(points[1])
+
+
 @pytest.mark.parametrize("robust", ["huber", "cauchy"])
 def test_robust_kernels_down_weight_outliers_only(robust):
     gaussian, kernel = factors.noise_model(2, 0.8), factors.noise_model(2, 0.8, robust)

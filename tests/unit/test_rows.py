@@ -1,9 +1,9 @@
-"""RowTable against plain lists of rows, across block boundaries."""
+"""Column and RowTable against plain lists of rows, across block boundaries."""
 
 import numpy as np
 import pytest
 
-from gravnav_fg.rows import BLOCK, RowTable
+from gravnav_fg.rows import BLOCK, Column, RowTable
 
 
 def test_columns_equal_the_stacked_rows_from_any_start():
@@ -27,3 +27,23 @@ def test_empty_table_and_incomplete_rows():
     assert table.columns()["v"].shape == (0, 3) and len(table) == 0
     with pytest.raises(ValueError, match="columns"):
         table.append(t=1.0)
+
+
+def test_a_column_indexes_and_converts_as_the_list_of_its_values():
+    rng = np.random.default_rng(1)
+    pairs, counts = Column((2,)), Column((), np.int64)
+    want_pairs, want_counts = rng.normal(size=(BLOCK + 5, 2)), rng.integers(0, 9, BLOCK + 5)
+    for v, n in zip(want_pairs, want_counts):
+        pairs.append(v)
+        counts.append(n)
+    assert len(pairs) == BLOCK + 5
+    for i in (0, BLOCK - 1, BLOCK, BLOCK + 4, -1, -(BLOCK + 5)):
+        assert np.array_equal(pairs[i], want_pairs[i]) and counts[i] == want_counts[i], i
+    with pytest.raises(IndexError):
+        pairs[BLOCK + 5]
+    with pytest.raises(IndexError):
+        pairs[-(BLOCK + 6)]
+    assert np.array_equal(np.asarray(pairs), want_pairs) and np.asarray(counts).dtype == np.int64
+    assert np.array_equal(np.asarray(counts), want_counts)
+    assert np.array_equal(pairs.tail(BLOCK + 2), want_pairs[BLOCK + 2:])
+    assert np.asarray(Column((3,))).shape == (0, 3)
