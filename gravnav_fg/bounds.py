@@ -46,7 +46,7 @@ from .errors import StreamError
 from .measurements import (GravityModel, gravity_residual, gravity_sample_mask, log_residual_body,
                            map_error_model_from_scenario, position_jacobian_m)
 from .metrics import match_times
-from .online import IMU_CHUNK
+from .online import imu_chunks
 from .start import estimator_scenario
 
 #: The kinds of bound, in the order filtering >= fixed-lag >= smoothing.
@@ -103,8 +103,7 @@ class BoundRecursion:
 def _interval_specific_force(stream, t_epochs):
     """Mean body-frame specific force (m/s^2) over each interval (t[k], t[k+1]], (K-1, 3)."""
     total = np.zeros((len(t_epochs) - 1, 3))
-    for start in range(0, len(stream.imu_t), IMU_CHUNK):         # a stream file's IMU is read in chunks
-        t, dv = stream.imu_t[start:start + IMU_CHUNK], stream.imu_dv[start:start + IMU_CHUNK]
+    for t, _, dv in imu_chunks(stream):
         k = np.searchsorted(t_epochs, t - 1e-9, side="left") - 1     # interval of each increment
         inside = (k >= 0) & (k < len(t_epochs) - 1)
         np.add.at(total, k[inside], dv[inside])

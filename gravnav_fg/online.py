@@ -61,6 +61,14 @@ def stream_samples(stream, single=False):
 IMU_CHUNK = 1 << 16
 
 
+def imu_chunks(stream, chunk=IMU_CHUNK):
+    """A stream's IMU samples as (t, dtheta, dv) arrays of at most ``chunk`` samples (a stream
+    file's IMU read piece by piece)."""
+    for start in range(0, len(stream.imu_t), chunk):
+        rows = slice(start, start + chunk)
+        yield stream.imu_t[rows], stream.imu_dtheta[rows], stream.imu_dv[rows]
+
+
 def _stream_blocks(stream, chunk=IMU_CHUNK):
     series = ((stream.log_t, stream.log_v), (stream.grav_t, stream.grav_g), (stream.depth_t, stream.depth_h))
     t_all = np.concatenate([np.asarray(t, float) for t, _ in series])
@@ -73,9 +81,7 @@ def _stream_blocks(stream, chunk=IMU_CHUNK):
         t, values = series[kind[i]]
         return KINDS[kind[i]], float(t[row[i]]), values[row[i]]
 
-    for start in range(0, len(stream.imu_t), chunk):
-        t = stream.imu_t[start:start + chunk]
-        dtheta, dv = stream.imu_dtheta[start:start + chunk], stream.imu_dv[start:start + chunk]
+    for t, dtheta, dv in imu_chunks(stream, chunk):
         lo = 0
         # a measurement comes after the IMU samples up to its time: those before this chunk's
         # last sample are placed here, the others once the next chunk is read
