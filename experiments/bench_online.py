@@ -2,6 +2,7 @@
 latency, and its memory over a long run fed sample block by sample block.
 
     python experiments/bench_online.py [--quick] [--seed 3] [--hours H] [--worker-minutes M]
+                                       [--study-runs N] [--parts live,long,workers,study]
 
 1. Simulates the paper scenario (``paper-nav-grade.toml``) for 60 min (``--quick``: 10 min),
    replays it as fast as possible (``gravnav_fg.live.replay``, one protocol line per sample)
@@ -23,8 +24,13 @@ latency, and its memory over a long run fed sample block by sample block.
    processes (each one's is printed, with the resident set after the imports alone), and
    ``figure: streaming_worker_peak_rss_mb``, the largest of the estimators whose memory does
    not grow with the run (all but ``isam2`` and ``batch``, which hold the whole run's graph).
+4. Runs the headline study (``experiments/ekf_vs_smoother.py``'s: every aided estimator, the
+   free-inertial reference and the bounds) over ``--study-runs`` runs (default 20; ``--quick``:
+   2 runs of 10 min) of 300 min on all cores, from simulation to report: ``figure:
+   study_wall_s`` (with fewer than 20 runs, the measured wall time scaled to 20 runs, said so),
+   and each estimator's mean task wall time per run (where the time goes).
 
-Exits 1 when a figure could not be measured.
+``--parts`` runs some of them (default all). Exits 1 when a figure could not be measured.
 """
 
 import io
@@ -37,7 +43,7 @@ import time
 import numpy as np
 from _common import PAPER_SCENARIO, argument_parser, print_figure
 
-from gravnav_fg.estimators import run_estimator
+from gravnav_fg.estimators import AIDED, run_estimator
 from gravnav_fg.live import LiveRun, replay, serve
 from gravnav_fg.scenario import parse_scenario, with_duration
 from gravnav_fg.simulation import simulate
@@ -72,7 +78,7 @@ WHOLE_RUN = ("isam2", "batch")
 #: the imports, the process's peak and the run's wall time (s).
 WORKER = """
 import sys, time
-from gravnav_fg.estimators import run_estimator
+from gravnav_fg.estimators import AIDED, run_estimator
 from gravnav_fg.gravity.io import read_grid
 from gravnav_fg.simulation import check_map_identity
 from gravnav_fg.stream import read_stream
@@ -115,29 +121,70 @@ def worker(path, map_path, name):
     return tuple(float(v) for v in done.stdout.split()[-3:])
 
 
+#: The runs the study figure is named for.
+STUDY_RUNS = 20
+
+
+def study_figures(runs, minutes, seed, directory):
+    """(wall time s of the headline study, {estimator: mean task wall s per run})."""
+    from gravnav_fg.study import run_study
+
+    started = time.perf_counter()
+    study = run_study(directory, estimators=AIDED, scenario=PAPER_SCENARIO, runs=runs, seed=seed,
+                      duration_s=minutes * 60.0)
+    wall = time.perf_counter() - started
+    if study.failures:
+        print(f"study failures: {study.failures}")
+        return np.nan, {}
+    return wall, {name: agg["wall_s"] for name, agg in study.aggregate.items()}
+
+
 def main(argv=None):
     parser = argument_parser(__doc__, "10-min live replay, 3-h long run", seed=3)
     parser.add_argument("--hours", type=float, help="length of the long run (default 24, --quick 3)")
     parser.add_argument("--worker-minutes", type=float, help="stream length of the worker-memory runs "
                                                              "(default 300, --quick 30)")
+    parser.add_argument("--study-runs", type=int, help=f"runs of the study (default {STUDY_RUNS}, --quick 2)")
+    parser.add_argument("--parts", default=",".join(PARTS), help=f"what to run, of {','.join(PARTS)}")
     args = parser.parse_args(argv)
+    parts = args.parts.split(",")
+    if unknown := set(parts) - set(PARTS):
+        parser.error(f"--parts: unknown {', '.join(sorted(unknown))} (expected some of {','.join(PARTS)})")
+    ok = True
+    if "live" in parts:
+        ok &= live_part(args)
+    if "long" in parts:
+        ok &= long_part(args)
+    if "workers" in parts:
+        ok &= workers_part(args)
+    if "study" in parts:
+        ok &= study_part(args)
+    return 0 if ok else 1
+
+
+def live_part(args):
+    live_s = 600.0 if args.quick else 3600.0
     text = PAPER_SCENARIO.read_text()
-    live_s, long_s = (600.0, 3 * 3600.0) if args.quick else (3600.0, 24 * 3600.0)
-    if args.hours is not None:
-        long_s = args.hours * 3600.0
     stream, map_db = simulate(parse_scenario(with_duration(text, live_s, str(PAPER_SCENARIO))), seed=args.seed)
     ratio, p99, equal = live_figures(stream, map_db)
     ok = print_figure("live_realtime_ratio", ratio, "x")
     ok &= print_figure("live_p99_latency_ms", p99, "ms")
     print(f"live estimates equal to the file runner's: {equal}")
-    ok &= bool(equal)
-    del stream
+    return ok and bool(equal)
+
+
+def long_part(args):
+    long_s = 3600.0 * (args.hours if args.hours is not None else 3.0 if args.quick else 24.0)
     with tempfile.TemporaryDirectory() as directory:
         _, rss, wall = worker(*simulated_files(long_s, args.seed, directory, truth=False), "fixed-lag")
-    ok &= print_figure("fixedlag_24h_peak_rss_mb", rss, "MB")
+    ok = print_figure("fixedlag_24h_peak_rss_mb", rss, "MB")
     ok &= print_figure("fixedlag_24h_realtime_ratio", long_s / wall, "x")
     if long_s != 24 * 3600.0:
         print(f"(the long run is {long_s / 3600:g} h; the '24h' figures hold its values)")
+    return ok
+
+
+def workers_part(args):
     minutes = args.worker_minutes or (30.0 if args.quick else 300.0)
     peaks = {}
     with tempfile.TemporaryDirectory() as directory:
@@ -145,11 +192,28 @@ def main(argv=None):
         for name in WORKER_ESTIMATORS:
             libs, peaks[name], _ = worker(*files, name)
             print(f"study worker, {name}: peak RSS {peaks[name]:.0f} MB (after the imports {libs:.0f} MB)")
-    ok &= print_figure("study_worker_peak_rss_mb", max(peaks.values()), "MB")
+    ok = print_figure("study_worker_peak_rss_mb", max(peaks.values()), "MB")
     ok &= print_figure("streaming_worker_peak_rss_mb", max(v for k, v in peaks.items() if k not in WHOLE_RUN), "MB")
     if minutes != 300.0:
         print(f"(worker streams of {minutes:g} min; the figures are for 300 min by name)")
-    return 0 if ok else 1
+    return ok
+
+
+def study_part(args):
+    runs = args.study_runs or (2 if args.quick else STUDY_RUNS)
+    minutes = 10.0 if args.quick else 300.0
+    with tempfile.TemporaryDirectory() as directory:
+        wall, per_run = study_figures(runs, minutes, args.seed, directory)
+    for name, seconds in per_run.items():
+        print(f"study task wall, {name}: {seconds:.1f} s per run")
+    ok = print_figure("study_wall_s", wall * STUDY_RUNS / runs, "s")
+    if runs != STUDY_RUNS or minutes != 300.0:
+        print(f"(measured {wall:.0f} s for {runs} runs of {minutes:g} min, scaled to {STUDY_RUNS} runs)")
+    return ok
+
+
+#: The parts of the benchmark, in order.
+PARTS = ("live", "long", "workers", "study")
 
 
 if __name__ == "__main__":

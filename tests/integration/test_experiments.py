@@ -17,7 +17,7 @@ SCRIPTS = sorted(p.name for p in (ROOT / "experiments").glob("[!_]*.py"))
 SHORTER = {
     "bench_ekf.py": ["--repeat", "1"],
     "bench_map.py": [],
-    "bench_online.py": ["--hours", "0.5", "--worker-minutes", "5"],
+    "bench_online.py": ["--hours", "0.5", "--worker-minutes", "5", "--study-runs", "1"],
     "bench_sim.py": ["--repeat", "1"],
     "bench_smoother.py": ["--modes", "fixed-lag,batch"],
     "bounds.py": ["--estimators", "ekf-full,batch", "--study-dir", "{tmp}/study", "--out", "{tmp}/report"],
