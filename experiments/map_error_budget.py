@@ -5,9 +5,12 @@
 For each true-field realization (``0`` = the scenario's own field and map seeds; any other
 number sets both), samples map minus truth (:meth:`MapDatabase.anomaly` against the true
 field, the map's production error included) along the scenario's true track once per second,
-and fits the first-order Gauss-Markov model of :class:`gravnav_fg.measurements.MapErrorModel`:
-the stationary sigma (the RMS about zero, since a map error of one realization has no known
-mean) and the e-folding length of the sample autocorrelation along the distance travelled.
+and fits the first-order Gauss-Markov model of :class:`gravnav_fg.measurements.MapErrorModel`
+(:func:`gravnav_fg.gravity.budget.gauss_markov_fit`): the stationary sigma (the RMS about zero,
+since a map error of one realization has no known mean) and the e-folding length of the sample
+autocorrelation along the distance travelled. ``gravnav map error-budget`` measures the same
+for the scenario's own realization, and the field model's budget over the area, and writes the
+table into the scenario.
 
 Prints per realization and ``figure: map_error_sigma_mgal``, ``figure: map_error_length_km``
 (means over the realizations) and ``figure: map_error_mean_mgal`` (mean over the track, as a
@@ -20,9 +23,8 @@ from pathlib import Path
 
 import numpy as np
 from _common import PAPER_SCENARIO, argument_parser, print_figure
-from scipy import signal
 
-from gravnav_fg import earth
+from gravnav_fg.gravity import budget
 from gravnav_fg.scenario import parse_scenario, with_duration, with_value
 from gravnav_fg.simulation import build_field_and_map
 from gravnav_fg.trajectory import generate_truth
@@ -32,26 +34,7 @@ def along_track_error(scenario):
     """(distance along the track (m), map minus true anomaly (mGal)), once per second."""
     truth = generate_truth(scenario)
     field, map_db = build_field_and_map(scenario, truth)
-    every = max(1, int(round(scenario.imu.rate_hz)))
-    lat, lon, h = truth.lat[::every], truth.lon[::every], truth.h[::every]
-    r = np.stack(earth.geodetic_to_ecef(lat, lon, h), -1)
-    distance = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(r, axis=0), axis=1))])
-    mapped, inside = map_db.anomaly(lat, lon)
-    error = (np.where(inside, mapped, np.nan) - field(lat, lon)) / earth.MGAL
-    return distance, error
-
-
-def gauss_markov_fit(distance_m, error_mgal):
-    """(sigma (mGal), e-folding length (m)) of an along-track error sampled at about even
-    spacing: sigma = RMS, length = distance where the autocorrelation first drops below 1/e."""
-    e = np.asarray(error_mgal, float)
-    sigma = float(np.sqrt(np.mean(e**2)))
-    centred = e - e.mean()
-    acf = signal.correlate(centred, centred, mode="full", method="fft")[len(e) - 1:]
-    acf = acf / acf[0]
-    below = np.flatnonzero(acf < np.exp(-1.0))
-    spacing = float(np.mean(np.diff(distance_m)))
-    return sigma, (float(below[0]) * spacing if below.size else np.nan)
+    return budget.along_track_error(truth, field, map_db)
 
 
 def main(argv=None):
@@ -71,7 +54,7 @@ def main(argv=None):
         if not np.all(np.isfinite(error)):
             print(f"could not measure: the track leaves the map (field seed {seed})", file=sys.stderr)
             return 1
-        sigma, length = gauss_markov_fit(distance, error)
+        sigma, length = budget.gauss_markov_fit(distance, error)
         sigmas.append(sigma)
         lengths.append(length)
         means.append(float(np.mean(error)))

@@ -46,6 +46,10 @@ VARIABLES = (
     ("innov_log_s", {"units": "m2 s-2", "long_name": "log velocity innovation covariance"}),
     ("innov_*_accepted", {"units": "1", "long_name": "{0} innovation passed the gate (1) or was rejected (0)"}),
     ("update_latency_s", {"units": "s", "long_name": "wall-clock duration of each estimator update"}),
+    ("map_error_node_lat_deg", {"units": "degrees_north", "long_name": "latitude of each map-error node"}),
+    ("map_error_node_lon_deg", {"units": "degrees_east", "long_name": "longitude of each map-error node"}),
+    ("map_error_node_mgal", {"units": "mGal", "long_name": "estimated map error (map minus truth) at each node"}),
+    ("map_error_node_sigma_mgal", {"units": "mGal", "long_name": "1-sigma of the estimated map error at each node"}),
     ("*_att_cov_rad2", {"units": "rad2", "long_name": "attitude error covariance about east, north, up ({0})"}),
     ("*_vel_cov_m2_s2", {"units": "m2 s-2", "long_name": "east-north velocity error covariance ({0})"}),
     ("*_pos_cov_m2", {"units": "m2", "long_name": "east-north position error covariance ({0})"}),
@@ -92,6 +96,7 @@ VARIABLES = (
     ("lat", {"units": "degrees_north", "long_name": "latitude", "standard_name": "latitude", "axis": "Y"}),
     ("lon", {"units": "degrees_east", "long_name": "longitude", "standard_name": "longitude", "axis": "X"}),
     ("z", {"units": "mGal", "long_name": "free-air gravity anomaly"}),
+    ("z_sigma", {"units": "mGal", "long_name": "1-sigma of the free-air gravity anomaly's error"}),
 )
 
 _COMPILED = [(re.compile(re.escape(pattern).replace(r"\*", "(.+)") + r"\Z"), attrs) for pattern, attrs in VARIABLES]

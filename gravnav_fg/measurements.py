@@ -13,9 +13,12 @@ quantities with respect to its NavState tangent.
   summary another estimator hands over (:class:`PositionFix`; the point-mass filter's, see
   :func:`gravnav_fg.pmf.handover_fix`).
 - Map error (not in the paper): the map's along-track error as a first-order Gauss-Markov
-  process in distance travelled (:class:`MapErrorModel`), an extra term of Z_g.
+  process in distance travelled (:class:`MapErrorModel`), an extra term of Z_g; or the same
+  budget as a random field over the map (``model = "field"``,
+  :mod:`gravnav_fg.gravity.error_field`).
 """
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -77,7 +80,12 @@ class MapErrorModel:
     distance: the error belongs to the map, not to the clock).
 
     Set it in a scenario's ``[estimator.map_error]`` table; ``sigma_mgal`` = 0 (the default)
-    switches it off, the paper's white V_g.
+    switches it off, the paper's white V_g. With ``model = "field"`` the same sigma and length
+    describe a random field over the map (:meth:`field`): the batch smoother carries it on a
+    lattice of map-error nodes, so that every visit of a place reads the same error; the
+    filters and the online smoothers, which cannot carry every node, keep this along-track
+    process with the same sigma and length (their best practical approximation: exact on a
+    track that never comes back, overconfident where it does).
 
     Attributes
     ----------
@@ -85,10 +93,21 @@ class MapErrorModel:
         Stationary 1-sigma of the map error, mGal.
     length_km : float
         Correlation (e-folding) length along the track, km.
+    model : str
+        ``"along-track"`` (default) or ``"field"``.
+    node_spacing_km, margin_km : float
+        The field's node lattice (:class:`gravnav_fg.gravity.error_field.MapErrorField`).
+    map_identity : str
+        The identity of the map the budget was measured for (``gravnav map error-budget``
+        writes it); the estimators warn when they are given another map (:meth:`check_map`).
     """
 
     sigma_mgal: float = field(default=0.0, metadata={"min": 0.0})
     length_km: float = field(default=3.0, metadata={"min": 0.0, "exclusive": True})
+    model: str = field(default="along-track", metadata={"choices": ("along-track", "field")})
+    node_spacing_km: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})
+    margin_km: float = field(default=0.0, metadata={"min": 0.0})
+    map_identity: str = ""
 
     @property
     def enabled(self):
@@ -104,6 +123,20 @@ class MapErrorModel:
         sigma_w^2), sigma_w in m/s^2."""
         phi = np.exp(-np.asarray(distance_m, float) / (self.length_km * 1e3))
         return phi, self.sigma_m_s2 * np.sqrt(-np.expm1(-2.0 * np.asarray(distance_m, float) / (self.length_km * 1e3)))
+
+    def field(self):
+        """The spatial model of this budget (:class:`gravnav_fg.gravity.error_field.MapErrorField`),
+        or None unless ``model = "field"`` and the model is enabled."""
+        if not (self.enabled and self.model == "field"):
+            return None
+        from .gravity.error_field import MapErrorField
+        return MapErrorField(self.sigma_mgal, self.length_km, self.node_spacing_km, self.margin_km)
+
+    def check_map(self, map_db):
+        """Warn (``UserWarning``) when the budget was measured for another map than ``map_db``."""
+        if self.enabled and self.map_identity and self.map_identity != map_db.identity:
+            warnings.warn(f"[estimator.map_error] was measured for map {self.map_identity}, but the map given "
+                          f"is {map_db.identity}: re-measure it (gravnav map error-budget)", stacklevel=2)
 
 
 def map_error_model_from_scenario(scenario):

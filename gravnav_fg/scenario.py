@@ -459,6 +459,31 @@ def with_value(text, table, key, value, source="<scenario>"):
                                                   f"[{table}] table)")
 
 
+def with_table(text, table, values, comment="", source="<scenario>"):
+    """Scenario text with TOML table ``[table]`` replaced by ``values`` (a dict of strings and
+    numbers; the old table's lines, up to the next table header, are dropped; appended at the
+    end if there was none), headed by ``comment`` lines; the result must parse."""
+    lines = text.splitlines(keepends=True)
+    start = next((i for i, line in enumerate(lines) if line.split("#", 1)[0].strip() == f"[{table}]"), None)
+    end = start
+    if start is not None:
+        end = next((i for i in range(start + 1, len(lines)) if lines[i].split("#", 1)[0].strip().startswith("[")),
+                   len(lines))
+        while len(lines) > end > start + 1 and lines[end - 1].lstrip().startswith("#"):   # the next table's
+            end -= 1
+    block = [f"# {line}\n" for line in comment.splitlines()] + [f"[{table}]\n"]
+    block += [f"{key} = {json.dumps(value)}\n" for key, value in values.items()]
+    if start is None:
+        head = "".join(lines).rstrip("\n") + "\n\n"
+        new = head + "".join(block)
+    else:
+        while start > 0 and lines[start - 1].lstrip().startswith("#"):        # this table's comments
+            start -= 1
+        new = "".join(lines[:start] + block + lines[end:])
+    parse_scenario(new, source)
+    return new
+
+
 def with_duration(text, duration_s, source="<scenario>"):
     """Scenario text with ``[scenario] duration_s`` replaced (the motion is cut there)."""
     return with_value(text, "scenario", "duration_s", float(duration_s), source)

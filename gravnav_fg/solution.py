@@ -2,10 +2,11 @@
 
 A :class:`Solution` holds one or more named :class:`Track` s (the EKF's ``filtered``; the
 smoother's ``causal`` and ``smoothed`` or ``lagged``), the innovations of each measurement
-kind (for NIS), counters (gating rejections, positions outside the map), timing and the
+kind (for NIS), the map-error field's nodes where the batch smoother estimated one
+(``map_error_nodes``), counters (gating rejections, positions outside the map), timing and the
 content hash of the stream it was computed from. The NetCDF layout is flat: a variable
 ``<track>_<name>`` along dimension ``<track>_time`` and ``innov_<kind>_<name>`` along
-``innov_<kind>_time``. Variables carry CF ``units`` and ``long_name`` (:mod:`gravnav_fg.cf`;
+``innov_<kind>_time``; ``map_error_node_<name>`` along ``map_error_node``. Variables carry CF ``units`` and ``long_name`` (:mod:`gravnav_fg.cf`;
 the arrays of an estimator's ``extra`` whose columns have different units, e.g. the EKF's
 ``sigma_state``, have a ``comment`` giving each column's instead); the file has the CF global
 attributes of :func:`gravnav_fg.stream.write_dataset_atomic`.
@@ -42,6 +43,9 @@ BIAS_FIELDS = {
     "accel_bias_cov_m2_s4": ("axis3", "axis3b"),
 }
 INNOVATION_FIELDS = {"t": (), "z": ("dim",), "s": ("dim", "dimb"), "accepted": ()}
+#: Arrays of a solution's map-error field nodes (:mod:`gravnav_fg.gravity.error_field`): node
+#: position, estimated map error (map minus truth) and its 1-sigma.
+MAP_ERROR_NODE_FIELDS = ("lat_deg", "lon_deg", "mgal", "sigma_mgal")
 #: Track fields where NaN means "not computed at this epoch" (the smoothers compute marginal
 #: covariances every ``covariance_stride`` keyframes; the free-inertial SINS has none).
 UNCERTAINTY_FIELDS = ("att_cov_rad2", "vel_cov_m2_s2", "pos_cov_m2", "gyro_bias_cov_rad2_s2", "accel_bias_cov_m2_s4")
@@ -150,6 +154,7 @@ class Solution:
     update_latency_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     stream_hash: str = ""
     meta: dict = field(default_factory=dict)
+    map_error_nodes: dict = field(default_factory=dict)
 
 
 def _dims(prefix, trailing):
@@ -172,6 +177,8 @@ def solution_to_dataset(solution):
         for key, trailing in INNOVATION_FIELDS.items():
             value = np.asarray(getattr(inn, key), bool if key == "accepted" else float)
             data[f"{prefix}_{key}"] = (_dims(prefix, trailing), value.astype(np.int8) if key == "accepted" else value)
+    for key, value in solution.map_error_nodes.items():
+        data[f"map_error_node_{key}"] = (("map_error_node",), np.asarray(value, float))
     data["update_latency_s"] = (("update",), np.asarray(solution.update_latency_s, float))
     attrs = {
         "gravnav_kind": "solution",
@@ -245,6 +252,8 @@ def read_solution(path):
             update_latency_s=ds["update_latency_s"].values,
             stream_hash=ds.attrs["stream_hash"],
             meta=json.loads(ds.attrs["meta"]),
+            map_error_nodes={key: ds[f"map_error_node_{key}"].values for key in MAP_ERROR_NODE_FIELDS
+                             if f"map_error_node_{key}" in ds},
         )
     except (KeyError, json.JSONDecodeError) as exc:
         raise StreamError(path, str(exc), "solution metadata is missing or corrupt") from None

@@ -242,6 +242,7 @@ class Ekf:
         self.map_db, self.nav_init, self.log_model, self.fix = map_db, nav_init, log_model, fix
         self.tuning = tuning = tuning_from_scenario(scenario, config)
         self.map_error = map_error_model_from_scenario(scenario) if config.map_error_state else MapErrorModel()
+        self.map_error.check_map(map_db)
         self.accel_bias_states = tuning.accel_tau_s is not None
         self.n_nav = N_STATES_ACCEL if self.accel_bias_states else N_STATES   # index of the map-error state
         self.n_states = self.n_nav + (1 if self.map_error.enabled else 0)

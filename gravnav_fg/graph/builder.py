@@ -13,7 +13,11 @@ With a map-error model (``[estimator.map_error]``, :class:`gravnav_fg.measuremen
 keyframe 0 and every keyframe with a gravimeter sample carry the map error M(k), linked to the
 previous one by the Gauss-Markov transition over the distance travelled between them, and the
 gravity factors read Z_g - M(k). (M only where it is observed: one M per keyframe makes the
-fixed-lag update several times slower.)
+fixed-lag update several times slower.) With ``model = "field"`` the batch mode carries the
+map error as a field instead (:meth:`GraphBuilder.use_map_field`): 1-vector nodes N(n) on a
+lattice around the track, the Gauss-Markov random field's node residuals between them
+(:mod:`gravnav_fg.gravity.error_field`), and gravity factors that read the four nodes of their
+cell; the online modes keep the along-track M(k) with the same budget.
 
 Measurement factors are made as Python custom factors (:mod:`.factors`). The online modes put
 them into ISAM2 as they are, so that relinearization re-evaluates their Jacobians at the new
@@ -31,6 +35,7 @@ import numpy as np
 from .. import earth, measurements, noise
 from ..imu_timeline import ImuBuffer, ImuTimeline
 from ..attitude import dcm_from_quat, skew
+from ..gravity.error_field import NodeLattice, stencil_matrix
 from ..measurements import GravityModel
 from ..rows import Column, RowTable
 from ..schema import build_dataclass
@@ -58,6 +63,11 @@ def B(k):
 def M(k):
     """Map-error key of keyframe k (a 1-vector, m/s^2; only with a map-error model)."""
     return gtsam.symbol("m", k)
+
+
+def N(n):
+    """Key of map-error field node n (a 1-vector, m/s^2; :meth:`GraphBuilder.use_map_field`)."""
+    return gtsam.symbol("n", n)
 
 
 @dataclass(frozen=True)
@@ -361,6 +371,8 @@ class GraphBuilder:
         self.gravity_model = GravityModel(config.lookup, config.gradient)
         self.map_error = (measurements.map_error_model_from_scenario(scenario) if config.map_error_state
                           else measurements.MapErrorModel())
+        self.map_error.check_map(map_db)
+        self.field_lattice, self.field_nodes = None, None
         cfg = config
         grav = (cfg.gravity_sigma_mgal * earth.MGAL if cfg.gravity_sigma_mgal is not None
                 else noise.gravity_sigma(scenario.gravimeter, scenario.map))
@@ -440,7 +452,7 @@ class GraphBuilder:
         graph.add(gtsam.PriorFactorPose3(X(k), state.pose(), gtsam.noiseModel.Gaussian.Covariance(cov)))
         graph.add(gtsam.PriorFactorVector(V(k), state.velocity(), gtsam.noiseModel.Gaussian.Covariance(vel_cov)))
         graph.add(gtsam.PriorFactorConstantBias(B(k), bias, gtsam.noiseModel.Diagonal.Sigmas(bias_sig)))
-        if self.map_error.enabled:        # on the latest map error, at its stationary sigma
+        if self.map_error.enabled and self.field_nodes is None:   # the latest map error, stationary sigma
             graph.add(factors.map_error_prior(M(self.map_error_head[k]), self.map_error.sigma_m_s2 * scale))
         return graph
 
@@ -455,6 +467,26 @@ class GraphBuilder:
         """Map error predicted from ``m`` (1-vector) over ``distance_m`` travelled."""
         phi, _ = self.map_error.transition(distance_m)
         return np.asarray(m, float) * phi
+
+    def use_map_field(self, lat, lon):
+        """Carry the map error as the scenario's field (``model = "field"``) from now on:
+        nodes within its margin of the points (lat, lon, rad; the track the graph starts
+        from), on a lattice with node (0, 0) at the start. Returns the node residual factors
+        (:func:`.factors.linear_vector_factor`, one per node); the gravity factors made after
+        this call read the nodes of their keyframe's cell."""
+        error_field = self.map_error.field()
+        self.field_lattice = NodeLattice(self.nav_init.lat, self.nav_init.lon, error_field.spacing_m)
+        nodes = self.field_lattice.nodes_near(lat, lon, error_field.margin_m)
+        self.field_nodes = {tuple(p): n for n, p in enumerate(nodes.tolist())}
+        stencil = stencil_matrix(nodes, error_field.kappa_h) * error_field.residual_scale
+        return [factors.linear_vector_factor([N(n) for n in stencil.indices[a:b]], stencil.data[a:b])
+                for a, b in zip(stencil.indptr[:-1], stencil.indptr[1:])]
+
+    def field_node_keys(self, pose, vel):
+        """The corners (4, 2) of the field lattice cell holding the keyframe, and their keys."""
+        q, _ = factors.geodetic_jacobian(pose, vel)
+        corners = self.field_lattice.cell(q[3], q[4])
+        return corners, [N(self.field_nodes[tuple(p)]) for p in corners.tolist()]
 
     # ---------------------------------------------------------------- IMU
 
@@ -514,9 +546,14 @@ class GraphBuilder:
         if cfg.use_gravity and kf.grav_n[k] and (self.fix is None or k > self.fix_kf):
             if factors.gravity_terms(self.map_db, pose, vel, kf.grav_g[k], self.gravity_model)[4]:
                 noise = factors.noise_model(1, self.measurement_sigma("gravity", k), cfg.robust, cfg.robust_k)
-                out["gravity"] = factors.gravity_factor(X(k), V(k), self.map_db, kf.grav_g[k], noise,
-                                                        self.gravity_model,
-                                                        M(k) if self.map_error.enabled else None)
+                if self.field_nodes is not None:
+                    corners, keys = self.field_node_keys(pose, vel)
+                    out["gravity"] = factors.gravity_field_factor(X(k), V(k), keys, self.field_lattice, corners,
+                                                                  self.map_db, kf.grav_g[k], noise, self.gravity_model)
+                else:
+                    out["gravity"] = factors.gravity_factor(X(k), V(k), self.map_db, kf.grav_g[k], noise,
+                                                            self.gravity_model,
+                                                            M(k) if self.map_error.enabled else None)
                 self.counters["gravity_factors"] += 1
             else:
                 self.counters["gravity_outside_map"] += 1

@@ -247,6 +247,49 @@ def gravity_factor(pose_key, vel_key, map_db, g_meas, noise_model, model=measure
                    lambda pose, v, m: gravity_map_error(map_db, pose, v, m, g_meas, model))
 
 
+def gravity_field_error(map_db, pose, v_e, node_errors, lattice, corners, g_meas, model=measurements.GravityModel()):
+    """Gravity-map error with the map error read from a field's nodes
+    (:mod:`gravnav_fg.gravity.error_field`): Z_g - sum_c w_c(phi, lambda) e_c over the four
+    ``corners`` (4, 2) of a lattice cell, e_c the nodes' values (1-vectors, m/s^2), w_c the
+    bilinear weights at the keyframe's position (extrapolated if it has left that cell). The
+    pose Jacobian adds - sum_c e_c dw_c/d(phi, lambda) to Z_g's; each node's is -w_c. Zero
+    error and Jacobians outside the map."""
+    z, _, _, jac, inside = gravity_terms(map_db, pose, v_e, g_meas, model)
+    if not inside:
+        return np.zeros(1), [*_split(np.zeros((1, 9))), *[np.zeros((1, 1))] * len(node_errors)]
+    q, jac_q = geodetic_jacobian(pose, v_e)
+    weights, d_weights = lattice.bilinear(corners, q[3], q[4])
+    values = np.array([float(e[0]) for e in node_errors])
+    jac = jac - ((values @ d_weights) @ jac_q[3:5])[None, :]
+    return np.array([z - weights @ values]), [*_split(jac), *(np.full((1, 1), -w) for w in weights)]
+
+
+def gravity_field_factor(pose_key, vel_key, node_keys, lattice, corners, map_db, g_meas, noise_model,
+                         model=measurements.GravityModel()):
+    """Gravity-map factor reading the map error from the field's nodes ``node_keys`` at the
+    cell ``corners`` (:func:`gravity_field_error`)."""
+    g_meas, corners = float(g_meas), np.asarray(corners)
+    return _custom(noise_model, [pose_key, vel_key, *node_keys],
+                   lambda pose, v, *nodes: gravity_field_error(map_db, pose, v, nodes, lattice, corners, g_meas,
+                                                               model))
+
+
+def linear_vector_factor(keys, coefficients):
+    """The unit-variance residual sum_k c_k x_k over 1-vector ``keys`` (a map-error field's
+    node residual, :func:`gravnav_fg.gravity.error_field.stencil_matrix`): exactly linear, as a
+    custom factor because GTSAM's Python JacobianFactor takes at most three keys."""
+    coefficients = np.asarray(coefficients, float)
+    jacobians = [np.full((1, 1), c) for c in coefficients]
+
+    def callback(this, values, out):
+        if out is not None:
+            for i, block in enumerate(jacobians):
+                out[i] = block
+        return np.array([sum(c * values.atVector(key)[0] for c, key in zip(coefficients, this.keys()))])
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), list(keys), callback)
+
+
 def position_fix_error(pose, v_e, fix):
     """Position-fix error (East, North m; :func:`gravnav_fg.measurements.position_fix_residual`)
     and its tangent Jacobians (the residual's Jacobian, constant over a fix's metres, chained

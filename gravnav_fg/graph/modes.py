@@ -59,11 +59,12 @@ from array import array
 import gtsam
 import numpy as np
 
+from .. import earth
 from ..online import TimeOrder, run_pushed
 from ..start import estimator_scenario
 from ..solution import Innovations, Solution
 from . import factors
-from .builder import (B, GraphBuilder, M, TrackRecorder, V, X, graph_config_from_scenario, keyframe_values,
+from .builder import (B, GraphBuilder, M, N, TrackRecorder, V, X, graph_config_from_scenario, keyframe_values,
                       states_from_track)
 from . import preintegration as pre
 
@@ -363,7 +364,7 @@ class _Isam2Run:
                     estimate.insert(keyframe_values(k, pose, vel, bias))
                 if builder.map_error_kf[k] and not estimate.exists(M(k)):
                     estimate.insert(M(k), np.zeros(1))
-        smoothed, _, _ = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
+        smoothed, *_ = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
         info["innovations"] = self.loop.innovations.innovations()
         return {"causal": causal, "smoothed": smoothed}, np.array(self.loop.latency), info
 
@@ -453,6 +454,8 @@ def _gauss_newton(builder, native, custom, imu_params, values, max_iterations, p
         ``converged`` (bool), ``iterations``, ``error_decrease`` (the last step's decrease of the
         nonlinear error relative to it) and ``nonlinear_error`` (the final error, half the sum
         of squared whitened residuals).
+    (values, marginals)
+        The estimate and its :class:`QRMarginals`.
     """
     graph = gtsam.NonlinearFactorGraph(native)
     for f in custom:
@@ -487,7 +490,7 @@ def _gauss_newton(builder, native, custom, imu_params, values, max_iterations, p
                 (values.atPose3(X(k)), values.atVector(V(k)), values.atConstantBias(B(k))))
     convergence = {"converged": bool(converged), "iterations": len(times), "error_decrease": float(decrease),
                    "nonlinear_error": float(error)}
-    return smoothed.track(), np.array(times), convergence
+    return smoothed.track(), np.array(times), convergence, (values, marginals)
 
 
 def _weak_priors(builder, values, scale=1e3):
@@ -604,19 +607,29 @@ def whole_run_graph(builder, poses, vels, biases, prior_state, prior_bias):
     """The batch mode's graph over every keyframe, at the keyframe states (poses, vels,
     biases; map errors zero): priors at ``prior_state`` and ``prior_bias``, CombinedImuFactors
     preintegrated at the given biases, map-error links over the distance along the poses (the
-    native factors), and the custom measurement factors. Returns (values, native graph, custom
-    factors, each interval's preintegration params)."""
+    native factors), and the custom measurement factors; with a map-error field
+    (``model = "field"``) its nodes around the poses instead of the map-error states and links
+    (:meth:`GraphBuilder.use_map_field`; node values zero, their residuals custom factors).
+    Returns (values, native graph, custom factors, each interval's preintegration params)."""
+    spatial = builder.map_error.field() is not None
+    custom = []
+    if spatial:
+        r_e = np.array([pose.translation() for pose in poses])
+        lat, lon, _ = earth.ecef_to_geodetic(r_e[:, 0], r_e[:, 1], r_e[:, 2])
+        custom = builder.use_map_field(lat, lon)
     values = gtsam.Values()
     for k in range(builder.n_kf):
         values.insert(keyframe_values(k, poses[k], vels[k], biases[k],
-                                      np.zeros(1) if builder.map_error_kf[k] else None))
+                                      np.zeros(1) if builder.map_error_kf[k] and not spatial else None))
+    for n in range(len(custom)):
+        values.insert(N(n), np.zeros(1))
     native = builder.priors(prior_state, prior_bias)
-    imu_params, custom = [], []
+    imu_params = []
     for k in range(builder.n_kf - 1):
         factor, params, _ = builder.imu_factor(k, gtsam.NavState(poses[k], vels[k]), biases[k])
         native.add(factor)
         imu_params.append(params)
-    if builder.map_error.enabled:           # links over the distance along the initial track
+    if builder.map_error.enabled and not spatial:     # links over the distance along the initial track
         along = np.concatenate([[0.0], np.cumsum([np.linalg.norm(poses[k + 1].translation() - poses[k].translation())
                                                   for k in range(builder.n_kf - 1)])])
         kfs = np.flatnonzero(builder.map_error_kf)
@@ -635,10 +648,29 @@ def run_batch(builder, init_track=None, progress=None):
     builder.counters = dict.fromkeys(builder.counters, 0)
     poses, vels, biases = states_from_track(init_track) if init_track is not None else dead_reckoning(builder)
     values, native, custom, imu_params = whole_run_graph(builder, poses, vels, biases, *builder.initial_state())
-    smoothed, times, convergence = _gauss_newton(builder, native, custom, imu_params, values,
-                                                 builder.config.batch_iterations, progress)
+    smoothed, times, convergence, (values, marginals) = _gauss_newton(builder, native, custom, imu_params, values,
+                                                                      builder.config.batch_iterations, progress)
     info = {"graph_factors": int(native.size() + len(custom)), "graph_variables": int(values.size()), **convergence}
+    if builder.field_nodes is not None:
+        info["map_error_nodes"] = field_node_estimates(builder, values, marginals)
+        lattice, error_field = builder.field_lattice, builder.map_error.field()
+        info["map_error_field"] = {"lat0_deg": float(np.degrees(lattice.lat0_rad)),
+                                   "lon0_deg": float(np.degrees(lattice.lon0_rad)), "spacing_m": lattice.spacing_m,
+                                   "sigma_mgal": error_field.sigma_mgal, "length_km": error_field.length_km,
+                                   "nodes": len(builder.field_nodes)}
     return {"smoothed": smoothed}, times, info
+
+
+def field_node_estimates(builder, values, marginals):
+    """The map-error field's nodes as estimated: ``lat_deg``, ``lon_deg``, ``mgal`` (map minus
+    truth) and ``sigma_mgal`` (marginal 1-sigma) arrays (:data:`gravnav_fg.solution.MAP_ERROR_NODE_FIELDS`)."""
+    nodes = np.array(list(builder.field_nodes), np.int64).reshape(-1, 2)
+    lat, lon = builder.field_lattice.position(nodes)
+    keys = [N(n) for n in builder.field_nodes.values()]
+    error = np.array([values.atVector(key)[0] for key in keys])
+    sigma = np.sqrt([marginals.marginalCovariance(key)[0, 0] for key in keys])
+    return {"lat_deg": np.degrees(lat), "lon_deg": np.degrees(lon), "mgal": error / earth.MGAL,
+            "sigma_mgal": sigma / earth.MGAL}
 
 
 def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None, fix=None, batch_start=None):
@@ -723,13 +755,14 @@ def _solution(mode, builder, result, primary, started, meta=None):
     """The :class:`gravnav_fg.solution.Solution` of a mode's (tracks, latencies, info)."""
     tracks, latency, info = result
     cfg = builder.config
+    map_error = "field" if builder.field_nodes is not None else "along-track" if builder.map_error.enabled else "none"
     meta = {"mode": mode, "dt_kf_s": cfg.dt_kf_s, "lookup": cfg.lookup, "gradient": cfg.gradient,
-            "covariance_stride": cfg.covariance_stride, **(meta or {})}
-    innovations = info.pop("innovations", {})
+            "covariance_stride": cfg.covariance_stride, "map_error_model": map_error, **(meta or {})}
+    innovations, nodes = info.pop("innovations", {}), info.pop("map_error_nodes", {})
     meta.update(info)
     return Solution(estimator=mode, tracks=tracks, primary=primary, innovations=innovations,
                     counters=dict(builder.counters), wall_time_s=time.perf_counter() - started,
-                    update_latency_s=latency, meta=meta)
+                    update_latency_s=latency, meta=meta, map_error_nodes=nodes)
 
 
 class OnlineSmoother:

@@ -1,4 +1,5 @@
-"""The ``gravnav map`` command: synthesize, scenario, import, inspect, suitability, plot.
+"""The ``gravnav map`` command: synthesize, scenario, import, inspect, suitability, plot,
+error-budget, correct.
 
 :func:`add_map_commands` registers the ``map`` subcommand on an ``argparse`` subparsers object;
 each leaf parser sets ``func`` to its handler, which takes the parsed ``argparse.Namespace`` and
@@ -89,6 +90,33 @@ def add_map_commands(subparsers):
     p.add_argument("--extent", nargs=4, type=float,
                    metavar=("LAT_MIN", "LAT_MAX", "LON_MIN", "LON_MAX"), help="zoom, degrees")
     p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("error-budget", help="measure a scenario's map-error budget ([estimator.map_error])",
+                       description="The map's error (map minus truth) against the scenario's true field, along "
+                                   "the track (the along-track model's sigma and e-folding length) and over the "
+                                   "area the track covers (the field model's); with --map and no scenario, "
+                                   "estimated from the grid's own resolution. --write puts the table into the "
+                                   "scenario file, with the identity of the map it was measured for.")
+    p.add_argument("scenario", nargs="?", help="scenario TOML file")
+    p.add_argument("--map", help="a grid with no truth: estimate the budget from its resolution instead")
+    p.add_argument("--production-error", type=float, default=0.0,
+                   help="with --map: the map's white production error, mGal (default 0)")
+    p.add_argument("--model", choices=("along-track", "field"),
+                   help="the model the table is for (default: the scenario's, else along-track)")
+    p.add_argument("--node-spacing", type=float, help="field model: node spacing, km (default L / 3)")
+    p.add_argument("--duration", type=float, help="cut the scenario to this many seconds first")
+    p.add_argument("--write", action="store_true", help="replace the scenario's [estimator.map_error] table")
+    p.set_defaults(func=cmd_error_budget)
+
+    p = sub.add_parser("correct", help="the map corrected by a batch solution's map-error field (NetCDF)",
+                       description="Subtract the map-error field a batch solution estimated (scenario "
+                                   "[estimator.map_error] model = \"field\") from the map it was computed "
+                                   "with; writes z and its 1-sigma z_sigma on the map's grid refined to the "
+                                   "field's node spacing.")
+    p.add_argument("solution", help="batch solution file with a map-error field")
+    p.add_argument("--map", required=True, help="the map the solution was computed with (gravnav map scenario)")
+    p.add_argument("--out", required=True, help="NetCDF to write")
+    p.set_defaults(func=cmd_correct)
     return p_map
 
 
@@ -166,6 +194,96 @@ def cmd_import(args):
     map_db = _read(args)
     write_grid(map_db, args.out)
     print(f"wrote {args.out}: {map_db}")
+    return 0
+
+
+def cmd_error_budget(args):
+    """Handler of ``map error-budget``."""
+    from gravnav_fg.gravity import budget
+    from gravnav_fg.gravity.io import read_grid
+
+    if args.map:
+        if args.scenario or args.write:
+            raise MapError("--map", args.map, "give either a scenario (measured against its truth) or --map "
+                                              "(estimated from the grid), not both")
+        map_db = read_grid(args.map)
+        estimate = budget.resolution_budget(map_db, args.production_error)
+        print(f"{map_db}\nfrom its resolution (no truth): sigma {estimate.sigma_mgal:.2f} mGal, e-folding length "
+              f"{estimate.length_km:.2f} km (production error {args.production_error:g} mGal kept in V_g)")
+        _print_table(budget.budget_table(estimate, args.model or "along-track", map_db.identity, args.node_spacing))
+        return 0
+    if not args.scenario:
+        raise MapError("gravnav map error-budget", "scenario", "missing: give a scenario file, or --map GRID")
+    along, area, table, text = _scenario_budget(args)
+    print(f"along the track: sigma {along.sigma_mgal:.2f} mGal, e-folding length {along.length_km:.2f} km "
+          f"(RMS {along.rms_mgal:.2f}, mean {along.mean_mgal:.2f} mGal)")
+    print(f"over the area:   sigma {area.sigma_mgal:.2f} mGal, e-folding length {area.length_km:.2f} km "
+          f"(RMS {area.rms_mgal:.2f}, mean {area.mean_mgal:.2f} mGal)")
+    _print_table(table)
+    if args.write:
+        from gravnav_fg.report.html import write_text_atomic
+        write_text_atomic(text, args.scenario)
+        print(f"wrote [estimator.map_error] into {args.scenario}")
+    return 0
+
+
+def _scenario_budget(args):
+    """(along-track budget, area budget, the table, the scenario text with it) of ``args.scenario``."""
+    from pathlib import Path
+
+    from gravnav_fg.gravity import budget
+    from gravnav_fg.measurements import map_error_model_from_scenario
+    from gravnav_fg.scenario import parse_scenario, with_duration, with_table
+    from gravnav_fg.schema import read_toml_text
+    from gravnav_fg.simulation import build_field_and_map
+    from gravnav_fg.trajectory import generate_truth
+
+    source = str(args.scenario)
+    text = read_toml_text(Path(args.scenario))
+    measured = text
+    if args.duration is not None:
+        check_positive_seconds(args.duration, "--duration")
+        measured = with_duration(text, args.duration, source)
+    scenario = parse_scenario(measured, source)
+    truth = generate_truth(scenario)
+    field, map_db = build_field_and_map(scenario, truth)
+    try:
+        along, area = budget.scenario_budgets(scenario, truth, field, map_db)
+    except ValueError as exc:
+        raise MapError(source, "map", str(exc)) from None
+    if not (np.isfinite(along.length_km) and np.isfinite(area.length_km)):
+        raise MapError(source, "map", "the error's correlation never drops below 1/e over the track: "
+                                      "too short a track to measure its length (use a longer --duration)")
+    model = args.model or map_error_model_from_scenario(scenario).model
+    table = budget.budget_table(area if model == "field" else along, model, map_db.identity, args.node_spacing)
+    comment = (f"(not in the paper) map-error budget measured against the true field by gravnav map "
+               f"error-budget:\nalong the track {along.sigma_mgal:.2f} mGal over {along.length_km:.2f} km, over "
+               f"the area {area.sigma_mgal:.2f} mGal over {area.length_km:.2f} km (white production error "
+               f"excluded; it is in V_g)")
+    return along, area, table, with_table(text, "estimator.map_error", table, comment, source)
+
+
+def _print_table(table):
+    print("[estimator.map_error]")
+    for key, value in table.items():
+        print(f"{key} = {json.dumps(value)}")
+
+
+def cmd_correct(args):
+    """Handler of ``map correct``."""
+    from gravnav_fg.gravity.correction import corrected_map
+    from gravnav_fg.gravity.io import read_grid, write_grid
+    from gravnav_fg.solution import read_solution
+
+    check_output_file(args.out)
+    solution = read_solution(args.solution)
+    map_db = read_grid(args.map)
+    try:
+        corrected, sigma = corrected_map(map_db, solution)
+    except ValueError as exc:
+        raise MapError(args.solution, "map_error_nodes", str(exc)) from None
+    write_grid(corrected, args.out, sigma_mgal=sigma)
+    print(f"wrote {args.out}: {corrected}; 1-sigma {np.min(sigma):.2f}..{np.max(sigma):.2f} mGal")
     return 0
 
 

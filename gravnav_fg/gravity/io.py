@@ -281,8 +281,9 @@ def _normalized(lat, lon, values, source, variable, metadata, full_plane_half_wi
                        full_plane_half_width=full_plane_half_width, source=source)
 
 
-def write_grid(map_db, path):
-    """Write ``map_db`` as netCDF-4 (CF-1.8: lat, lon, z in mGal), atomically.
+def write_grid(map_db, path, sigma_mgal=None):
+    """Write ``map_db`` as netCDF-4 (CF-1.8: lat, lon, z in mGal), atomically; with
+    ``sigma_mgal`` (an array of the grid's shape) also its 1-sigma error as ``z_sigma``.
 
     The file is written to a temporary file in the same directory and moved over ``path`` with
     ``os.replace``, so readers never see a partial file. Values, axes (float64), metadata and
@@ -296,13 +297,22 @@ def write_grid(map_db, path):
     map_db : MapDatabase
     path : path-like
         NetCDF-4 file; its directory must exist.
+    sigma_mgal : array_like, optional
+        1-sigma error of each value, mGal (e.g. a corrected map's,
+        :func:`gravnav_fg.gravity.correction.corrected_map`).
 
     Returns
     -------
     pathlib.Path
     """
     path = Path(path)
-    ds = with_cf_attributes(map_db.to_dataarray().to_dataset())
+    ds = map_db.to_dataarray().to_dataset()
+    encoding = {"z": {"zlib": True, "complevel": 4, "dtype": "float64", "_FillValue": None},
+                "lat": {"_FillValue": None}, "lon": {"_FillValue": None}}
+    if sigma_mgal is not None:
+        ds["z_sigma"] = (("lat", "lon"), np.asarray(sigma_mgal, float).reshape(ds["z"].shape), {"units": "mGal"})
+        encoding["z_sigma"] = encoding["z"]
+    ds = with_cf_attributes(ds)
     ds.attrs.update(global_attributes())
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
@@ -310,9 +320,7 @@ def write_grid(map_db, path):
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)                  # mkstemp creates 0600
     try:
-        ds.to_netcdf(tmp, engine="h5netcdf",
-                     encoding={"z": {"zlib": True, "complevel": 4, "dtype": "float64", "_FillValue": None},
-                               "lat": {"_FillValue": None}, "lon": {"_FillValue": None}})
+        ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

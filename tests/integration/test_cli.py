@@ -79,3 +79,49 @@ def test_package_readme_and_data_cite_nothing_outside_the_repository():
     cited = [f"{f.relative_to(ROOT)}:{i + 1}" for f in files
              for i, line in enumerate(f.read_text().splitlines()) if re.search(r"DESIGN(\.md)?\b", line)]
     assert not cited, cited
+
+
+def test_map_error_budget_writes_the_table_and_a_batch_solution_corrects_the_map(tmp_path, capsys):
+    """``map error-budget --write`` puts a field-model table, measured for the scenario's map,
+    into the scenario; a batch run with it carries the field's nodes, ``map correct`` writes
+    the corrected map with its 1-sigma; an estimator given another map warns; a solution
+    without a field is refused naming it."""
+    import tomllib
+    import warnings
+
+    import xarray as xr
+
+    from gravnav_fg.gravity.io import read_grid
+
+    scenario = tmp_path / "survey.toml"
+    scenario.write_text((ROOT / "data" / "scenarios" / "survey.toml").read_text())
+    assert main(["map", "error-budget", str(scenario), "--duration", "1500", "--model", "field", "--write"]) == 0
+    table = tomllib.loads(scenario.read_text())["estimator"]["map_error"]
+    assert table["model"] == "field" and 0.5 < table["sigma_mgal"] < 10 and 0.5 < table["length_km"] < 10
+    assert "over the area" in capsys.readouterr().out
+    assert main(["map", "scenario", str(scenario), "--duration", "1500", "--out", str(tmp_path / "map.nc")]) == 0
+    assert read_grid(tmp_path / "map.nc").identity == table["map_identity"]
+    assert main(["simulate", str(scenario), "--seed", "1", "--duration", "1500", "--quiet",
+                 "--out", str(tmp_path / "s.nc")]) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)       # the budget's map is the stream's: no warning
+        assert main(["run", str(tmp_path / "s.nc"), "--estimator", "batch", "--quiet", "--out",
+                     str(tmp_path / "batch.nc")]) == 0
+    assert main(["map", "correct", str(tmp_path / "batch.nc"), "--map", str(tmp_path / "map.nc"),
+                 "--out", str(tmp_path / "corrected.nc")]) == 0
+    with xr.open_dataset(tmp_path / "corrected.nc") as ds:
+        assert ds["z_sigma"].attrs["units"] == "mGal" and float(ds["z_sigma"].max()) == pytest.approx(table["sigma_mgal"])
+        assert ds["z"].shape == ds["z_sigma"].shape
+    assert read_grid(tmp_path / "corrected.nc").metadata["corrected_from"] == table["map_identity"]
+    assert main(["run", str(tmp_path / "s.nc"), "--estimator", "ekf", "--quiet", "--out",
+                 str(tmp_path / "ekf.nc")]) == 0
+    capsys.readouterr()
+    assert main(["map", "correct", str(tmp_path / "ekf.nc"), "--map", str(tmp_path / "map.nc"),
+                 "--out", str(tmp_path / "c2.nc")]) == 2
+    assert "ekf.nc" in capsys.readouterr().err and not (tmp_path / "c2.nc").exists()
+    other = tmp_path / "other.toml"
+    other.write_text(scenario.read_text().replace(f'map_identity = "{table["map_identity"]}"',
+                                                  'map_identity = "0123456789abcdef"'))
+    assert main(["simulate", str(other), "--seed", "1", "--duration", "60", "--quiet", "--out", str(tmp_path / "o.nc")]) == 0
+    with pytest.warns(UserWarning, match="measured for map 0123456789abcdef"):
+        main(["run", str(tmp_path / "o.nc"), "--estimator", "ekf-full", "--quiet", "--out", str(tmp_path / "o_ekf.nc")])

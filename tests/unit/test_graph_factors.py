@@ -266,3 +266,49 @@ def test_map_error_link_and_prior_are_the_gauss_markov_model():
     values.insert(k1, np.array([-2e-5]))
     np.testing.assert_allclose(2 * link.error(values), ((-2e-5 - phi * 3e-5) / sigma_w) ** 2, rtol=1e-12)
     np.testing.assert_allclose(2 * prior.error(values), (3e-5 / model.sigma_m_s2) ** 2, rtol=1e-12)
+
+
+def test_gravity_field_factor_jacobians_numerical():
+    """The field gravity factor's pose, velocity and node Jacobians against numerical
+    derivatives, at points inside and outside the cell its nodes span (the weights then
+    extrapolate), on a plane map (where the map's gradient is its lookup's derivative);
+    the error is the plain gravity factor's minus the interpolated node values."""
+    from gravnav_fg.gravity.error_field import NodeLattice
+
+    rng = np.random.default_rng(11)
+    map_db = random_map(rng, smooth=True)
+    lattice = NodeLattice(np.radians(LAT0), np.radians(LON0), 1000.0)
+    for _ in range(4):
+        state = random_state(rng)
+        pose, vel = pose_vel(state)
+        corners = lattice.cell(state[0], state[1]) + rng.integers(-1, 2, size=2)   # the cell or a neighbour
+        nodes = [np.array([v]) for v in 5e-5 * rng.standard_normal(4)]
+        g = earth.normal_gravity(state[0], state[2]) + 1e-4 * rng.standard_normal()
+        err = check_numerical(lambda p, v: (lambda e, j: (e, j[:2]))(
+            *factors.gravity_field_error(map_db, p, v, nodes, lattice, corners, g)), pose, vel, rtol=2e-5)
+        _, jac = factors.gravity_field_error(map_db, pose, vel, nodes, lattice, corners, g)
+        for c in range(4):
+            step = 1e-7
+            up = [n + (step if i == c else 0.0) for i, n in enumerate(nodes)]
+            down = [n - (step if i == c else 0.0) for i, n in enumerate(nodes)]
+            numerical = (factors.gravity_field_error(map_db, pose, vel, up, lattice, corners, g)[0]
+                         - factors.gravity_field_error(map_db, pose, vel, down, lattice, corners, g)[0]) / (2 * step)
+            np.testing.assert_allclose(jac[2 + c], numerical[None, :], rtol=1e-6)
+        weights, _ = lattice.bilinear(corners, state[0], state[1])
+        plain = factors.gravity_error(map_db, pose, vel, g)[0]
+        np.testing.assert_allclose(err, plain - weights @ np.concatenate(nodes), rtol=1e-12)
+
+
+def test_linear_vector_factor_is_its_weighted_sum():
+    keys = [gtsam.symbol("n", i) for i in range(5)]
+    coefficients = np.array([4.3, -1.0, -1.0, -1.0, -1.0])
+    factor = factors.linear_vector_factor(keys, coefficients)
+    values = gtsam.Values()
+    x = np.array([0.3, -0.2, 0.5, 0.1, -0.7])
+    for key, v in zip(keys, x):
+        values.insert(key, np.array([v]))
+    np.testing.assert_allclose(2 * factor.error(values), (coefficients @ x) ** 2, rtol=1e-12)
+    linear = factor.linearize(values)
+    a, b = linear.jacobian()
+    np.testing.assert_allclose(a, coefficients[None, :], rtol=1e-12)
+    np.testing.assert_allclose(b, [-(coefficients @ x)], rtol=1e-12)

@@ -504,3 +504,55 @@ def test_batch_from_a_saved_fixed_lag_solution_equals_its_own_start(faulty_strea
         modes.run(stream_head(stream, 300.0), map_db, mode="batch", batch_start=start)
     with pytest.raises(ValueError, match="fixed-lag solution"):
         modes.run(stream, map_db, mode="batch", batch_start=want)
+
+
+@pytest.fixture(scope="module")
+def field_and_along_track_batches():
+    """Three seeded 20-min paper streams (a straight track: nothing revisited), each smoothed
+    by the batch with the along-track map-error model and with the field model, both from the
+    same fixed-lag start; with the true field and the map."""
+    from _paper import paper_scenario
+    from gravnav_fg.estimators import run_estimator
+    from gravnav_fg.simulation import build_field_and_map
+
+    scenario = paper_scenario(1200.0, map_error=False, extra=MAP_ERROR)
+    out = []
+    for seed in (1, 2, 3):
+        stream, map_db = simulate(scenario, seed=seed)
+        start = run_estimator("fixed-lag", stream, map_db)
+        sols = {model: run_estimator("batch", stream, map_db, config={"map_error": {"model": model}}, start=start)
+                for model in ("along-track", "field")}
+        out.append((stream, map_db, build_field_and_map(scenario, stream.truth)[0], sols))
+    return out
+
+
+def test_on_a_straight_track_the_field_and_along_track_models_agree(field_and_along_track_batches):
+    """Nothing is revisited, so the two map-error models must give nearly the same positions:
+    RMS difference median < 2 m, each run < 5 m (measured 0.65, 1.19 and 3.77 m; position
+    1-sigma 143 m). Both converge; the field run carries its nodes and says which model it had."""
+    from gravnav_fg import metrics
+
+    differences = []
+    for stream, map_db, _, sols in field_and_along_track_batches:
+        assert all(s.meta["converged"] for s in sols.values())
+        assert sols["field"].meta["map_error_model"] == "field" and sols["along-track"].meta["map_error_model"] == "along-track"
+        nodes = sols["field"].map_error_nodes
+        assert len(nodes["mgal"]) == sols["field"].meta["map_error_field"]["nodes"] > 100
+        # informed near the track; above the prior only at the lattice's free edge (< 1.8 x at its corners)
+        assert 0 < nodes["sigma_mgal"].min() < 0.9 * 3.7 and nodes["sigma_mgal"].max() < 1.9 * 3.7
+        e = {m: metrics.track_errors(s.tracks["smoothed"], stream.truth).pos_m for m, s in sols.items()}
+        differences.append(metrics.rms(np.hypot(*(e["field"] - e["along-track"]).T)))
+    assert np.median(differences) < 2.0 and max(differences) < 5.0, differences
+
+
+def test_the_corrected_map_is_better_than_the_map_over_the_surveyed_cells(field_and_along_track_batches):
+    """Every run: the map minus the batch's estimated field has a lower RMS error (against the
+    true field) over the map cells the track crossed than the map (measured 2.95 mGal before,
+    2.73, 2.83 and 2.51 after)."""
+    from gravnav_fg.gravity import correction
+
+    for stream, map_db, field, sols in field_and_along_track_batches:
+        corrected, sigma = correction.corrected_map(map_db, sols["field"])
+        lat, lon = correction.surveyed_points(stream.truth, map_db)
+        assert correction.map_rms(corrected, field, lat, lon) < correction.map_rms(map_db, field, lat, lon)
+        assert sigma.shape == corrected.values_mgal.shape and sigma.min() < 3.7 and sigma.max() == pytest.approx(3.7)

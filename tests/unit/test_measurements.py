@@ -156,3 +156,31 @@ def test_position_fix_residual_is_the_east_north_offset_in_metres():
         d_ecef = np.subtract(earth.geodetic_to_ecef(lat, lon, h), earth.geodetic_to_ecef(fix.lat, fix.lon, h))
         expected = (earth.enu_to_ecef_matrix(fix.lat, fix.lon).T @ d_ecef)[:2]
         np.testing.assert_allclose(position_fix_residual(lat, lon, h, fix), expected, atol=1e-2)
+
+
+def test_a_field_model_table_and_the_warning_for_another_map():
+    """``model = "field"`` gives the spatial model with the same sigma and length (and the
+    lattice keys); an unknown model is refused; a budget measured for another map warns."""
+    from _paper import paper_scenario
+    from gravnav_fg.errors import ScenarioError
+    from gravnav_fg.gravity.mapdb import MapDatabase
+    from gravnav_fg.measurements import map_error_model_from_scenario
+
+    table = "\n[estimator.map_error]\nsigma_mgal = 2.5\nlength_km = 4.0\nmodel = \"field\"\nnode_spacing_km = 1.2\n"
+    model = map_error_model_from_scenario(paper_scenario(60.0, map_error=False, extra=table))
+    field = model.field()
+    assert (field.sigma_mgal, field.length_km, field.node_spacing_km) == (2.5, 4.0, 1.2)
+    assert model.transition(100.0)[0] == pytest.approx(np.exp(-0.025))       # the along-track form stays
+    assert map_error_model_from_scenario(paper_scenario(60.0)).field() is None
+    with pytest.raises(ScenarioError, match=r"estimator\.map_error\.model"):
+        map_error_model_from_scenario(paper_scenario(60.0, map_error=False,
+                                                     extra=table.replace('"field"', '"grid"')))
+    map_db = MapDatabase(np.arange(3.0), np.arange(3.0), np.zeros((3, 3)))
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model.check_map(map_db)                                                   # no identity: silent
+        replace_identity = type(model)(**{**model.__dict__, "map_identity": map_db.identity})
+        replace_identity.check_map(map_db)
+    with pytest.warns(UserWarning, match="measured for map 0123456789abcdef"):
+        type(model)(**{**model.__dict__, "map_identity": "0123456789abcdef"}).check_map(map_db)

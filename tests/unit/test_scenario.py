@@ -78,3 +78,19 @@ def test_missing_file_and_bad_toml(tmp_path):
     bad.write_text("[scenario\nname=")
     with pytest.raises(ScenarioError, match="not valid TOML"):
         load_scenario(bad)
+
+
+def test_with_table_replaces_a_table_with_its_comments_or_appends_one():
+    from gravnav_fg.scenario import with_table
+
+    text = (SCENARIOS / "survey.toml").read_text()
+    new = with_table(text, "estimator.map_error", {"sigma_mgal": 2.0, "length_km": 1.5, "model": "field"},
+                     "measured\nby a test")
+    scenario = parse_scenario(new)
+    assert scenario.estimator["map_error"] == {"sigma_mgal": 2.0, "length_km": 1.5, "model": "field"}
+    assert new.count("[estimator.map_error]") == 1 and "# measured\n# by a test\n[estimator.map_error]" in new
+    assert "3.16 km" not in new and "tie line 2" in new          # the old table's comments go, the rest stays
+    assert parse_scenario(text).uncertainty == scenario.uncertainty
+    bare = text[:text.index("[estimator.map_error]")]
+    appended = with_table(bare, "estimator.map_error", {"sigma_mgal": 1.0})
+    assert parse_scenario(appended).estimator["map_error"] == {"sigma_mgal": 1.0}

@@ -117,3 +117,21 @@ def test_until_joins_two_tracks_at_a_time():
     assert joined.gyro_bias_rad_s is None
     with pytest.raises(ValueError, match="same epochs"):
         track(1.0, {}).until(2.5, track(2.0, {}).nearest(t[:3]))
+
+
+def test_map_error_nodes_read_back_exactly(tmp_path):
+    """A solution's map-error field nodes survive the file, with their units; a solution
+    without them reads back without them."""
+    from gravnav_fg.solution import MAP_ERROR_NODE_FIELDS, Solution
+
+    rng = np.random.default_rng(2)
+    nodes = {key: rng.standard_normal(7) for key in MAP_ERROR_NODE_FIELDS}
+    path = tmp_path / "sol.nc"
+    write_solution(Solution(estimator="batch", tracks={}, primary="smoothed", map_error_nodes=nodes), path)
+    back = read_solution(path)
+    assert sorted(back.map_error_nodes) == sorted(MAP_ERROR_NODE_FIELDS)
+    for key in MAP_ERROR_NODE_FIELDS:
+        np.testing.assert_array_equal(back.map_error_nodes[key], nodes[key])
+    assert solution_to_dataset(back)["map_error_node_sigma_mgal"].attrs["units"] == "mGal"
+    write_solution(Solution(estimator="ekf", tracks={}, primary="filtered"), path)
+    assert read_solution(path).map_error_nodes == {}
