@@ -36,7 +36,6 @@ from scipy import optimize, sparse, special
 from scipy.sparse import linalg as sparse_linalg
 
 from .. import earth
-from ..schema import build_dataclass
 
 #: kappa L of a Matern (nu = 1) correlation whose e-folding length is L: x K_1(x) = 1/e.
 EFOLDING_KAPPA_L = float(optimize.brentq(lambda x: x * special.k1(x) - np.exp(-1.0), 0.1, 10.0))
@@ -106,13 +105,6 @@ class MapErrorField:
     def correlation(self, distance_m):
         """Target correlation at ``distance_m`` (:func:`matern_correlation`)."""
         return matern_correlation(distance_m, self.kappa_per_m)
-
-
-def map_error_field_from_table(table, source, prefix):
-    """A :class:`MapErrorField` from a scenario table's ``sigma_mgal``, ``length_km``,
-    ``node_spacing_km`` and ``margin_km`` (other keys are the caller's)."""
-    keys = ("sigma_mgal", "length_km", "node_spacing_km", "margin_km")
-    return build_dataclass(MapErrorField, {k: v for k, v in table.items() if k in keys}, source, prefix)
 
 
 def stencil_matrix(nodes, kappa_h):
