@@ -14,6 +14,7 @@ import json
 import signal
 import sys
 import threading
+import warnings
 from pathlib import Path
 
 from . import __version__
@@ -450,13 +451,24 @@ def _interrupted(command):
     return handler
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None, _python=warnings.showwarning):
+    """The package's own warnings (e.g. a map-error budget measured for another map) as one
+    line, as its errors are; any other as Python shows it."""
+    if issubclass(category, UserWarning) and "gravnav_fg" in Path(filename).parts:
+        print(f"gravnav: warning: {message}", file=sys.stderr)
+    else:
+        _python(message, category, filename, lineno, file, line)
+
+
 def main(argv=None):
     """Entry point: returns the exit status (2 for user errors; Ctrl-C exits with 130)."""
     args = build_parser().parse_args(argv)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, _interrupted(args.command)) if main_thread else None
     try:
-        return args.func(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return args.func(args)
     except InputError as exc:
         print(f"gravnav: error: {exc}", file=sys.stderr)
         return 2

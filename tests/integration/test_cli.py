@@ -123,5 +123,7 @@ def test_map_error_budget_writes_the_table_and_a_batch_solution_corrects_the_map
     other.write_text(scenario.read_text().replace(f'map_identity = "{table["map_identity"]}"',
                                                   'map_identity = "0123456789abcdef"'))
     assert main(["simulate", str(other), "--seed", "1", "--duration", "60", "--quiet", "--out", str(tmp_path / "o.nc")]) == 0
-    with pytest.warns(UserWarning, match="measured for map 0123456789abcdef"):
-        main(["run", str(tmp_path / "o.nc"), "--estimator", "ekf-full", "--quiet", "--out", str(tmp_path / "o_ekf.nc")])
+    capsys.readouterr()
+    assert main(["run", str(tmp_path / "o.nc"), "--estimator", "ekf-full", "--quiet", "--out",
+                 str(tmp_path / "o_ekf.nc")]) == 0
+    assert "gravnav: warning: [estimator.map_error] was measured for map 0123456789abcdef" in capsys.readouterr().err
