@@ -4,10 +4,12 @@
         [--straight-minutes 60] [--seed 31] [--workers N] [--out DIR] [--quick]
 
 Survey (``data/scenarios/survey.toml``: four 15-km lines 2 km apart and two tie lines crossing
-them, 180 min): for each seeded run, the batch smoother with the along-track map-error model
-and with the spatial field (:mod:`gravnav_fg.gravity.error_field`), both started from the
-same fixed-lag solution, and the equal-model filter ``ekf-full`` (which can only carry the
-along-track model: the filter side's best practical approximation). All three carry the same
+them, 180 min): for each seeded run, the fixed-lag smoother with the along-track map-error
+model and with the spatial field (:mod:`gravnav_fg.gravity.error_field`, nodes made and
+marginalized as it goes, :mod:`gravnav_fg.graph.field_nodes`), the batch smoother with either
+model, both started from the same along-track fixed-lag solution, and the equal-model filter
+``ekf-full`` (which can only carry the along-track model: the filter side's best practical
+approximation). All carry the same
 states and noise but the map-error model, and the same budget: the map's error measured
 over the area the track covers against the true field (``gravnav map error-budget``), sigma and
 e-folding length, so that only the model's structure differs (revisits tied or not). Per run:
@@ -16,15 +18,19 @@ horizontal position RMS, the fraction of epochs whose position NEES is inside th
 truth) over the map cells the track crosses, before and after the correction
 (:func:`gravnav_fg.gravity.correction.corrected_map`).
 
-Straight track (``paper-nav-grade``, 60 min, nothing revisited): both batch models on the
-same streams, and the largest RMS difference of their horizontal positions over the runs.
+Straight track (``paper-nav-grade``, 60 min, nothing revisited): both batch models and both
+fixed-lag models on the same streams, and the largest RMS difference of their horizontal
+positions over the runs.
 
-Figures: ``survey_alongtrack_pos_rms_m``, ``survey_spatial_pos_rms_m``,
-``survey_ekffull_pos_rms_m`` (means over the runs), ``survey_spatial_nees_inside`` and
-``survey_alongtrack_nees_inside`` (fraction of epochs inside the band, pooled),
-``survey_spatial_minus_alongtrack_p`` (two-sided paired test of the per-run RMS,
-:func:`gravnav_fg.metrics.paired_test`), ``map_rms_before_mgal``, ``map_rms_after_mgal``
-(means over the runs) and ``straight_spatial_vs_alongtrack_m``. Writes ``map_error_field.md``
+Figures: ``survey_alongtrack_pos_rms_m``, ``survey_spatial_pos_rms_m`` (the batch),
+``survey_fixedlag_alongtrack_pos_rms_m``, ``survey_fixedlag_spatial_pos_rms_m``,
+``survey_ekffull_pos_rms_m`` (means over the runs), ``survey_<label>_nees_inside`` for the
+four smoother runs (fraction of epochs inside the band, pooled),
+``survey_spatial_minus_alongtrack_p`` and ``survey_fixedlag_spatial_minus_alongtrack_p``
+(two-sided paired tests of the per-run RMS, :func:`gravnav_fg.metrics.paired_test`),
+``map_rms_before_mgal``, ``map_rms_after_mgal``
+(means over the runs), ``straight_spatial_vs_alongtrack_m`` and
+``straight_fixedlag_spatial_vs_alongtrack_m``. Writes ``map_error_field.md``
 and ``map_error_field.png`` (per-run RMS of the two models; map error before and after) to
 ``--out``. ``--quick``: 2 survey runs of 90 min, 1 straight run of 30 min. Exits 1 if a run
 could not be measured.
@@ -33,7 +39,6 @@ could not be measured.
 import concurrent.futures as cf
 import multiprocessing
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +54,8 @@ from gravnav_fg.study.spec import run_seed
 from gravnav_fg.trajectory import generate_truth
 
 SURVEY = SCENARIOS / "survey.toml"
+#: The survey's runs: fixed-lag and batch with either model, and the equal-model filter.
+SURVEY_LABELS = ("fixedlag_alongtrack", "fixedlag_spatial", "alongtrack", "spatial", "ekffull")
 OUT = RESULTS / "map_error_field"
 OUT_QUICK = RESULTS / "map_error_field_quick"
 
@@ -79,15 +86,15 @@ def survey_run(text, source, table, seed):
     stream, map_db = simulate(parse_scenario(text, source), seed=seed)
     start = run_estimator("fixed-lag", stream, map_db, config=_tables(table, "along-track"))
     out = {}
-    for label, name, model in (("alongtrack", "batch", "along-track"), ("spatial", "batch", "field"),
-                               ("ekffull", "ekf-full", "along-track")):
-        started = time.perf_counter()
-        sol = run_estimator(name, stream, map_db, config=_tables(table, model),
-                            start=start if name == "batch" else None)
+    for label, name, model in (("fixedlag_alongtrack", "fixed-lag", "along-track"),
+                               ("fixedlag_spatial", "fixed-lag", "field"), ("alongtrack", "batch", "along-track"),
+                               ("spatial", "batch", "field"), ("ekffull", "ekf-full", "along-track")):
+        sol = start if label == "fixedlag_alongtrack" else run_estimator(
+            name, stream, map_db, config=_tables(table, model), start=start if name == "batch" else None)
         rms, nees, _ = position_metrics(sol, stream)
-        out[label] = {"pos_rms_m": rms, "nees": nees, "wall_s": time.perf_counter() - started,
+        out[label] = {"pos_rms_m": rms, "nees": nees, "wall_s": sol.wall_time_s,
                       "converged": sol.meta.get("converged", True)}
-        if model == "field":
+        if label == "spatial":
             field, _ = build_field_and_map(parse_scenario(text, source), stream.truth)
             corrected, _ = correction.corrected_map(map_db, sol)
             lat, lon = correction.surveyed_points(stream.truth, map_db)
@@ -98,40 +105,49 @@ def survey_run(text, source, table, seed):
 
 
 def straight_run(text, source, table, seed):
-    """Largest-model difference on a straight track: RMS of the two batch models' horizontal
-    position difference (m)."""
+    """The models' difference on a straight track: RMS of the horizontal position difference
+    (m) of the two batch models and of the two fixed-lag models."""
     stream, map_db = simulate(parse_scenario(text, source), seed=seed)
     start = run_estimator("fixed-lag", stream, map_db, config=_tables(table, "along-track"))
-    positions = [position_metrics(run_estimator("batch", stream, map_db, config=_tables(table, model), start=start),
-                                  stream)[2] for model in ("along-track", "field")]
-    return float(metrics.rms(np.hypot(*(positions[0] - positions[1]).T)))
+    online = run_estimator("fixed-lag", stream, map_db, config=_tables(table, "field"))
+    batch = [run_estimator("batch", stream, map_db, config=_tables(table, model), start=start)
+             for model in ("along-track", "field")]
+    out = []
+    for a, b in ((batch[0], batch[1]), (start, online)):
+        positions = [position_metrics(sol, stream)[2] for sol in (a, b)]
+        out.append(float(metrics.rms(np.hypot(*(positions[0] - positions[1]).T))))
+    return out
 
 
 def write_outputs(out, runs, table, straight):
     """map_error_field.md and .png."""
     out.mkdir(parents=True, exist_ok=True)
-    rows = [[str(i), f"{r['alongtrack']['pos_rms_m']:.1f}", f"{r['spatial']['pos_rms_m']:.1f}",
-             f"{r['ekffull']['pos_rms_m']:.1f}", f"{r['map_rms_before_mgal']:.2f}", f"{r['map_rms_after_mgal']:.2f}"]
-            for i, r in enumerate(runs)]
+    rows = [[str(i), *(f"{r[label]['pos_rms_m']:.1f}" for label in SURVEY_LABELS),
+             f"{r['map_rms_before_mgal']:.2f}", f"{r['map_rms_after_mgal']:.2f}"] for i, r in enumerate(runs)]
     md = ["# The map's error as a field against the along-track model", "",
           f"Survey scenario, {len(runs)} runs; budget (both models) {table['sigma_mgal']} mGal, "
           f"e-folding {table['length_km']} km, nodes every {table['node_spacing_km']} km "
           f"(map {table['map_identity']}). Position RMS in m, map RMS in mGal over the surveyed cells.", "",
-          markdown_table(["run", "batch along-track", "batch field", "ekf-full", "map before", "map after"], rows),
-          "", f"Straight track: RMS difference of the two models' positions per run (m): "
-              f"{', '.join(f'{d:.2f}' for d in straight)}", ""]
+          markdown_table(["run", "fixed-lag along-track", "fixed-lag field", "batch along-track", "batch field",
+                          "ekf-full", "map before", "map after"], rows),
+          "", f"Straight track: RMS difference of the two models' positions per run (m), batch: "
+              f"{', '.join(f'{d:.2f}' for d in straight[:, 0])}; fixed-lag: "
+              f"{', '.join(f'{d:.2f}' for d in straight[:, 1])}", ""]
     write_text_atomic("\n".join(md), out / "map_error_field.md")
     import matplotlib
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.2))
-    along = [r["alongtrack"]["pos_rms_m"] for r in runs]
-    spatial = [r["spatial"]["pos_rms_m"] for r in runs]
-    a.scatter(along, spatial)
-    lim = [0.9 * min(along + spatial), 1.1 * max(along + spatial)]
+    lim = [np.inf, 0.0]
+    for prefix, name in (("", "batch"), ("fixedlag_", "fixed-lag")):
+        along = [r[f"{prefix}alongtrack"]["pos_rms_m"] for r in runs]
+        spatial = [r[f"{prefix}spatial"]["pos_rms_m"] for r in runs]
+        a.scatter(along, spatial, label=name)
+        lim = [min(lim[0], 0.9 * min(along + spatial)), max(lim[1], 1.1 * max(along + spatial))]
     a.plot(lim, lim, "k:", lw=1)
+    a.legend()
     a.set(xlabel="along-track model: position RMS (m)", ylabel="field model: position RMS (m)",
-          title="Survey, batch smoother, per run")
+          title="Survey, per run")
     idx = np.arange(len(runs))
     b.bar(idx - 0.2, [r["map_rms_before_mgal"] for r in runs], 0.4, label="map")
     b.bar(idx + 0.2, [r["map_rms_after_mgal"] for r in runs], 0.4, label="corrected map")
@@ -176,29 +192,32 @@ def main(argv=None):
         for i, future in enumerate(survey):
             r = future.result()
             results.append(r)
-            print(f"survey run {i}: position RMS along-track {r['alongtrack']['pos_rms_m']:.1f} m, field "
-                  f"{r['spatial']['pos_rms_m']:.1f} m, ekf-full {r['ekffull']['pos_rms_m']:.1f} m; map "
-                  f"{r['map_rms_before_mgal']:.2f} -> {r['map_rms_after_mgal']:.2f} mGal ({r['nodes']} nodes; "
-                  f"wall {r['alongtrack']['wall_s']:.0f} / {r['spatial']['wall_s']:.0f} s)", flush=True)
-        differences = [future.result() for future in straight]
-    for i, d in enumerate(differences):
-        print(f"straight run {i}: RMS difference of the two models' positions {d:.2f} m")
+            print(f"survey run {i}: position RMS " + ", ".join(
+                f"{label} {r[label]['pos_rms_m']:.1f} m ({r[label]['wall_s']:.0f} s)" for label in SURVEY_LABELS)
+                  + f"; map {r['map_rms_before_mgal']:.2f} -> {r['map_rms_after_mgal']:.2f} mGal "
+                  f"({r['nodes']} nodes)", flush=True)
+        differences = np.array([future.result() for future in straight])
+    for i, (d, d_online) in enumerate(differences):
+        print(f"straight run {i}: RMS difference of the two models' positions: batch {d:.2f} m, fixed-lag "
+              f"{d_online:.2f} m")
     band = metrics.chi2_band(2)
     ok = True
-    for label in ("alongtrack", "spatial", "ekffull"):
+    for label in SURVEY_LABELS:
         ok &= print_figure(f"survey_{label}_pos_rms_m", np.mean([r[label]["pos_rms_m"] for r in results]), "m", ".1f")
-    for label in ("spatial", "alongtrack"):
+    for label in SURVEY_LABELS[:-1]:
         pooled = np.concatenate([r[label]["nees"] for r in results])
         print(f"{label}: position NEES mean {pooled.mean():.2f} (band of one run {band[0]:.3f}..{band[1]:.2f})")
         ok &= print_figure(f"survey_{label}_nees_inside", metrics.fraction_inside(pooled, band), "", ".3f")
-    test = metrics.paired_test([r["spatial"]["pos_rms_m"] for r in results],
-                               [r["alongtrack"]["pos_rms_m"] for r in results])
-    print(f"field minus along-track position RMS: median {test['median_diff']:+.2f} m, field better in "
-          f"{test['first_wins']} of {test['n']} runs, {test['test']} test: {test['verdict']}")
-    ok &= print_figure("survey_spatial_minus_alongtrack_p", test["p_value"], "", ".4f")
+    for prefix, name in (("", "batch"), ("fixedlag_", "fixed-lag")):
+        test = metrics.paired_test([r[f"{prefix}spatial"]["pos_rms_m"] for r in results],
+                                   [r[f"{prefix}alongtrack"]["pos_rms_m"] for r in results])
+        print(f"{name}, field minus along-track position RMS: median {test['median_diff']:+.2f} m, field better "
+              f"in {test['first_wins']} of {test['n']} runs, {test['test']} test: {test['verdict']}")
+        ok &= print_figure(f"survey_{prefix}spatial_minus_alongtrack_p", test["p_value"], "", ".4f")
     ok &= print_figure("map_rms_before_mgal", np.mean([r["map_rms_before_mgal"] for r in results]), "mGal", ".2f")
     ok &= print_figure("map_rms_after_mgal", np.mean([r["map_rms_after_mgal"] for r in results]), "mGal", ".2f")
-    ok &= print_figure("straight_spatial_vs_alongtrack_m", max(differences), "m", ".2f")
+    ok &= print_figure("straight_spatial_vs_alongtrack_m", differences[:, 0].max(), "m", ".2f")
+    ok &= print_figure("straight_fixedlag_spatial_vs_alongtrack_m", differences[:, 1].max(), "m", ".2f")
     print(f"({runs} survey runs of {survey_minutes:g} min, {straight_runs} straight run(s) of {straight_minutes:g} min"
           + (", --quick)" if args.quick else ")"))
     write_outputs(out, results, survey_table, differences)

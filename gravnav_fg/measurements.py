@@ -81,11 +81,12 @@ class MapErrorModel:
 
     Set it in a scenario's ``[estimator.map_error]`` table; ``sigma_mgal`` = 0 (the default)
     switches it off, the paper's white V_g. With ``model = "field"`` the same sigma and length
-    describe a random field over the map (:meth:`field`): the batch smoother carries it on a
-    lattice of map-error nodes, so that every visit of a place reads the same error; the
-    filters and the online smoothers, which cannot carry every node, keep this along-track
-    process with the same sigma and length (their best practical approximation: exact on a
-    track that never comes back, overconfident where it does).
+    describe a random field over the map (:meth:`field`): the smoothers carry it on a
+    lattice of map-error nodes, so that every visit of a place reads the same error (the
+    fixed-lag smoother while the visit is within its lag); the filters, which cannot carry
+    every node, keep this along-track process with the same sigma and length (their best
+    practical approximation: exact on a track that never comes back, overconfident where it
+    does).
 
     Attributes
     ----------

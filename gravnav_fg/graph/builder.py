@@ -13,11 +13,13 @@ With a map-error model (``[estimator.map_error]``, :class:`gravnav_fg.measuremen
 keyframe 0 and every keyframe with a gravimeter sample carry the map error M(k), linked to the
 previous one by the Gauss-Markov transition over the distance travelled between them, and the
 gravity factors read Z_g - M(k). (M only where it is observed: one M per keyframe makes the
-fixed-lag update several times slower.) With ``model = "field"`` the batch mode carries the
-map error as a field instead (:meth:`GraphBuilder.use_map_field`): 1-vector nodes N(n) on a
-lattice around the track, the Gauss-Markov random field's node residuals between them
+fixed-lag update several times slower.) With ``model = "field"`` the smoothers carry the
+map error as a field instead: 1-vector nodes N(n) on a lattice around the track, the
+Gauss-Markov random field's node residuals between them
 (:mod:`gravnav_fg.gravity.error_field`), and gravity factors that read the four nodes of their
-cell; the online modes keep the along-track M(k) with the same budget.
+cell; the batch over every node near its whole track (:meth:`GraphBuilder.use_map_field`), the
+online modes over nodes made as the vehicle comes near them (:mod:`.field_nodes`,
+``growing_field`` of an online builder). The EKFs keep the along-track M with the same budget.
 
 Measurement factors are made as Python custom factors (:mod:`.factors`). The online modes put
 them into ISAM2 as they are, so that relinearization re-evaluates their Jacobians at the new
@@ -36,6 +38,7 @@ from .. import earth, measurements, noise
 from ..imu_timeline import ImuBuffer, ImuTimeline
 from ..attitude import dcm_from_quat, skew
 from ..gravity.error_field import NodeLattice, stencil_matrix
+from .field_nodes import GrowingField
 from ..measurements import GravityModel
 from ..rows import Column, RowTable
 from ..schema import build_dataclass
@@ -361,6 +364,11 @@ class GraphBuilder:
         self.imu_block = self.imu_buffer.take
         self.map_error_kf, self.map_error_head = Column((), bool), Column((), np.int64)
         self.last_kf = None
+        error_field = self.map_error.field()
+        if error_field is not None:
+            self.field_lattice = NodeLattice(nav_init.lat, nav_init.lon, error_field.spacing_m)
+            self.growing_field = GrowingField(error_field, self.field_lattice)
+            self.field_nodes = self.growing_field.ids
         return self
 
     def _setup(self, nav_init, imu_rate_hz, log_model, map_db, scenario, config, fix):
@@ -372,7 +380,7 @@ class GraphBuilder:
         self.map_error = (measurements.map_error_model_from_scenario(scenario) if config.map_error_state
                           else measurements.MapErrorModel())
         self.map_error.check_map(map_db)
-        self.field_lattice, self.field_nodes = None, None
+        self.field_lattice, self.field_nodes, self.growing_field = None, None, None
         cfg = config
         grav = (cfg.gravity_sigma_mgal * earth.MGAL if cfg.gravity_sigma_mgal is not None
                 else noise.gravity_sigma(scenario.gravimeter, scenario.map))
@@ -396,7 +404,7 @@ class GraphBuilder:
     def carries_map_error(self, k, grav_n):
         """Whether keyframe k, with ``grav_n`` gravimeter readings, holds a map-error state:
         keyframe 0 and every keyframe with a reading, with a map-error model."""
-        return bool(self.map_error.enabled and (k == 0 or grav_n > 0))
+        return bool(self.map_error.enabled and self.growing_field is None and (k == 0 or grav_n > 0))
 
     def close_keyframe(self):
         """Online: append the next keyframe (:meth:`KeyframeAccumulator.close`); returns its index."""
@@ -412,7 +420,7 @@ class GraphBuilder:
     def state_keys(self, k):
         """Keys the estimate at keyframe k needs: X, V, B and, with a map-error model, the
         latest map error M(j), j <= k (the fixed-lag smoother keeps it in its window)."""
-        return [X(k), V(k), B(k)] + ([M(self.map_error_head[k])] if self.map_error.enabled else [])
+        return [X(k), V(k), B(k)] + ([M(self.map_error_head[k])] if self.map_error.enabled and self.growing_field is None else [])
 
     # ---------------------------------------------------------------- initial state and priors
 

@@ -276,8 +276,10 @@ def gravity_field_factor(pose_key, vel_key, node_keys, lattice, corners, map_db,
 
 def linear_vector_factor(keys, coefficients):
     """The unit-variance residual sum_k c_k x_k over 1-vector ``keys`` (a map-error field's
-    node residual, :func:`gravnav_fg.gravity.error_field.stencil_matrix`): exactly linear, as a
-    custom factor because GTSAM's Python JacobianFactor takes at most three keys."""
+    node residual, :func:`gravnav_fg.gravity.error_field.stencil_matrix`), a native linear
+    factor: exact at any linearization point (a vector's tangent is additive). Made by
+    linearizing a custom factor once, because GTSAM's Python JacobianFactor takes at most
+    three keys."""
     coefficients = np.asarray(coefficients, float)
     jacobians = [np.full((1, 1), c) for c in coefficients]
 
@@ -287,7 +289,9 @@ def linear_vector_factor(keys, coefficients):
                 out[i] = block
         return np.array([sum(c * values.atVector(key)[0] for c, key in zip(coefficients, this.keys()))])
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), list(keys), callback)
+    zeros = _zeros(*keys)
+    custom = gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), list(keys), callback)
+    return gtsam.LinearContainerFactor(custom.linearize(zeros), zeros)
 
 
 def position_fix_error(pose, v_e, fix):

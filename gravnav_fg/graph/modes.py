@@ -21,6 +21,12 @@ works on a whole stream). Tracks in the solution:
 The online modes record the innovations of the gravity and log factors as the EKF does
 (:class:`InnovationRecorder`); the batch mode has none (it has no prediction step).
 
+With a map-error field (``[estimator.map_error] model = "field"``) every mode carries the
+field's nodes: the batch over the whole track, the online modes as they go
+(:mod:`.field_nodes`; the fixed-lag smoother marginalizes a node ``lag_s`` after the vehicle
+was last near it). ``isam2`` and ``batch`` report the node estimates
+(``Solution.map_error_nodes``); the fixed-lag smoother does not (its nodes leave the window).
+
 Linearization of the online modes (``GraphConfig.linearization``):
 
 - ``"relinearize"``: ISAM2 relinearizes every variable whose update exceeds its
@@ -76,12 +82,12 @@ MAX_STEP_HALVINGS = 10
 def relinearize_thresholds(config):
     """ISAM2's per-kind relinearization thresholds from a GraphConfig's ``relinearize_*``: Pose3
     tangent [rotation, translation], velocity, bias [accelerometer, gyro], and never for the
-    map error (every factor on it is linear in it)."""
+    map error and the field's nodes (every factor on them is linear in them)."""
     thresholds = gtsam.ISAM2ThresholdMap()
     for key, threshold in ((X, [config.relinearize_rotation_rad] * 3 + [config.relinearize_position_m] * 3),
                            (V, [config.relinearize_velocity_m_s] * 3),
                            (B, [config.relinearize_accel_bias_m_s2] * 3 + [config.relinearize_gyro_bias_rad_s] * 3),
-                           (M, [np.inf])):
+                           (M, [np.inf]), (N, [np.inf])):
         thresholds.insert((chr(gtsam.Symbol(key(0)).chr()), np.array(threshold, float)))
     return thresholds
 
@@ -220,7 +226,11 @@ class _OnlineLoop:
 
     With a map-error model, a keyframe with a map-error state gets M(k+1) predicted from the
     latest one over the distance travelled since, added with its Gauss-Markov link next to the
-    IMU factor.
+    IMU factor. With a map-error field (``model = "field"``, :mod:`.field_nodes`), each
+    keyframe first gets the nodes within the margin of its prediction that do not exist yet,
+    with their residuals and edge priors (and the edge priors that became residuals removed),
+    and the node timestamps refreshed; the fixed-lag smoother marginalizes a node ``lag_s``
+    after the vehicle last came within the margin of it.
 
     Recovery: if GTSAM finds the system indeterminate, ``solver.restart(k)`` replaces the
     solver by a fresh one, which starts at keyframe k's prediction with the initial
@@ -238,26 +248,74 @@ class _OnlineLoop:
         self.innovations = InnovationRecorder(builder)
         self.latency = array("d")
         self.kept = None
+        self.field = builder.growing_field
+        self.field_factors = {}   # with ``keep``: solver slot -> field factor still in the solver
 
     def _added(self, meas, values):
         """Keyframe measurement factors ``{kind: factor}`` as the solver gets them: as they are
         (relinearized by the solver) or frozen at the prediction ``values``."""
         return meas if self.relinearize else {kind: factors.freeze(f, values) for kind, f in meas.items()}
 
+    def _grow(self, k, pose, values):
+        """The field's nodes around keyframe k's prediction ``pose`` (:meth:`GrowingField.grow`):
+        their values go into ``values``; returns (growth, its factors: residuals then edge
+        priors, the node keys' timestamps)."""
+        if self.field is None:
+            return None, [], {}
+        lat, lon, _ = earth.ecef_to_geodetic(*pose.translation())
+        growth = self.field.grow(lat, lon, self.builder.kf.t[k])
+        for n in growth.nodes:
+            values.insert(N(n), np.zeros(1))
+        made = [factors.linear_vector_factor([N(n) for n in ids], c) for ids, c in growth.rows]
+        made += [factors.map_error_prior(N(n), self.field.prior_sigma) for n in growth.priors]
+        return growth, made, {N(n): self.builder.kf.t[k] for n in growth.seen}
+
+    def _placed(self, growth, made, slots):
+        """After the update that added ``growth``'s factors ``made`` (first in its graph) at the
+        solver's ``slots``: record the edge priors' slots (and, with ``keep``, the factors)."""
+        if growth is None:
+            return
+        slots = list(slots)[:len(made)]
+        self.field.placed(growth.priors, slots[len(growth.rows):])
+        if self.keep:
+            for slot in growth.removed_slots:
+                del self.field_factors[slot]
+            self.field_factors.update(zip(slots, made))
+
+    def _at_nodes(self, values, meas):
+        """``values`` with the current estimate of the field nodes the gravity factor reads
+        (where they are not new), for linearizing it at the prediction."""
+        gravity = meas.get("gravity")
+        if self.field is None or gravity is None:
+            return values
+        values = gtsam.Values(values)
+        for key in gravity.keys()[2:]:
+            if not values.exists(key):
+                values.insert(key, self.solver.vector(key))
+        return values
+
+    def _solved(self, k, values, graph, made, stamps, growth):
+        """``solver.update`` adding keyframe k's ``values`` and ``graph`` (the field's factors
+        ``made`` first), then the field's bookkeeping."""
+        slots = self.solver.update(graph, values, k, stamps, growth.removed_slots if growth else ())
+        self._placed(growth, made, slots)
+
     def start(self):
         """Keyframe 0: priors and its measurements."""
         builder, solver = self.builder, self.solver
         state, bias = builder.initial_state()
-        self.map_error = np.zeros(1) if builder.map_error.enabled else None
+        self.map_error = np.zeros(1) if builder.map_error.enabled and self.field is None else None
         self.travelled_m = 0.0
         values = keyframe_values(0, state.pose(), state.velocity(), bias, self.map_error)
-        graph = builder.priors(state, bias)
+        growth, made, stamps = self._grow(0, state.pose(), values)
+        graph = _graph(made)
+        graph.push_back(builder.priors(state, bias))
         meas = builder.measurement_factors(0, state.pose(), state.velocity())
         if self.keep:
-            self.kept = (gtsam.NonlinearFactorGraph(graph), list(meas.values()), [])
+            self.kept = (builder.priors(state, bias), list(meas.values()), [])
         for f in self._added(meas, values).values():
             graph.add(f)
-        solver.update(graph, values, 0)
+        self._solved(0, values, graph, made, stamps, growth)
         self.pose, self.vel, self.bias = self.record(0)
         if self.map_error is not None:
             self.map_error = solver.vector(M(0))
@@ -273,32 +331,48 @@ class _OnlineLoop:
             if builder.map_error_kf[k + 1]:
                 process.append(builder.map_error_link(builder.map_error_head[k], k + 1, self.travelled_m))
                 new_map_error, self.travelled_m = builder.predict_map_error(self.map_error, self.travelled_m), 0.0
-        meas = builder.measurement_factors(k + 1, end.pose(), end.velocity())
         values = keyframe_values(k + 1, end.pose(), end.velocity(), self.bias, new_map_error)
-        measured = self._added(meas, values)
+        growth, made, stamps = self._grow(k + 1, end.pose(), values)
+        meas = builder.measurement_factors(k + 1, end.pose(), end.velocity())
+        at = self._at_nodes(values, meas)
+        measured = self._added(meas, at)
         due = self.innovations.due(k + 1, meas)
         try:
             if due:
-                solver.update(_graph(process), values, k + 1)
+                self._solved(k + 1, values, _graph([*made, *process]), made, stamps, growth)
                 for kind in due:
-                    self.innovations.add(k + 1, kind, meas[kind], values, solver.marginal)
+                    self.innovations.add(k + 1, kind, meas[kind], at, solver.marginal)
                 solver.update(_graph(measured.values()), gtsam.Values(), None)
             else:
-                solver.update(_graph([*process, *measured.values()]), values, k + 1)
+                self._solved(k + 1, values, _graph([*made, *process, *measured.values()]), made, stamps, growth)
         except RuntimeError as exc:
             if not _is_indeterminate(exc):
                 raise
             builder.counters["solver_restarts"] += 1
             solver.restart(k + 1)
             graph, meas = builder.priors(end, self.bias, k + 1), {}
+            values = keyframe_values(k + 1, end.pose(), end.velocity(), self.bias, new_map_error)
             if self.map_error is not None and new_map_error is None:     # the fresh solver needs the latest M
                 values.insert(M(builder.map_error_head[k + 1]), self.map_error)
             if self.keep:
                 self.kept[0].push_back(graph)
-            solver.update(graph, values, k + 1)
+            if self.field is not None:                                   # fresh nodes for the fresh solver
+                self.field.reset()
+                if self.keep:                # the old nodes' factors stay in the whole-run graph as they are
+                    self.kept[0].push_back(_graph(self.field_factors.values()))
+                    self.field_factors = {}
+            growth, made, stamps = self._grow(k + 1, end.pose(), values)
+            restarted = _graph(made)
+            restarted.push_back(graph)
+            self._solved(k + 1, values, restarted, made, stamps, growth)
         self.pose, self.vel, self.bias = self.record(k + 1)
         if new_map_error is not None:
             self.map_error = solver.vector(M(k + 1))
+        if self.field is not None:
+            self.field.forget(solver.horizon(builder.kf.t[k + 1]))
+        mapping = solver.rebase_if_due(k + 1)
+        if mapping is not None and self.field is not None:
+            self.field.reslot(mapping)
         self.latency.append(time.perf_counter() - tick)
         if self.keep:
             for f in process:
@@ -326,8 +400,19 @@ class _Isam2:
         self.params = isam2_params(config, wildfire_threshold=np.inf)
         self.isam = gtsam.ISAM2(self.params)
 
-    def update(self, graph, values, k):
-        self.isam.update(graph, values)
+    def update(self, graph, values, k, stamps=None, remove=()):
+        """Add ``graph`` and ``values`` (removing the factor slots ``remove``); returns the new
+        factors' slots."""
+        return self.isam.update(graph, values, list(remove)).getNewFactorsIndices()
+
+    @staticmethod
+    def horizon(t):
+        """Nothing is marginalized."""
+        return -np.inf
+
+    @staticmethod
+    def rebase_if_due(k):
+        return None
 
     def marginal(self, key):
         return self.isam.marginalCovariance(key)
@@ -357,6 +442,7 @@ class _Isam2Run:
         causal = self.causal.track()
         estimate = isam.calculateBestEstimate()
         self.solver.isam = isam = None      # free its Bayes tree before the whole run is re-linearized
+        custom = custom + list(self.loop.field_factors.values())
         if builder.counters["solver_restarts"]:        # keyframes before the last restart: causal
             estimate = gtsam.Values(estimate)
             for k, (pose, vel, bias) in enumerate(zip(*states_from_track(causal))):
@@ -364,8 +450,14 @@ class _Isam2Run:
                     estimate.insert(keyframe_values(k, pose, vel, bias))
                 if builder.map_error_kf[k] and not estimate.exists(M(k)):
                     estimate.insert(M(k), np.zeros(1))
-        smoothed, *_ = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
+            if builder.field_nodes is not None:        # the field's nodes before it: their prior mean
+                for key in native.keyVector():
+                    if gtsam.Symbol(key).chr() == ord("n") and not estimate.exists(key):
+                        estimate.insert(key, np.zeros(1))
+        smoothed, _, _, (values, marginals) = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
         info["innovations"] = self.loop.innovations.innovations()
+        if builder.field_nodes is not None:
+            info.update(_field_info(builder, values, marginals))
         return {"causal": causal, "smoothed": smoothed}, np.array(self.loop.latency), info
 
 
@@ -514,32 +606,46 @@ class _FixedLag:
 
     def __init__(self, builder):
         self.lag_s, self.t, self.keys = builder.config.lag_s, builder.kf.t, builder.state_keys
+        self.dt_kf_s = builder.config.dt_kf_s
         self.rebase_kf = max(1, int(round(builder.config.fixed_lag_rebase_s / builder.config.dt_kf_s)))
         self.params = isam2_params(builder.config)
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, self.params)
         self.first = 0            # first keyframe held by the present smoother
 
-    def update(self, graph, values, k):
-        """``k``: the keyframe ``values`` adds, or None when they add none."""
-        stamps = {} if k is None else dict.fromkeys(self.keys(k), self.t[k])
-        self.smoother.update(graph, values, stamps)
-        if k is not None and k % self.rebase_kf == 0:
-            self.rebase()
+    def update(self, graph, values, k, stamps=None, remove=()):
+        """Add ``graph`` and ``values``, keyframe k's (None when they add no keyframe), with the
+        timestamps ``stamps`` of other keys (the field's nodes), removing the factor slots
+        ``remove``; returns the new factors' slots."""
+        times = {} if k is None else dict.fromkeys(self.keys(k), self.t[k])
+        self.smoother.update(graph, values, {**times, **(stamps or {})}, list(remove))
+        return self.smoother.getISAM2Result().getNewFactorsIndices()
+
+    def horizon(self, t):
+        """Keys last stamped before this (at keyframe time ``t``) are marginalized now or at
+        the next keyframe: GTSAM marginalizes those stamped before ``t - lag_s``."""
+        return t - self.lag_s + self.dt_kf_s
+
+    def rebase_if_due(self, k):
+        """Every ``fixed_lag_rebase_s``: :meth:`rebase`, returning its slot mapping; else None."""
+        return self.rebase() if k % self.rebase_kf == 0 else None
 
     def rebase(self):
         """Replace the smoother by a fresh one holding the same factors (the measurement
         factors as they were added, custom or frozen), linearization point and timestamps (the
         same solution: the factors are linearized at the same point). GTSAM keeps an empty slot
         for every factor the smoother has marginalized out, four per keyframe here, so its
-        memory otherwise grows with the run (``experiments/long_run_memory.py``)."""
+        memory otherwise grows with the run (``experiments/long_run_memory.py``). Returns
+        {old factor slot: new slot}."""
         old = self.smoother
-        stored, graph = old.getFactors(), gtsam.NonlinearFactorGraph()
+        stored, graph, kept = old.getFactors(), gtsam.NonlinearFactorGraph(), []
         for i in range(stored.size()):
             factor = stored.at(i)
             if factor is not None:
                 graph.add(factor)
+                kept.append(i)
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, self.params)
         self.smoother.update(graph, old.getLinearizationPoint(), old.timestamps())
+        return dict(zip(kept, self.smoother.getISAM2Result().getNewFactorsIndices()))
 
     def marginal(self, key):
         return self.smoother.marginalCovariance(key)
@@ -652,13 +758,19 @@ def run_batch(builder, init_track=None, progress=None):
                                                                       builder.config.batch_iterations, progress)
     info = {"graph_factors": int(native.size() + len(custom)), "graph_variables": int(values.size()), **convergence}
     if builder.field_nodes is not None:
-        info["map_error_nodes"] = field_node_estimates(builder, values, marginals)
-        lattice, error_field = builder.field_lattice, builder.map_error.field()
-        info["map_error_field"] = {"lat0_deg": float(np.degrees(lattice.lat0_rad)),
-                                   "lon0_deg": float(np.degrees(lattice.lon0_rad)), "spacing_m": lattice.spacing_m,
-                                   "sigma_mgal": error_field.sigma_mgal, "length_km": error_field.length_km,
-                                   "nodes": len(builder.field_nodes)}
+        info.update(_field_info(builder, values, marginals))
     return {"smoothed": smoothed}, times, info
+
+
+def _field_info(builder, values, marginals):
+    """Solution info of a map-error field: ``map_error_nodes`` (:func:`field_node_estimates`)
+    and ``map_error_field`` (its lattice and model)."""
+    lattice, error_field = builder.field_lattice, builder.map_error.field()
+    return {"map_error_nodes": field_node_estimates(builder, values, marginals),
+            "map_error_field": {"lat0_deg": float(np.degrees(lattice.lat0_rad)),
+                                "lon0_deg": float(np.degrees(lattice.lon0_rad)), "spacing_m": lattice.spacing_m,
+                                "sigma_mgal": error_field.sigma_mgal, "length_km": error_field.length_km,
+                                "nodes": len(builder.field_nodes)}}
 
 
 def field_node_estimates(builder, values, marginals):

@@ -545,6 +545,35 @@ def test_on_a_straight_track_the_field_and_along_track_models_agree(field_and_al
     assert np.median(differences) < 2.0 and max(differences) < 5.0, differences
 
 
+def test_online_smoothers_with_the_field_agree_with_their_along_track_runs_on_a_straight_track():
+    """The fixed-lag and isam2 smoothers grow the field's nodes as they go
+    (:mod:`gravnav_fg.graph.field_nodes`): on three straight 20-min paper streams their primary
+    tracks with either map-error model differ by an RMS of median < 3 m, each run < 5 m
+    (measured: fixed-lag 2.12, 1.01, 2.31 m; isam2 3.86, 0.76, 1.16 m; position 1-sigma about
+    140 m). The fixed-lag window holds a bounded node set; isam2 reports every node."""
+    from _paper import paper_scenario
+    from gravnav_fg import metrics
+    from gravnav_fg.estimators import run_estimator
+
+    scenario = paper_scenario(1200.0, map_error=False, extra=MAP_ERROR)
+    differences = {"fixed-lag": [], "isam2": []}
+    for seed in (1, 2, 3):
+        stream, map_db = simulate(scenario, seed=seed)
+        for name, diffs in differences.items():
+            sols = {model: run_estimator(name, stream, map_db, config={"map_error": {"model": model}})
+                    for model in ("along-track", "field")}
+            assert sols["field"].meta["map_error_model"] == "field"
+            e = {m: metrics.track_errors(s.tracks[s.primary], stream.truth).pos_m for m, s in sols.items()}
+            diffs.append(metrics.rms(np.hypot(*(e["field"] - e["along-track"]).T)))
+            if name == "isam2":
+                nodes = sols["field"].map_error_nodes
+                assert len(nodes["mgal"]) == sols["field"].meta["map_error_field"]["nodes"] > 100
+            else:     # the window: 60 s of keyframes and the nodes within the margin of them
+                assert sols["field"].meta["graph_variables"] < sols["along-track"].meta["graph_variables"] + 400
+    for name, diffs in differences.items():
+        assert np.median(diffs) < 3.0 and max(diffs) < 5.0, (name, diffs)
+
+
 def test_the_corrected_map_is_better_than_the_map_over_the_surveyed_cells(field_and_along_track_batches):
     """Every run: the map minus the batch's estimated field has a lower RMS error (against the
     true field) over the map cells the track crossed than the map (measured 2.95 mGal before,
