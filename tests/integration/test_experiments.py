@@ -27,7 +27,7 @@ SHORTER = {
     "fixed_lag_sweep.py": ["--lags", "30", "--study-dir", "{tmp}/study", "--out", "{tmp}"],
     "long_run_memory.py": ["--hours", "2.2"],
     "map_error_budget.py": [],
-    "map_error_field.py": ["--survey-minutes", "40", "--straight-minutes", "10", "--out", "{tmp}"],
+    "map_error_field.py": ["--runs", "1", "--survey-minutes", "40", "--straight-minutes", "10", "--out", "{tmp}"],
     "map_quality_sweep.py": ["--factors", "map_error", "--study-dir", "{tmp}/study", "--out", "{tmp}"],
     "reproduce_paper.py": ["--out", "{tmp}"],
     "smoother_vs_ekf_60min.py": [],
