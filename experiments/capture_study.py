@@ -1,7 +1,8 @@
 """Capture study: which estimators converge from a large initial horizontal position error.
 
     python experiments/capture_study.py [--scenario FILE] [--sigmas-km 0.25,0.5,1,2,4,8]
-        [--runs 20] [--seed 17] [--estimators LABELS] [--workers N] [--study-dir DIR] [--out DIR] [--quick]
+        [--runs 20] [--seed 17] [--estimators LABELS] [--workers N] [--study-dir DIR] [--out DIR]
+        [--max-minutes M] [--quick]
 
 For each initial horizontal position sigma0 (``uncertainty.position_m``: the simulated initial
 error is drawn with it and every estimator's prior is set by it, so truth and prior agree) and
@@ -22,7 +23,9 @@ is smaller than one map cell and at least 90 % of the epochs lie inside the esti
 over the last 30 min of the converged runs, the median time to converge and the wall time as a
 ratio to real time, and writes ``capture.csv``, ``capture.json`` and ``capture.png`` (converged
 fraction against sigma0) to ``--out``. Every (sigma0, run) is one task; its results are kept in
-``--study-dir``, so a rerun resumes.
+``--study-dir``, so a rerun resumes. Tasks go run by run (every sigma0 of run 0, then of run 1,
+...), so ``--max-minutes M`` (start no task after M minutes, report the runs finished, and say
+how many per sigma0) leaves every sigma0 with about as many runs.
 
 Figures: ``figure: <label>_capture_km`` (the largest sigma0 with at least 90 % of runs
 converged, 0 if none) for every estimator; ``figure: pmf_realtime_ratio`` (its run time over
@@ -38,6 +41,7 @@ filtering bound's position RMS over the last 30 min, mean over the runs).
 import concurrent.futures as cf
 import csv
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -109,13 +113,15 @@ def _task_path(study_dir, key):
     return Path(study_dir) / f"capture_{key}.json"
 
 
-def run_all(text, source, sigmas_km, runs, seed, labels, study_dir, workers):
-    """Every (sigma0, run) task, resumed from ``study_dir``: {(sigma_km, run): result}."""
+def run_all(text, source, sigmas_km, runs, seed, labels, study_dir, workers, max_minutes=None):
+    """Every (sigma0, run) task, resumed from ``study_dir``: {(sigma_km, run): result}. With
+    ``max_minutes``, tasks not started by then are left out (a rerun does them)."""
     Path(study_dir).mkdir(parents=True, exist_ok=True)
     version = code_version()
     tasks, results = {}, {}
-    for sigma in sigmas_km:
-        for run in range(runs):
+    deadline = None if max_minutes is None else time.monotonic() + 60.0 * max_minutes
+    for run in range(runs):
+        for sigma in sigmas_km:
             key = file_key({"scenario": text, "sigma_km": sigma, "seed": run_seed(seed, run), "labels": labels,
                             "code": version})
             path = _task_path(study_dir, key)
@@ -125,13 +131,23 @@ def run_all(text, source, sigmas_km, runs, seed, labels, study_dir, workers):
                 tasks[(sigma, run)] = (key, (text, source, sigma, run_seed(seed, run), labels))
     from tqdm import tqdm
 
-    with cf.ProcessPoolExecutor(max_workers=workers) as pool, tqdm(total=len(tasks), desc="capture", unit="run") as bar:
-        futures = {pool.submit(run_task, *args): (item, key) for item, (key, args) in tasks.items()}
-        for future in cf.as_completed(futures):
-            item, key = futures[future]
-            results[item] = future.result()
-            write_text_atomic(json.dumps(results[item]), _task_path(study_dir, key))
-            bar.update(1)
+    pending, slots = list(tasks.items()), workers or os.cpu_count() or 1
+    with cf.ProcessPoolExecutor(max_workers=slots) as pool, tqdm(total=len(tasks), desc="capture", unit="run") as bar:
+        running = {}
+        while pending or running:   # a task is submitted only when a worker is free, so the deadline holds
+            while pending and len(running) < slots and (deadline is None or time.monotonic() < deadline):
+                item, (key, args) = pending.pop(0)
+                running[pool.submit(run_task, *args)] = (item, key)
+            if not running:
+                break
+            done, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+            for future in done:
+                item, key = running.pop(future)
+                results[item] = future.result()
+                write_text_atomic(json.dumps(results[item]), _task_path(study_dir, key))
+                bar.update(1)
+    if pending:
+        print(f"--max-minutes {max_minutes:g} reached: {len(pending)} tasks not started", file=sys.stderr)
     return results
 
 
@@ -142,6 +158,8 @@ def summarize(results, sigmas_km, labels):
     for label in labels:
         for sigma in sigmas_km:
             runs = [r[label] for (s, _), r in sorted(results.items()) if s == sigma]
+            if not runs:
+                continue
             conv = [r for r in runs if r["converged"]]
             rows.append({"estimator": label, "sigma0_km": sigma, "runs": len(runs),
                          "converged_fraction": len(conv) / len(runs),
@@ -193,6 +211,7 @@ def main(argv=None):
     parser.add_argument("--scenario", type=Path, default=SCENARIOS / "map-matching.toml")
     parser.add_argument("--sigmas-km", default="0.25,0.5,1,2,4,8", help="comma-separated sigma0 values (km)")
     add_study_options(parser, "capture_study", runs=20, estimators=",".join(VARIANTS), out=OUT, out_quick=OUT_QUICK)
+    parser.add_argument("--max-minutes", type=float, help="start no task after this many minutes; report the runs done")
     args = parse(parser, argv, OUT, OUT_QUICK)
     labels = [s.strip() for s in args.estimators.split(",") if s.strip()]
     unknown = [s for s in labels if s not in VARIANTS]
@@ -203,10 +222,14 @@ def main(argv=None):
     text = args.scenario.read_text()
     if args.quick:
         text = with_duration(text, QUICK_DURATION_S, str(args.scenario))
-    results = run_all(text, str(args.scenario), sigmas, runs, args.seed, labels, args.study_dir, args.workers)
+    results = run_all(text, str(args.scenario), sigmas, runs, args.seed, labels, args.study_dir, args.workers,
+                      args.max_minutes)
     if not results:
         print("no run could be measured", file=sys.stderr)
         return 1
+    done = {sigma: sum(s == sigma for s, _ in results) for sigma in sigmas}
+    print("runs per sigma0: " + ", ".join(f"{s:g} km {n}" for s, n in done.items())
+          + ("" if set(done.values()) == {runs} else f" (of {runs}: a rerun resumes)"))
     rows = summarize(results, sigmas, labels)
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"{'estimator':10s} {'sigma0 km':>9s} {'converged':>9s} {'RMS m':>8s} {'t_conv s':>8s} {'x real':>8s}")
@@ -218,7 +241,7 @@ def main(argv=None):
         writer.writeheader()
         writer.writerows(rows)
     (args.out / ".capture.csv.tmp").replace(args.out / "capture.csv")
-    write_text_atomic(json.dumps({"rows": rows, "runs": runs, "seed": args.seed, "scenario": args.scenario.name,
+    write_text_atomic(json.dumps({"rows": rows, "runs_asked": runs, "runs_done": {f"{s:g}": n for s, n in done.items()}, "seed": args.seed, "scenario": args.scenario.name,
                                   "window_s": WINDOW_S, "quick": args.quick}, indent=1), args.out / "capture.json")
     plot(rows, labels, args.out / "capture.png")
     for label in labels:
