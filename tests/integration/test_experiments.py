@@ -51,3 +51,13 @@ def test_experiment_script_runs_quick_and_prints_its_figures(script, tmp_path):
     assert figures, f"{script} printed no figure line:\n{done.stdout[-2000:]}"
     unmeasured = [name for name, value, _ in figures if value.lower() == "nan"]
     assert not unmeasured, f"{script}: figures not measured: {unmeasured}"
+
+
+def test_a_study_out_of_time_starts_no_task_and_exits_non_zero(tmp_path):
+    done = subprocess.run([sys.executable, str(ROOT / "experiments" / "capture_study.py"), "--quick", "--max-minutes",
+                           "0", "--estimators", "ekf", "--study-dir", str(tmp_path / "study"), "--out", str(tmp_path)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                          env=dict(os.environ, MPLBACKEND="Agg", TMPDIR=str(tmp_path)))
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "6 tasks not started" in done.stderr and "no run could be measured" in done.stderr
+    assert not list((tmp_path / "study").glob("capture_*.json"))
