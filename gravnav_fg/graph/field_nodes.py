@@ -81,11 +81,13 @@ class GrowingField:
         self.coefficients = np.array([scale * (error_field.kappa_h**2 + 4.0)] + [-scale] * 4)
         self.prior_sigma = error_field.sigma_m_s2
         self.next_id = 0
-        self.reset()
+        self.ids, self.stamp, self.complete, self.slots = {}, {}, set(), {}
 
     def reset(self):
-        """Forget every node (a fresh solver); new nodes get new ids."""
-        self.ids, self.stamp, self.complete, self.slots = {}, {}, set(), {}
+        """Forget every node (a fresh solver); new nodes get new ids. The containers are
+        emptied in place: whoever holds :attr:`ids` sees the new nodes."""
+        for held in (self.ids, self.stamp, self.complete, self.slots):
+            held.clear()
 
     def grow(self, lat_rad, lon_rad, t):
         """Make the nodes within the margin of a point that do not exist yet, stamped ``t``

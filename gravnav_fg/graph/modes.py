@@ -167,10 +167,9 @@ class InnovationRecorder:
     prediction and its predicted covariance S = H P H^T + R, from the marginals of the
     prediction before the measurement update (paper Eq. (2)-(8) in the EKF's notation).
 
-    The cross-covariances between keys (X, V and the map error M) are left out of H P H^T
-    (ISAM2 gives single-key marginals): the log's position Jacobian is ~1e-6 per m and the
-    gravity factor's velocity term (Eotvos) dominates its position term, so the omitted term
-    is small next to R (the test compares S with the EKF's). Recorded at every gravity keyframe and every
+    P is the joint marginal over the factor's keys (pose, velocity, the map error M or the four
+    nodes of a map-error field, whose neighbours are strongly correlated), so H P H^T has
+    their cross-covariances. Recorded at every gravity keyframe and every
     ``covariance_stride``-th log keyframe; not with a robust kernel (its residuals are not
     chi-square distributed).
     """
@@ -187,22 +186,16 @@ class InnovationRecorder:
         stride = self.builder.config.covariance_stride
         return [kind for kind in meas if kind == "gravity" or (kind == "log" and k % stride == 0)]
 
-    def add(self, k, kind, factor, values, marginal):
+    def add(self, k, kind, factor, values, joint):
         """Record keyframe k's ``kind`` innovation; ``factor`` is its measurement factor, here
-        linearized at the prediction ``values``, ``marginal(key)`` the prediction's marginal
-        covariance of a key."""
+        linearized at the prediction ``values``, ``joint(keys)`` the prediction's joint marginal
+        covariance of keys, blocks in their order."""
         a, b = factor.linearize(values).jacobian()           # whitened: A = H / sigma, b = -z / sigma
-        sigma = self.builder.measurement_sigma(kind, k)
-        h_p_h, col = np.zeros((len(b), len(b))), 0
-        for key in factor.keys():                             # columns of A in key order
-            p = marginal(key)
-            block = a[:, col:col + p.shape[0]]
-            h_p_h += block @ p @ block.T
-            col += p.shape[0]
+        sigma = self.builder.measurement_sigma(kind, k)      # columns of A in key order, as joint's blocks
         t, z, s = self.rows[kind]
         t.append(self.builder.kf.t[k])
         z.append(-b * sigma)
-        s.append((h_p_h + np.eye(len(b))) * sigma**2)
+        s.append((a @ joint(factor.keys()) @ a.T + np.eye(len(b))) * sigma**2)
 
     def innovations(self):
         out = {}
@@ -341,7 +334,7 @@ class _OnlineLoop:
             if due:
                 self._solved(k + 1, values, _graph([*made, *process]), made, stamps, growth)
                 for kind in due:
-                    self.innovations.add(k + 1, kind, meas[kind], at, solver.marginal)
+                    self.innovations.add(k + 1, kind, meas[kind], at, solver.joint)
                 solver.update(_graph(measured.values()), gtsam.Values(), None)
             else:
                 self._solved(k + 1, values, _graph([*made, *process, *measured.values()]), made, stamps, growth)
@@ -416,6 +409,9 @@ class _Isam2:
 
     def marginal(self, key):
         return self.isam.marginalCovariance(key)
+
+    def joint(self, keys):
+        return self.isam.jointMarginalCovariance(list(keys)).fullMatrix()
 
     def vector(self, key):
         return self.isam.calculateEstimateVector(key)
@@ -650,6 +646,9 @@ class _FixedLag:
     def marginal(self, key):
         return self.smoother.marginalCovariance(key)
 
+    def joint(self, keys):
+        return self.smoother.getISAM2().jointMarginalCovariance(list(keys)).fullMatrix()
+
     def vector(self, key):
         return self.smoother.calculateEstimateVector(key)
 
@@ -727,7 +726,7 @@ def whole_run_graph(builder, poses, vels, biases, prior_state, prior_bias):
     for k in range(builder.n_kf):
         values.insert(keyframe_values(k, poses[k], vels[k], biases[k],
                                       np.zeros(1) if builder.map_error_kf[k] and not spatial else None))
-    for n in range(len(custom)):
+    for n in (builder.field_nodes.values() if spatial else ()):
         values.insert(N(n), np.zeros(1))
     native = builder.priors(prior_state, prior_bias)
     imu_params = []
@@ -770,7 +769,7 @@ def _field_info(builder, values, marginals):
             "map_error_field": {"lat0_deg": float(np.degrees(lattice.lat0_rad)),
                                 "lon0_deg": float(np.degrees(lattice.lon0_rad)), "spacing_m": lattice.spacing_m,
                                 "sigma_mgal": error_field.sigma_mgal, "length_km": error_field.length_km,
-                                "nodes": len(builder.field_nodes)}}
+                                "nodes": len(builder.field_nodes), "map_identity": builder.map_db.identity}}
 
 
 def field_node_estimates(builder, values, marginals):
@@ -817,12 +816,15 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
         raise ValueError(f"unknown smoother mode {mode!r} (expected one of {', '.join(MODES)})")
     scenario = scenario or estimator_scenario(stream)
     config = config or graph_config_from_scenario(scenario)
+    def online(mode, tick):
+        smoother = OnlineSmoother(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, mode,
+                                  config, fix, tick)
+        return run_pushed(smoother, stream)
+
     if mode != "batch":
         total = int(round((float(stream.imu_t[-1]) - stream.nav_init.t0) / config.dt_kf_s))
         with _progress_bar(progress, total, mode) as tick:
-            smoother = OnlineSmoother(stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db, scenario, mode,
-                                      config, fix, tick)
-            return run_pushed(smoother, stream)
+            return online(mode, tick)
     builder = GraphBuilder(stream, map_db, scenario, config, fix)
     started = time.perf_counter()
     with _progress_bar(progress, builder.n_kf - 1, mode) as tick:
@@ -830,8 +832,8 @@ def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None
         if given:
             _check_batch_start(batch_start, builder)
             init, started = batch_start.tracks["lagged"], started - batch_start.wall_time_s
-        elif config.batch_init == "fixed-lag":
-            init = run_fixed_lag(builder, tick)[0]["lagged"]
+        elif config.batch_init == "fixed-lag":       # the fixed-lag smoother's own run (with a field, its nodes)
+            init = online("fixed-lag", tick).tracks["lagged"]
         elif config.batch_init == "pmf":
             from ..pmf import run_pmf, start_track
             # the nominal track's epochs start one propagation interval after the first keyframe

@@ -8,7 +8,7 @@
 - :mod:`.io`: NetCDF/GMT and ASCII grids (:func:`read_grid`, :func:`write_grid`);
 - :mod:`.suitability`: std, roughness, entropy, correlation, slope; region ranking;
 - :mod:`.error_field`: the map's error as a random field (a Gauss-Markov random field on a node
-  lattice) for the batch smoother; :mod:`.budget`: its sigma and correlation length measured
+  lattice) for the smoothers; :mod:`.budget`: its sigma and correlation length measured
   against the truth or estimated from the grid; :mod:`.correction`: the map corrected by a
   smoother's estimated field;
 - :mod:`.plots`: map/track and suitability figures; :mod:`.commands`: ``gravnav map``.

@@ -73,11 +73,12 @@ def area_error(truth, field, map_db, spacing_m=250.0):
     """Map minus true anomaly (mGal) on a regular grid over the track's bounding box, and the
     grid's spacing (m); NaN where the map has no value."""
     lat0, lat1, lon0, lon1 = truth.lat.min(), truth.lat.max(), truth.lon.min(), truth.lon.max()
-    r_m, r_n = earth.radii(0.5 * (lat0 + lat1))
+    mid = 0.5 * (lat0 + lat1)                               # the metric of the box's middle
+    r_m, r_n = earth.radii(mid)
     n_lat = max(2, int(np.ceil((lat1 - lat0) * r_m / spacing_m)) + 1)
-    n_lon = max(2, int(np.ceil((lon1 - lon0) * r_n * np.cos(lat0) / spacing_m)) + 1)
+    n_lon = max(2, int(np.ceil((lon1 - lon0) * r_n * np.cos(mid) / spacing_m)) + 1)
     lat, lon = np.meshgrid(lat0 + np.arange(n_lat) * spacing_m / r_m,
-                           lon0 + np.arange(n_lon) * spacing_m / (r_n * np.cos(lat0)), indexing="ij")
+                           lon0 + np.arange(n_lon) * spacing_m / (r_n * np.cos(mid)), indexing="ij")
     mapped, inside = map_db.anomaly(lat, lon)
     return (np.where(inside, mapped, np.nan) - field(lat, lon)) / earth.MGAL, spacing_m
 

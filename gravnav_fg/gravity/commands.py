@@ -104,15 +104,17 @@ def add_map_commands(subparsers):
     p.add_argument("--model", choices=("along-track", "field"),
                    help="the model the table is for (default: the scenario's, else along-track)")
     p.add_argument("--node-spacing", type=float, help="field model: node spacing, km (default L / 3)")
-    p.add_argument("--duration", type=float, help="cut the scenario to this many seconds first")
+    p.add_argument("--duration", type=float,
+                   help="cut the scenario to this many seconds first (the map is then the cut track's, as for "
+                        "simulate --duration: a table written with it is for runs of that duration)")
     p.add_argument("--write", action="store_true", help="replace the scenario's [estimator.map_error] table")
     p.set_defaults(func=cmd_error_budget)
 
-    p = sub.add_parser("correct", help="the map corrected by a batch solution's map-error field (NetCDF)",
-                       description="Subtract the map-error field a batch solution estimated (scenario "
+    p = sub.add_parser("correct", help="the map corrected by a smoother's map-error field (NetCDF)",
+                       description="Subtract the map-error field a batch or isam2 solution estimated (scenario "
                                    "[estimator.map_error] model = \"field\") from the map it was computed "
-                                   "with; writes z and its 1-sigma z_sigma on the map's grid refined to the "
-                                   "field's node spacing.")
+                                   "with (refused for another map); writes z and its 1-sigma z_sigma on the "
+                                   "map's grid refined to the field's node spacing.")
     p.add_argument("solution", help="batch solution file with a map-error field")
     p.add_argument("--map", required=True, help="the map the solution was computed with (gravnav map scenario)")
     p.add_argument("--out", required=True, help="NetCDF to write")
@@ -202,12 +204,20 @@ def cmd_error_budget(args):
     from gravnav_fg.gravity import budget
     from gravnav_fg.gravity.io import read_grid
 
+    if args.node_spacing is not None and not args.node_spacing > 0:
+        raise MapError("--node-spacing", args.node_spacing, "must be positive (km)")
     if args.map:
         if args.scenario or args.write:
             raise MapError("--map", args.map, "give either a scenario (measured against its truth) or --map "
                                               "(estimated from the grid), not both")
         map_db = read_grid(args.map)
-        estimate = budget.resolution_budget(map_db, args.production_error)
+        try:
+            estimate = budget.resolution_budget(map_db, args.production_error)
+        except ValueError as exc:
+            raise MapError(args.map, "z", str(exc)) from None
+        if not (np.isfinite(estimate.sigma_mgal) and np.isfinite(estimate.length_km)):
+            raise MapError(args.map, "z", f"no budget could be estimated from the grid (sigma {estimate.sigma_mgal}, "
+                                          f"length {estimate.length_km}): its error does not decorrelate over it")
         print(f"{map_db}\nfrom its resolution (no truth): sigma {estimate.sigma_mgal:.2f} mGal, e-folding length "
               f"{estimate.length_km:.2f} km (production error {args.production_error:g} mGal kept in V_g)")
         _print_table(budget.budget_table(estimate, args.model or "along-track", map_db.identity, args.node_spacing))
@@ -278,6 +288,10 @@ def cmd_correct(args):
     check_output_file(args.out)
     solution = read_solution(args.solution)
     map_db = read_grid(args.map)
+    made_on = solution.meta.get("map_error_field", {}).get("map_identity")
+    if made_on is not None and made_on != map_db.identity:
+        raise MapError(args.map, "identity", f"{map_db.identity}, but the solution {args.solution} estimated the "
+                                             f"error of map {made_on}")
     try:
         corrected, sigma = corrected_map(map_db, solution)
     except ValueError as exc:

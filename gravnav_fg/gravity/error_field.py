@@ -149,8 +149,8 @@ def unit_interior_variance(kappa_h):
 class NodeLattice:
     """A square lattice of map-error nodes ``spacing_m`` apart, node (0, 0) at the origin.
 
-    East and north lattice coordinates are x = (lon - lon0) (R_N + h0) cos(lat0) / spacing and
-    y = (lat - lat0) (R_M + h0) / spacing, the local metric at the origin (over 50 km at 30 deg
+    East and north lattice coordinates are x = (lon - lon0) R_N cos(lat0) / spacing and
+    y = (lat - lat0) R_M / spacing, the local metric at the origin on the ellipsoid (over 50 km at 30 deg
     the east scale changes by 0.4 %).
     """
 

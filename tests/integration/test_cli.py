@@ -113,12 +113,20 @@ def test_map_error_budget_writes_the_table_and_a_batch_solution_corrects_the_map
         assert ds["z_sigma"].attrs["units"] == "mGal" and float(ds["z_sigma"].max()) == pytest.approx(table["sigma_mgal"])
         assert ds["z"].shape == ds["z_sigma"].shape
     assert read_grid(tmp_path / "corrected.nc").metadata["corrected_from"] == table["map_identity"]
+    assert main(["map", "scenario", str(scenario), "--out", str(tmp_path / "whole.nc")]) == 0   # the 180-min map
+    capsys.readouterr()
+    assert main(["map", "correct", str(tmp_path / "batch.nc"), "--map", str(tmp_path / "whole.nc"),
+                 "--out", str(tmp_path / "c1.nc")]) == 2
+    assert f"estimated the error of map {table['map_identity']}" in capsys.readouterr().err
+    assert not (tmp_path / "c1.nc").exists()
     assert main(["run", str(tmp_path / "s.nc"), "--estimator", "ekf", "--quiet", "--out",
                  str(tmp_path / "ekf.nc")]) == 0
     capsys.readouterr()
     assert main(["map", "correct", str(tmp_path / "ekf.nc"), "--map", str(tmp_path / "map.nc"),
                  "--out", str(tmp_path / "c2.nc")]) == 2
     assert "ekf.nc" in capsys.readouterr().err and not (tmp_path / "c2.nc").exists()
+    assert main(["map", "error-budget", str(scenario), "--node-spacing", "-1"]) == 2
+    assert "--node-spacing" in capsys.readouterr().err
     other = tmp_path / "other.toml"
     other.write_text(scenario.read_text().replace(f'map_identity = "{table["map_identity"]}"',
                                                   'map_identity = "0123456789abcdef"'))
@@ -127,3 +135,14 @@ def test_map_error_budget_writes_the_table_and_a_batch_solution_corrects_the_map
     assert main(["run", str(tmp_path / "o.nc"), "--estimator", "ekf-full", "--quiet", "--out",
                  str(tmp_path / "o_ekf.nc")]) == 0
     assert "gravnav: warning: [estimator.map_error] was measured for map 0123456789abcdef" in capsys.readouterr().err
+
+
+def test_map_error_budget_from_a_grid_too_small_names_the_file(tmp_path, capsys):
+    from gravnav_fg.gravity.io import write_grid
+    from gravnav_fg.gravity.mapdb import MapDatabase
+
+    small = tmp_path / "small.nc"
+    write_grid(MapDatabase(np.linspace(30.0, 30.2, 5), np.linspace(124.0, 124.2, 5), np.zeros((5, 5))), small)
+    assert main(["map", "error-budget", "--map", str(small)]) == 2
+    err = capsys.readouterr().err
+    assert "small.nc" in err and "at least 9 x 9" in err

@@ -217,12 +217,14 @@ def _flaky(base, fail_at):
     ("batch", "_eliminate", 9, "solver_regularized", False),     # at the marginals (after 8 steps)
     ("isam2", "ISAM2", 100, "solver_restarts", True),       # restart between two map-error states
     ("fixed-lag", "IncrementalFixedLagSmoother", 68, "solver_restarts", True),   # ... and at one (k = 60)
+    ("isam2", "ISAM2", 100, "solver_restarts", "field"),    # fresh field nodes for the fresh solver
+    ("fixed-lag", "IncrementalFixedLagSmoother", 100, "solver_restarts", "field"),
 ])
 def test_solver_recovers_from_indeterminate_system(closure_stream, monkeypatch, mode, target, fail_at, counter,
                                                    map_error):
     stream, map_db, scenario = closure_stream
     if map_error:
-        scenario = parse_scenario(CLOSURE + MAP_ERROR)
+        scenario = parse_scenario(CLOSURE + MAP_ERROR + ('model = "field"\n' if map_error == "field" else ""))
         stream = replace(stream, scenario_text=scenario.text)
     import gtsam
     owner = modes if mode == "batch" else gtsam
@@ -289,10 +291,35 @@ def test_online_innovations_match_the_ekf(map_error):
             assert len(ig) == len(g.t) and len(ig) >= (10 if kind == "gravity" else 59), (mode, kind)
             assert np.abs(e.z[ie] - g.z[ig]).max() < dz_max, (mode, kind)     # measured 0.6 mGal, 5 mm/s
             ratio = np.diagonal(g.s[ig], axis1=1, axis2=2) / np.diagonal(e.s[ie], axis1=1, axis2=2)
-            assert np.abs(ratio - 1).max() < 0.02, (mode, kind)   # measured 0.55 % (1.4 % with map error), 0.02 %
+            assert np.abs(ratio - 1).max() < 0.01, (mode, kind)   # measured 0.52 % (0.38 % with map error, 1.4 % without
+            # the cross-covariances of the keys), 0.02 %
         if map_error:                  # the first gravity epoch predicts the stationary map-error variance
             r = noise.gravity_sigma(scenario.gravimeter, scenario.map) ** 2
             assert g.s[0, 0, 0] - r > 0.9 * (3.7 * earth.MGAL) ** 2, mode
+
+
+
+def test_an_innovation_covariance_holds_the_cross_covariance_of_its_keys():
+    """S = H P H^T + R with P the joint marginal of the factor's keys: for z = x1 + x2 with
+    unit variances correlated 0.9 (two neighbouring nodes of a map-error field) and R = 1,
+    S = 1 + 1 + 2 * 0.9 + 1 = 4.8 (3 if the correlation were dropped)."""
+    from types import SimpleNamespace
+
+    import gtsam
+
+    from gravnav_fg.graph.builder import N
+    from gravnav_fg.graph.factors import linear_vector_factor
+
+    config = SimpleNamespace(innovations=True, robust="none", covariance_stride=1)
+    builder = SimpleNamespace(config=config, kf=SimpleNamespace(t=[0.0, 1.0]), measurement_sigma=lambda kind, k: 1.0)
+    recorder = modes.InnovationRecorder(builder)
+    factor = linear_vector_factor([N(0), N(1)], [1.0, 1.0])
+    values = gtsam.Values()
+    for n in range(2):
+        values.insert(N(n), np.zeros(1))
+    joint = np.array([[1.0, 0.9], [0.9, 1.0]])
+    recorder.add(1, "gravity", factor, values, lambda keys: joint)
+    assert recorder.innovations()["gravity"].s[0, 0, 0] == pytest.approx(4.8)
 
 
 #: Relinearization thresholds so large that ISAM2 never relinearizes (with the factors unfrozen).
