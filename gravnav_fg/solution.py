@@ -2,7 +2,7 @@
 
 A :class:`Solution` holds one or more named :class:`Track` s (the EKF's ``filtered``; the
 smoother's ``causal`` and ``smoothed`` or ``lagged``), the innovations of each measurement
-kind (for NIS), the map-error field's nodes where the batch or isam2 smoother estimated one
+kind (for NIS), the map-error field's nodes where a smoother estimated one
 (``map_error_nodes``), counters (gating rejections, positions outside the map), timing and the
 content hash of the stream it was computed from. The NetCDF layout is flat: a variable
 ``<track>_<name>`` along dimension ``<track>_time`` and ``innov_<kind>_<name>`` along

@@ -129,11 +129,10 @@ class GrowingField:
 
     def forget(self, before_t):
         """Drop the nodes last within the margin before ``before_t`` (s): the smoother has
-        marginalized them, or is about to. Returns their ids."""
-        gone = [p for p, n in self.ids.items() if self.stamp[n] < before_t]
-        ids = [self.ids.pop(p) for p in gone]
-        for n in ids:
-            del self.stamp[n]
+        marginalized them, or is about to. Returns {lattice point: id} of them."""
+        gone = {p: n for p, n in self.ids.items() if self.stamp[n] < before_t}
+        for p, n in gone.items():
+            del self.ids[p], self.stamp[n]
             self.complete.discard(n)
             self.slots.pop(n, None)
-        return ids
+        return gone

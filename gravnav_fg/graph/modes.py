@@ -24,8 +24,9 @@ The online modes record the innovations of the gravity and log factors as the EK
 With a map-error field (``[estimator.map_error] model = "field"``) every mode carries the
 field's nodes: the batch over the whole track, the online modes as they go
 (:mod:`.field_nodes`; the fixed-lag smoother marginalizes a node ``lag_s`` after the vehicle
-was last near it). ``isam2`` and ``batch`` report the node estimates
-(``Solution.map_error_nodes``); the fixed-lag smoother does not (its nodes leave the window).
+was last near it). Every mode reports the node estimates (``Solution.map_error_nodes``):
+``isam2`` and ``batch`` those of the whole-run solution, the fixed-lag smoother each node's
+estimate as it left the window (a lattice point revisited later: its latest node's).
 
 Linearization of the online modes (``GraphConfig.linearization``):
 
@@ -232,7 +233,8 @@ class _OnlineLoop:
 
     With ``keep``, the loop keeps (native factors, measurement factors, IMU params) of the
     whole run in ``kept`` (for a final re-linearization); else nothing: the fixed-lag mode's
-    memory does not grow with the run (the latencies, 8 bytes a keyframe, aside).
+    memory does not grow with the run (the latencies, 8 bytes a keyframe, aside, and with a
+    field the estimate of each node it has marginalized, ``left_nodes``).
     """
 
     def __init__(self, builder, solver, record, progress=None, keep=False):
@@ -243,6 +245,7 @@ class _OnlineLoop:
         self.kept = None
         self.field = builder.growing_field
         self.field_factors = {}   # with ``keep``: solver slot -> field factor still in the solver
+        self.left_nodes = {}      # lattice point -> (error m/s^2, variance) of a node as it left the solver
 
     def _added(self, meas, values):
         """Keyframe measurement factors ``{kind: factor}`` as the solver gets them: as they are
@@ -361,8 +364,9 @@ class _OnlineLoop:
         self.pose, self.vel, self.bias = self.record(k + 1)
         if new_map_error is not None:
             self.map_error = solver.vector(M(k + 1))
-        if self.field is not None:
-            self.field.forget(solver.horizon(builder.kf.t[k + 1]))
+        if self.field is not None:        # the nodes leaving the window: their last estimate
+            gone = self.field.forget(solver.horizon(builder.kf.t[k + 1]))
+            self.left_nodes.update(node_estimates(gone, solver.vector, solver.marginal))
         mapping = solver.rebase_if_due(k + 1)
         if mapping is not None and self.field is not None:
             self.field.reslot(mapping)
@@ -453,7 +457,8 @@ class _Isam2Run:
         smoothed, _, _, (values, marginals) = _gauss_newton(builder, native, custom, imu_params, estimate, 1)
         info["innovations"] = self.loop.innovations.innovations()
         if builder.field_nodes is not None:
-            info.update(_field_info(builder, values, marginals))
+            info.update(_field_info(builder, node_estimates(builder.field_nodes, values.atVector,
+                                                            marginals.marginalCovariance)))
         return {"causal": causal, "smoothed": smoothed}, np.array(self.loop.latency), info
 
 
@@ -687,6 +692,9 @@ class _FixedLagRun:
         info = {"graph_factors": int(smoother.getFactors().nrFactors()),
                 "graph_variables": int(smoother.calculateEstimate().size()),
                 "innovations": self.loop.innovations.innovations()}
+        if builder.field_nodes is not None:        # the nodes marginalized on the way, then those held
+            held = node_estimates(builder.field_nodes, solver.vector, solver.marginal)
+            info.update(_field_info(builder, {**self.loop.left_nodes, **held}))
         return {"causal": self.causal.track(), "lagged": self.lagged.track()}, np.array(self.loop.latency), info
 
 
@@ -757,31 +765,38 @@ def run_batch(builder, init_track=None, progress=None):
                                                                       builder.config.batch_iterations, progress)
     info = {"graph_factors": int(native.size() + len(custom)), "graph_variables": int(values.size()), **convergence}
     if builder.field_nodes is not None:
-        info.update(_field_info(builder, values, marginals))
+        info.update(_field_info(builder, node_estimates(builder.field_nodes, values.atVector,
+                                                        marginals.marginalCovariance)))
     return {"smoothed": smoothed}, times, info
 
 
-def _field_info(builder, values, marginals):
-    """Solution info of a map-error field: ``map_error_nodes`` (:func:`field_node_estimates`)
+def _field_info(builder, estimates):
+    """Solution info of a map-error field from its node ``estimates`` ({lattice point: (error
+    m/s^2, variance)}, :func:`node_estimates`): ``map_error_nodes`` (:func:`field_node_estimates`)
     and ``map_error_field`` (its lattice and model)."""
     lattice, error_field = builder.field_lattice, builder.map_error.field()
-    return {"map_error_nodes": field_node_estimates(builder, values, marginals),
+    return {"map_error_nodes": field_node_estimates(lattice, estimates),
             "map_error_field": {"lat0_deg": float(np.degrees(lattice.lat0_rad)),
                                 "lon0_deg": float(np.degrees(lattice.lon0_rad)), "spacing_m": lattice.spacing_m,
                                 "sigma_mgal": error_field.sigma_mgal, "length_km": error_field.length_km,
-                                "nodes": len(builder.field_nodes), "map_identity": builder.map_db.identity}}
+                                "nodes": len(estimates), "map_identity": builder.map_db.identity}}
 
 
-def field_node_estimates(builder, values, marginals):
+def node_estimates(nodes, vector, covariance):
+    """{lattice point: (error m/s^2, variance)} of the field ``nodes`` ({lattice point: id}),
+    from ``vector(key)`` and ``covariance(key)`` (a solver's, or values' and marginals')."""
+    return {p: (float(vector(N(n))[0]), float(covariance(N(n))[0, 0])) for p, n in nodes.items()}
+
+
+def field_node_estimates(lattice, estimates):
     """The map-error field's nodes as estimated: ``lat_deg``, ``lon_deg``, ``mgal`` (map minus
-    truth) and ``sigma_mgal`` (marginal 1-sigma) arrays (:data:`gravnav_fg.solution.MAP_ERROR_NODE_FIELDS`)."""
-    nodes = np.array(list(builder.field_nodes), np.int64).reshape(-1, 2)
-    lat, lon = builder.field_lattice.position(nodes)
-    keys = [N(n) for n in builder.field_nodes.values()]
-    error = np.array([values.atVector(key)[0] for key in keys])
-    sigma = np.sqrt([marginals.marginalCovariance(key)[0, 0] for key in keys])
+    truth) and ``sigma_mgal`` (marginal 1-sigma) arrays (:data:`gravnav_fg.solution.MAP_ERROR_NODE_FIELDS`)
+    of the node ``estimates`` (:func:`node_estimates`) on ``lattice``."""
+    points = np.array(list(estimates), np.int64).reshape(-1, 2)
+    lat, lon = lattice.position(points)
+    error, variance = np.array(list(estimates.values()), float).reshape(-1, 2).T
     return {"lat_deg": np.degrees(lat), "lon_deg": np.degrees(lon), "mgal": error / earth.MGAL,
-            "sigma_mgal": sigma / earth.MGAL}
+            "sigma_mgal": np.sqrt(variance) / earth.MGAL}
 
 
 def run(stream, map_db, config=None, mode="isam2", progress=False, scenario=None, fix=None, batch_start=None):

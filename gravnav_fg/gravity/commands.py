@@ -111,11 +111,11 @@ def add_map_commands(subparsers):
     p.set_defaults(func=cmd_error_budget)
 
     p = sub.add_parser("correct", help="the map corrected by a smoother's map-error field (NetCDF)",
-                       description="Subtract the map-error field a batch or isam2 solution estimated (scenario "
+                       description="Subtract the map-error field a smoother's solution estimated (scenario "
                                    "[estimator.map_error] model = \"field\") from the map it was computed "
                                    "with (refused for another map); writes z and its 1-sigma z_sigma on the "
                                    "map's grid refined to the field's node spacing.")
-    p.add_argument("solution", help="batch solution file with a map-error field")
+    p.add_argument("solution", help="smoother solution file with a map-error field")
     p.add_argument("--map", required=True, help="the map the solution was computed with (gravnav map scenario)")
     p.add_argument("--out", required=True, help="NetCDF to write")
     p.set_defaults(func=cmd_correct)

@@ -1,6 +1,6 @@
 """A better map out of the smoother: the map minus its estimated error field.
 
-The batch and isam2 smoothers with a map-error field (``[estimator.map_error] model =
+The smoothers (batch, isam2, fixed-lag) with a map-error field (``[estimator.map_error] model =
 "field"``) write the field's nodes into their solution (:attr:`gravnav_fg.solution.Solution.map_error_nodes`:
 estimated map error, map minus truth, and its marginal 1-sigma, on the lattice that
 ``meta["map_error_field"]`` describes). :func:`corrected_map` subtracts it from the map on a
@@ -24,7 +24,7 @@ def field_lattice(solution):
     or a ValueError naming what is missing."""
     info = solution.meta.get("map_error_field")
     if not info or not solution.map_error_nodes:
-        raise ValueError(f"the {solution.estimator} solution has no map-error field (run the batch or isam2 "
+        raise ValueError(f"the {solution.estimator} solution has no map-error field (run a "
                          f"smoother with [estimator.map_error] model = \"field\")")
     lattice = NodeLattice(np.radians(info["lat0_deg"]), np.radians(info["lon0_deg"]), info["spacing_m"])
     nodes = solution.map_error_nodes

@@ -99,7 +99,7 @@ def test_forgotten_nodes_come_back_with_new_ids_and_their_priors_leave_the_slots
     growing.placed(first.priors, range(len(first.priors)))
     second = growing.grow(*point(20000.0, 0.0), 100.0)
     gone = growing.forget(50.0)
-    assert sorted(gone) == sorted(first.nodes) and not set(first.nodes) & set(growing.ids.values())
+    assert sorted(gone.values()) == sorted(first.nodes) and not set(first.nodes) & set(growing.ids.values())
     assert not set(growing.slots) & set(first.priors)
     again = growing.grow(*point(0.0, 0.0), 200.0)
     assert len(again.nodes) == len(first.nodes) and min(again.nodes) > max(second.nodes)

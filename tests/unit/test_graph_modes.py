@@ -577,7 +577,10 @@ def test_online_smoothers_with_the_field_agree_with_their_along_track_runs_on_a_
     (:mod:`gravnav_fg.graph.field_nodes`): on three straight 20-min paper streams their primary
     tracks with either map-error model differ by an RMS of median < 3 m, each run < 5 m
     (measured: fixed-lag 2.12, 1.01, 2.31 m; isam2 3.86, 0.76, 1.16 m; position 1-sigma about
-    140 m). The fixed-lag window holds a bounded node set; isam2 reports every node."""
+    140 m). The fixed-lag window holds a bounded node set; both report every node, the
+    fixed-lag smoother each as it left the window: the same lattice points as isam2's, their
+    estimates within a tenth of their RMS of isam2's whole-run ones (nothing is revisited, so
+    little is learnt of a node after it left)."""
     from _paper import paper_scenario
     from gravnav_fg import metrics
     from gravnav_fg.estimators import run_estimator
@@ -586,17 +589,26 @@ def test_online_smoothers_with_the_field_agree_with_their_along_track_runs_on_a_
     differences = {"fixed-lag": [], "isam2": []}
     for seed in (1, 2, 3):
         stream, map_db = simulate(scenario, seed=seed)
+        nodes = {}
         for name, diffs in differences.items():
             sols = {model: run_estimator(name, stream, map_db, config={"map_error": {"model": model}})
                     for model in ("along-track", "field")}
             assert sols["field"].meta["map_error_model"] == "field"
             e = {m: metrics.track_errors(s.tracks[s.primary], stream.truth).pos_m for m, s in sols.items()}
             diffs.append(metrics.rms(np.hypot(*(e["field"] - e["along-track"]).T)))
-            if name == "isam2":
-                nodes = sols["field"].map_error_nodes
-                assert len(nodes["mgal"]) == sols["field"].meta["map_error_field"]["nodes"] > 100
-            else:     # the window: 60 s of keyframes and the nodes within the margin of them
+            nodes[name] = sols["field"].map_error_nodes
+            assert len(nodes[name]["mgal"]) == sols["field"].meta["map_error_field"]["nodes"] > 100
+            if name == "fixed-lag":    # the window: 60 s of keyframes and the nodes within the margin of them
                 assert sols["field"].meta["graph_variables"] < sols["along-track"].meta["graph_variables"] + 400
+        # nothing revisited: the fixed-lag smoother made the nodes isam2 made, each once; its
+        # estimates as they left the window are near the whole run's
+        for key in ("lat_deg", "lon_deg"):
+            np.testing.assert_allclose(np.sort(nodes["fixed-lag"][key]), np.sort(nodes["isam2"][key]))
+        order = [np.lexsort((n["lon_deg"], n["lat_deg"])) for n in (nodes["fixed-lag"], nodes["isam2"])]
+        mgal, sigma = ([n[key][o] for n, o in zip((nodes["fixed-lag"], nodes["isam2"]), order)]
+                       for key in ("mgal", "sigma_mgal"))
+        assert metrics.rms(mgal[0] - mgal[1]) < 0.1 * metrics.rms(mgal[1])    # measured 0.015-0.028 of 0.53 mGal
+        np.testing.assert_allclose(sigma[0], sigma[1], rtol=0.02)               # (1-sigma 2.5-3.7 mGal)
     for name, diffs in differences.items():
         assert np.median(diffs) < 3.0 and max(diffs) < 5.0, (name, diffs)
 
