@@ -16,7 +16,10 @@ e-folding length, so that only the model's structure differs (revisits tied or n
 horizontal position RMS, the fraction of epochs whose position NEES is inside the single-run
 95 % chi-square(2) band and its mean; and, from the field run, the map's RMS error (map minus
 truth) over the map cells the track crosses, before and after the correction
-(:func:`gravnav_fg.gravity.correction.corrected_map`).
+(:func:`gravnav_fg.gravity.correction.corrected_map`); and the smoothing bound under either
+model (the whole-run graph's marginals at the truth,
+:func:`gravnav_fg.graph.bound.smoothing_bound_from_graph`: its position RMS, the least a
+smoother carrying that model can reach), which says how much tying the revisits can gain.
 
 Straight track (``paper-nav-grade``, 60 min, nothing revisited): both batch models and both
 fixed-lag models on the same streams, and the largest RMS difference of their horizontal
@@ -24,7 +27,9 @@ positions over the runs.
 
 Figures: ``survey_alongtrack_pos_rms_m``, ``survey_spatial_pos_rms_m`` (the batch),
 ``survey_fixedlag_alongtrack_pos_rms_m``, ``survey_fixedlag_spatial_pos_rms_m``,
-``survey_ekffull_pos_rms_m`` (means over the runs), ``survey_<label>_nees_inside`` for the
+``survey_ekffull_pos_rms_m`` (means over the runs), ``survey_smoothing_bound_alongtrack_m``,
+``survey_smoothing_bound_spatial_m`` (the bounds' position RMS, means over the runs),
+``survey_<label>_nees_inside`` for the
 four smoother runs (fraction of epochs inside the band, pooled),
 ``survey_spatial_minus_alongtrack_p`` and ``survey_fixedlag_spatial_minus_alongtrack_p``
 (two-sided paired tests of the per-run RMS, :func:`gravnav_fg.metrics.paired_test`),
@@ -46,10 +51,12 @@ from _common import PAPER_SCENARIO, RESULTS, SCENARIOS, argument_parser, print_f
 
 from gravnav_fg import metrics
 from gravnav_fg.estimators import run_estimator
+from gravnav_fg.graph.bound import smoothing_bound_from_graph
 from gravnav_fg.gravity import budget, correction
 from gravnav_fg.report.html import markdown_table, write_text_atomic
 from gravnav_fg.scenario import parse_scenario, with_duration
 from gravnav_fg.simulation import build_field_and_map, simulate
+from gravnav_fg.start import estimator_scenario
 from gravnav_fg.study.spec import run_seed
 from gravnav_fg.trajectory import generate_truth
 
@@ -101,6 +108,9 @@ def survey_run(text, source, table, seed):
             out["map_rms_before_mgal"] = correction.map_rms(map_db, field, lat, lon)
             out["map_rms_after_mgal"] = correction.map_rms(corrected, field, lat, lon)
             out["nodes"] = sol.meta["map_error_field"]["nodes"]
+    for model, key in (("along-track", "bound_alongtrack_m"), ("field", "bound_spatial_m")):
+        bound = smoothing_bound_from_graph(stream, map_db, scenario=estimator_scenario(stream, _tables(table, model)))
+        out[key] = float(np.sqrt(np.mean(np.trace(bound.pos_cov_m2, axis1=1, axis2=2))))
     return out
 
 
@@ -123,13 +133,15 @@ def write_outputs(out, runs, table, straight):
     """map_error_field.md and .png."""
     out.mkdir(parents=True, exist_ok=True)
     rows = [[str(i), *(f"{r[label]['pos_rms_m']:.1f}" for label in SURVEY_LABELS),
+             f"{r['bound_alongtrack_m']:.1f}", f"{r['bound_spatial_m']:.1f}",
              f"{r['map_rms_before_mgal']:.2f}", f"{r['map_rms_after_mgal']:.2f}"] for i, r in enumerate(runs)]
     md = ["# The map's error as a field against the along-track model", "",
           f"Survey scenario, {len(runs)} runs; budget (both models) {table['sigma_mgal']} mGal, "
           f"e-folding {table['length_km']} km, nodes every {table['node_spacing_km']} km "
-          f"(map {table['map_identity']}). Position RMS in m, map RMS in mGal over the surveyed cells.", "",
+          f"(map {table['map_identity']}). Position RMS and the smoothing bounds' position RMS in m, "
+          f"map RMS in mGal over the surveyed cells.", "",
           markdown_table(["run", "fixed-lag along-track", "fixed-lag field", "batch along-track", "batch field",
-                          "ekf-full", "map before", "map after"], rows),
+                          "ekf-full", "bound along-track", "bound field", "map before", "map after"], rows),
           "", f"Straight track: RMS difference of the two models' positions per run (m), batch: "
               f"{', '.join(f'{d:.2f}' for d in straight[:, 0])}; fixed-lag: "
               f"{', '.join(f'{d:.2f}' for d in straight[:, 1])}", ""]
@@ -194,8 +206,9 @@ def main(argv=None):
             results.append(r)
             print(f"survey run {i}: position RMS " + ", ".join(
                 f"{label} {r[label]['pos_rms_m']:.1f} m ({r[label]['wall_s']:.0f} s)" for label in SURVEY_LABELS)
-                  + f"; map {r['map_rms_before_mgal']:.2f} -> {r['map_rms_after_mgal']:.2f} mGal "
-                  f"({r['nodes']} nodes)", flush=True)
+                  + f"; smoothing bound along-track {r['bound_alongtrack_m']:.1f} m, field "
+                  f"{r['bound_spatial_m']:.1f} m; map {r['map_rms_before_mgal']:.2f} -> "
+                  f"{r['map_rms_after_mgal']:.2f} mGal ({r['nodes']} nodes)", flush=True)
         differences = np.array([future.result() for future in straight])
     for i, (d, d_online) in enumerate(differences):
         print(f"straight run {i}: RMS difference of the two models' positions: batch {d:.2f} m, fixed-lag "
@@ -204,6 +217,8 @@ def main(argv=None):
     ok = True
     for label in SURVEY_LABELS:
         ok &= print_figure(f"survey_{label}_pos_rms_m", np.mean([r[label]["pos_rms_m"] for r in results]), "m", ".1f")
+    for key, name in (("bound_alongtrack_m", "alongtrack"), ("bound_spatial_m", "spatial")):
+        ok &= print_figure(f"survey_smoothing_bound_{name}_m", np.mean([r[key] for r in results]), "m", ".1f")
     for label in SURVEY_LABELS[:-1]:
         pooled = np.concatenate([r[label]["nees"] for r in results])
         print(f"{label}: position NEES mean {pooled.mean():.2f} (band of one run {band[0]:.3f}..{band[1]:.2f})")
