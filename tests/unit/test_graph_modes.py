@@ -579,8 +579,8 @@ def test_online_smoothers_with_the_field_agree_with_their_along_track_runs_on_a_
     (measured: fixed-lag 2.12, 1.01, 2.31 m; isam2 3.86, 0.76, 1.16 m; position 1-sigma about
     140 m). The fixed-lag window holds a bounded node set; both report every node, the
     fixed-lag smoother each as it left the window: the same lattice points as isam2's, their
-    estimates within a tenth of their RMS of isam2's whole-run ones (nothing is revisited, so
-    little is learnt of a node after it left)."""
+    estimates within a tenth of their RMS of isam2's whole-run ones and most 1-sigma within 1 %
+    (nothing is revisited, so little is learnt of a node after it left)."""
     from _paper import paper_scenario
     from gravnav_fg import metrics
     from gravnav_fg.estimators import run_estimator
@@ -608,7 +608,9 @@ def test_online_smoothers_with_the_field_agree_with_their_along_track_runs_on_a_
         mgal, sigma = ([n[key][o] for n, o in zip((nodes["fixed-lag"], nodes["isam2"]), order)]
                        for key in ("mgal", "sigma_mgal"))
         assert metrics.rms(mgal[0] - mgal[1]) < 0.1 * metrics.rms(mgal[1])    # measured 0.015-0.028 of 0.53 mGal
-        np.testing.assert_allclose(sigma[0], sigma[1], rtol=0.02)               # (1-sigma 2.5-3.7 mGal)
+        # 1-sigma (2.5-3.7 mGal) alike for most nodes; a node at the margin's edge that the track's
+        # wiggle let go and made again has its latest node's, less informed, 1-sigma
+        assert np.median(np.abs(sigma[0] / sigma[1] - 1)) < 0.01
     for name, diffs in differences.items():
         assert np.median(diffs) < 3.0 and max(diffs) < 5.0, (name, diffs)
 
