@@ -537,11 +537,18 @@ def test_batch_from_a_saved_fixed_lag_solution_equals_its_own_start(faulty_strea
 def field_and_along_track_batches():
     """Three seeded 20-min paper streams (a straight track: nothing revisited), each smoothed
     by the batch with the along-track map-error model and with the field model, both from the
-    same fixed-lag start; with the true field and the map."""
+    same fixed-lag start, and with the field but without its gradient in the gravity factors'
+    pose Jacobian (``"field, no gradient"``); with the true field and the map."""
     from _paper import paper_scenario
     from gravnav_fg.estimators import run_estimator
+    from gravnav_fg.gravity.error_field import NodeLattice
     from gravnav_fg.simulation import build_field_and_map
 
+    def without_gradient(lattice, corners, lat_rad, lon_rad):
+        weights, d_weights = bilinear(lattice, corners, lat_rad, lon_rad)
+        return weights, np.zeros_like(d_weights)
+
+    bilinear = NodeLattice.bilinear
     scenario = paper_scenario(1200.0, map_error=False, extra=MAP_ERROR)
     out = []
     for seed in (1, 2, 3):
@@ -549,6 +556,10 @@ def field_and_along_track_batches():
         start = run_estimator("fixed-lag", stream, map_db)
         sols = {model: run_estimator("batch", stream, map_db, config={"map_error": {"model": model}}, start=start)
                 for model in ("along-track", "field")}
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(NodeLattice, "bilinear", without_gradient)
+            sols["field, no gradient"] = run_estimator("batch", stream, map_db, config={"map_error": {"model": "field"}},
+                                                       start=start)
         out.append((stream, map_db, build_field_and_map(scenario, stream.truth)[0], sols))
     return out
 
@@ -556,10 +567,14 @@ def field_and_along_track_batches():
 def test_on_a_straight_track_the_field_and_along_track_models_agree(field_and_along_track_batches):
     """Nothing is revisited, so the two map-error models must give nearly the same positions:
     RMS difference median < 2 m, each run < 5 m (measured 0.65, 1.19 and 3.77 m; position
-    1-sigma 143 m). Both converge; the field run carries its nodes and says which model it had."""
+    1-sigma 143 m). What remains is one structural difference: the field's error depends on
+    the position, so its estimated gradient enters the gravity factor's pose Jacobian, which
+    the along-track state does not; without that term every run is within 2 m (measured 0.29,
+    1.00 and 1.16 m). Both converge; the field run carries its nodes and says which model it
+    had."""
     from gravnav_fg import metrics
 
-    differences = []
+    differences, without_gradient = [], []
     for stream, map_db, _, sols in field_and_along_track_batches:
         assert all(s.meta["converged"] for s in sols.values())
         assert sols["field"].meta["map_error_model"] == "field" and sols["along-track"].meta["map_error_model"] == "along-track"
@@ -568,8 +583,10 @@ def test_on_a_straight_track_the_field_and_along_track_models_agree(field_and_al
         # informed near the track; above the prior only at the lattice's free edge (< 1.8 x at its corners)
         assert 0 < nodes["sigma_mgal"].min() < 0.9 * 3.7 and nodes["sigma_mgal"].max() < 1.9 * 3.7
         e = {m: metrics.track_errors(s.tracks["smoothed"], stream.truth).pos_m for m, s in sols.items()}
-        differences.append(metrics.rms(np.hypot(*(e["field"] - e["along-track"]).T)))
+        for model, out in (("field", differences), ("field, no gradient", without_gradient)):
+            out.append(metrics.rms(np.hypot(*(e[model] - e["along-track"]).T)))
     assert np.median(differences) < 2.0 and max(differences) < 5.0, differences
+    assert max(without_gradient) < 2.0, without_gradient
 
 
 def test_online_smoothers_with_the_field_agree_with_their_along_track_runs_on_a_straight_track():
