@@ -2,7 +2,7 @@
 latency, and its memory over a long run fed sample block by sample block.
 
     python experiments/bench_online.py [--quick] [--seed 3] [--hours H] [--worker-minutes M]
-                                       [--study-runs N] [--parts live,long,workers,study]
+                                       [--study-runs N] [--keyframe-s S] [--parts live,long,workers,study]
 
 1. Simulates the paper scenario (``paper-nav-grade.toml``) for 60 min (``--quick``: 10 min),
    replays it as fast as possible (``gravnav_fg.live.replay``, one protocol line per sample)
@@ -28,7 +28,10 @@ latency, and its memory over a long run fed sample block by sample block.
    free-inertial reference and the bounds) over ``--study-runs`` runs (default 20; ``--quick``:
    2 runs of 10 min) of 300 min on all cores, from simulation to report: ``figure:
    study_wall_s`` (with fewer than 20 runs, the measured wall time scaled to 20 runs, said so),
-   and each estimator's mean task wall time per run (where the time goes).
+   and each estimator's mean task wall time per run (where the time goes). ``--keyframe-s``
+   runs the study's smoothers with that keyframe interval (``[estimator.graph] dt_kf_s``;
+   default the package's, 1 s): the smoothers' cost is per keyframe, and 5-s keyframes keep
+   the 1-s accuracy (``tests/unit/test_graph_modes.py``).
 
 ``--parts`` runs some of them (default all). Exits 1 when a figure could not be measured.
 """
@@ -39,6 +42,7 @@ import sys
 import tempfile
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 from _common import PAPER_SCENARIO, argument_parser, print_figure
@@ -125,13 +129,18 @@ def worker(path, map_path, name):
 STUDY_RUNS = 20
 
 
-def study_figures(runs, minutes, seed, directory):
-    """(wall time s of the headline study, {estimator: mean task wall s per run})."""
+def study_figures(runs, minutes, seed, directory, keyframe_s=None):
+    """(wall time s of the headline study, {estimator: mean task wall s per run}); the
+    smoothers' keyframes every ``keyframe_s`` (default the package's)."""
     from gravnav_fg.study import run_study
 
+    config = None
+    if keyframe_s is not None:
+        config = Path(directory) / "keyframes.toml"
+        config.write_text(f"[estimator.graph]\ndt_kf_s = {keyframe_s!r}\n")
     started = time.perf_counter()
-    study = run_study(directory, estimators=AIDED, scenario=PAPER_SCENARIO, runs=runs, seed=seed,
-                      duration_s=minutes * 60.0)
+    study = run_study(Path(directory) / "study", estimators=AIDED, scenario=PAPER_SCENARIO, runs=runs, seed=seed,
+                      duration_s=minutes * 60.0, config=config)
     wall = time.perf_counter() - started
     if study.failures:
         print(f"study failures: {study.failures}")
@@ -145,6 +154,8 @@ def main(argv=None):
     parser.add_argument("--worker-minutes", type=float, help="stream length of the worker-memory runs "
                                                              "(default 300, --quick 30)")
     parser.add_argument("--study-runs", type=int, help=f"runs of the study (default {STUDY_RUNS}, --quick 2)")
+    parser.add_argument("--keyframe-s", type=float, help="the study's smoother keyframe interval, s "
+                                                         "(default the package's, 1 s)")
     parser.add_argument("--parts", default=",".join(PARTS), help=f"what to run, of {','.join(PARTS)}")
     args = parser.parse_args(argv)
     parts = args.parts.split(",")
@@ -203,10 +214,12 @@ def study_part(args):
     runs = args.study_runs or (2 if args.quick else STUDY_RUNS)
     minutes = 10.0 if args.quick else 300.0
     with tempfile.TemporaryDirectory() as directory:
-        wall, per_run = study_figures(runs, minutes, args.seed, directory)
+        wall, per_run = study_figures(runs, minutes, args.seed, directory, args.keyframe_s)
     for name, seconds in per_run.items():
         print(f"study task wall, {name}: {seconds:.1f} s per run")
     ok = print_figure("study_wall_s", wall * STUDY_RUNS / runs, "s")
+    if args.keyframe_s is not None:
+        print(f"(the smoothers' keyframes every {args.keyframe_s:g} s)")
     if runs != STUDY_RUNS or minutes != 300.0:
         print(f"(measured {wall:.0f} s for {runs} runs of {minutes:g} min, scaled to {STUDY_RUNS} runs)")
     return ok

@@ -81,6 +81,14 @@ class GraphConfig:
     every sigma is at least its ``*_floor`` so that error-free specifications still give
     finite information.
 
+    ``dt_kf_s``: the keyframe interval. Every mode's cost is per keyframe (an update, the
+    marginals, the factors), while its information is not: gravity enters once per
+    ``gravity_interval_s`` and a keyframe's log readings are averaged. On seeded paper streams
+    5-s keyframes keep the 1-s accuracy (horizontal RMS within 0.4 %, the same NEES;
+    ``tests/unit/test_graph_modes.py``) at a quarter of the fixed-lag smoother's cost and
+    about 40 % of isam2's (60-min runs: 3.1 against 12.6-15.5 s and 3.0-3.6 against 8.5-9.6
+    s). The default stays 1 s, at which the project's figures were measured.
+
     ``linearization``: how the online modes linearize: ``"once"`` (default) freezes every
     measurement factor at the keyframe's prediction (:func:`.factors.freeze`) and runs ISAM2
     without relinearization, as the EKF linearizes each measurement once; ``"relinearize"``

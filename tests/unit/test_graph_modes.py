@@ -643,3 +643,32 @@ def test_the_corrected_map_is_better_than_the_map_over_the_surveyed_cells(field_
         lat, lon = correction.surveyed_points(stream.truth, map_db)
         assert correction.map_rms(corrected, field, lat, lon) < correction.map_rms(map_db, field, lat, lon)
         assert sigma.shape == corrected.values_mgal.shape and sigma.min() < 3.7 and sigma.max() == pytest.approx(3.7)
+
+
+def test_five_second_keyframes_keep_the_accuracy_of_one_second_ones():
+    """The keyframe interval ``dt_kf_s`` sets the smoothers' cost (an update, marginals and
+    factors per keyframe), not their information: gravity enters once per
+    ``gravity_interval_s`` (60 s) and a keyframe's log readings are averaged with sigma /
+    sqrt(n). On three seeded 20-min paper streams the fixed-lag, isam2 and batch primary
+    tracks with 5-s keyframes have each run's horizontal RMS within 1 % of the 1-s run's and the same
+    fraction of epochs with their position NEES inside the single-run band, within 0.02
+    (measured: RMS within 0.4 %, fractions equal)."""
+    from _paper import paper_scenario
+    from gravnav_fg import metrics
+    from gravnav_fg.estimators import run_estimator
+
+    scenario = paper_scenario(1200.0)
+    for seed in (1, 2, 3):
+        stream, map_db = simulate(scenario, seed=seed)
+        for name in ("fixed-lag", "isam2", "batch"):
+            errors = {}
+            for dt in (1.0, 5.0):
+                sol = run_estimator(name, stream, map_db, config={"graph": {"dt_kf_s": dt}})
+                assert sol.meta["dt_kf_s"] == dt
+                errors[dt] = metrics.track_errors(sol.tracks[sol.primary], stream.truth)
+            rms = {dt: metrics.rms(e.horizontal_m) for dt, e in errors.items()}
+            inside = {dt: metrics.fraction_inside(e.nees_pos[np.isfinite(e.nees_pos)], metrics.chi2_band(2))
+                      for dt, e in errors.items()}
+            print(seed, name, rms, inside, {dt: np.nanmean(e.nees_pos) for dt, e in errors.items()})
+            assert abs(rms[5.0] / rms[1.0] - 1.0) < 0.01 and abs(inside[5.0] - inside[1.0]) < 0.02, (seed, name, rms,
+                                                                                                   inside)
