@@ -37,7 +37,6 @@ variance 4 R, whose information adds up to the cubature mean.
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.linalg import block_diag
 
 from .attitude import dcm_from_quat
 from .ekf.error_model import DV, N_STATES_ACCEL, PHI, POS, discretize, system_matrices
@@ -220,8 +219,7 @@ def filtering_recursion(stream, map_db, expected=False, scenario=None):
                                tuning.accel_tau_s)
         phi, q_d = discretize(a, g, tuning.q_psd, dt, order=TAYLOR_ORDER)
         if map_error.enabled:
-            phi_m, sigma_w = map_error.transition(np.hypot(v[k, 0], v[k, 1]) * dt)
-            phi, q_d = block_diag(phi, phi_m), block_diag(q_d, sigma_w**2)
+            phi, q_d, _ = map_error.augment(phi, q_d, np.hypot(v[k, 0], v[k, 1]) * dt)
         phi_all[k] = phi
         p = phi @ p @ phi.T + q_d
     return BoundRecursion(t=t, p_prior=p_prior, p_post=p_post, phi=phi_all, lat=lat, h=h)

@@ -125,6 +125,17 @@ class MapErrorModel:
         phi = np.exp(-np.asarray(distance_m, float) / (self.length_km * 1e3))
         return phi, self.sigma_m_s2 * np.sqrt(-np.expm1(-2.0 * np.asarray(distance_m, float) / (self.length_km * 1e3)))
 
+    def augment(self, phi, q_d, distance_m):
+        """The navigation error model's transition ``phi`` and discrete noise ``q_d`` (n, n)
+        over an interval of ``distance_m``, with the map error appended as state n: the
+        block-diagonal (n + 1, n + 1) pair and the map error's own phi (:meth:`transition`)."""
+        phi_m, sigma_w = self.transition(distance_m)
+        n = phi.shape[0]
+        phi_aug, q_aug = np.zeros((n + 1, n + 1)), np.zeros((n + 1, n + 1))
+        phi_aug[:n, :n], q_aug[:n, :n] = phi, q_d
+        phi_aug[n, n], q_aug[n, n] = phi_m, sigma_w**2
+        return phi_aug, q_aug, float(phi_m)
+
     def field(self):
         """The spatial model of this budget (:class:`gravnav_fg.gravity.error_field.MapErrorField`),
         or None unless ``model = "field"`` and the model is enabled."""

@@ -51,7 +51,6 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.linalg import block_diag
 from scipy.stats import chi2
 
 from .. import earth, noise
@@ -381,9 +380,8 @@ class Ekf:
             q_psd[3:6] += self.gap_accel_psd * gap_weight / interval
         phi, q_d = discretize(a, g, q_psd, interval, order=TAYLOR_ORDER)
         if self.map_error.enabled:
-            phi_m, sigma_w = self.map_error.transition(np.hypot(state.v_enu[0], state.v_enu[1]) * interval)
-            phi, q_d = block_diag(phi, phi_m), block_diag(q_d, sigma_w**2)
-            self.m_hat *= float(phi_m)
+            phi, q_d, phi_m = self.map_error.augment(phi, q_d, np.hypot(state.v_enu[0], state.v_enu[1]) * interval)
+            self.m_hat *= phi_m
         p = phi @ self.p @ phi.T + q_d
         self.k = k
 

@@ -127,6 +127,23 @@ def test_map_error_transition_is_stationary_gauss_markov():
     assert abs(corr - np.exp(-1.0)) < 0.05
 
 
+def test_augment_appends_the_map_error_block_diagonally():
+    """The navigation model's (phi, Q_d) with the map error appended as the last state: the
+    block-diagonal pair scipy builds, bit for bit."""
+    from scipy.linalg import block_diag
+
+    from gravnav_fg.measurements import MapErrorModel
+
+    model = MapErrorModel(sigma_mgal=4.0, length_km=3.0)
+    rng = np.random.default_rng(2)
+    phi, q_d = rng.standard_normal((10, 10)), rng.standard_normal((10, 10))
+    phi_aug, q_aug, phi_m = model.augment(phi, q_d, 50.0)
+    step_phi, step_w = model.transition(50.0)
+    assert phi_m == step_phi
+    np.testing.assert_array_equal(phi_aug, block_diag(phi, step_phi))
+    np.testing.assert_array_equal(q_aug, block_diag(q_d, step_w**2))
+
+
 def test_map_error_model_from_scenario_table():
     """``[estimator.map_error]`` gives the model; absent means off; an unknown key or a
     negative sigma is refused with the key named."""
