@@ -28,10 +28,12 @@ latency, and its memory over a long run fed sample block by sample block.
    free-inertial reference and the bounds) over ``--study-runs`` runs (default 20; ``--quick``:
    2 runs of 10 min) of 300 min on all cores, from simulation to report: ``figure:
    study_wall_s`` (with fewer than 20 runs, the measured wall time scaled to 20 runs, said so),
-   and each estimator's mean task wall time per run (where the time goes). ``--keyframe-s``
-   runs the study's smoothers with that keyframe interval (``[estimator.graph] dt_kf_s``;
-   default the package's, 1 s): the smoothers' cost is per keyframe, and 5-s keyframes keep
-   the 1-s accuracy (``tests/unit/test_graph_modes.py``).
+   and each estimator's mean task wall time per run (where the time goes).
+
+``--keyframe-s`` runs the smoothers of parts 2-4 with that keyframe interval
+(``[estimator.graph] dt_kf_s``; default the package's, 1 s; the live part keeps the default):
+the smoothers' cost and the whole-run graphs' memory are per keyframe, and 5-s keyframes keep
+the 1-s accuracy (``tests/unit/test_graph_modes.py``).
 
 ``--parts`` runs some of them (default all). Exits 1 when a figure could not be measured.
 """
@@ -78,8 +80,9 @@ def live_figures(stream, map_db):
 WORKER_ESTIMATORS = ("free-inertial", "ekf", "ekf-full", "pmf-ekf", "fixed-lag", "isam2", "batch")
 #: Those that keep the whole run's factor graph (their memory grows with it).
 WHOLE_RUN = ("isam2", "batch")
-#: A study worker: read the stream and the map, run one estimator, print the resident set after
-#: the imports, the process's peak and the run's wall time (s).
+#: A study worker: read the stream and the map, run one estimator (the smoothers' keyframe
+#: interval the fourth argument, if not empty), print the resident set after the imports, the
+#: process's peak and the run's wall time (s).
 WORKER = """
 import sys, time
 from gravnav_fg.estimators import AIDED, run_estimator
@@ -90,7 +93,8 @@ from gravnav_fg.study.tasks import proc_status_mb
 libs = proc_status_mb("VmRSS")
 stream = read_stream(sys.argv[1])
 started = time.perf_counter()
-run_estimator(sys.argv[3], stream, check_map_identity(stream, read_grid(sys.argv[2])))
+config = {"graph": {"dt_kf_s": float(sys.argv[4])}} if sys.argv[4] else None
+run_estimator(sys.argv[3], stream, check_map_identity(stream, read_grid(sys.argv[2])), config=config)
 print(libs, proc_status_mb("VmHWM"), time.perf_counter() - started)
 """
 
@@ -112,13 +116,14 @@ def simulated_files(seconds, seed, directory, truth=True):
     return path, map_path
 
 
-def worker(path, map_path, name):
+def worker(path, map_path, name, keyframe_s=None):
     """(RSS after the imports MB, lifetime peak RSS MB, run wall s) of a fresh process running
-    estimator ``name`` on a stream file; NaN (and the error printed) if it failed."""
+    estimator ``name`` on a stream file (smoother keyframes every ``keyframe_s``, default the
+    package's); NaN (and the error printed) if it failed."""
     import subprocess
 
-    done = subprocess.run([sys.executable, "-c", WORKER, str(path), str(map_path), name], capture_output=True,
-                          text=True)
+    done = subprocess.run([sys.executable, "-c", WORKER, str(path), str(map_path), name,
+                           "" if keyframe_s is None else repr(keyframe_s)], capture_output=True, text=True)
     if done.returncode != 0:
         print(f"{name} worker failed: {done.stderr[-300:]}")
         return np.nan, np.nan, np.nan
@@ -154,8 +159,8 @@ def main(argv=None):
     parser.add_argument("--worker-minutes", type=float, help="stream length of the worker-memory runs "
                                                              "(default 300, --quick 30)")
     parser.add_argument("--study-runs", type=int, help=f"runs of the study (default {STUDY_RUNS}, --quick 2)")
-    parser.add_argument("--keyframe-s", type=float, help="the study's smoother keyframe interval, s "
-                                                         "(default the package's, 1 s)")
+    parser.add_argument("--keyframe-s", type=float, help="the smoothers' keyframe interval in the long, worker "
+                                                         "and study parts, s (default the package's, 1 s)")
     parser.add_argument("--parts", default=",".join(PARTS), help=f"what to run, of {','.join(PARTS)}")
     args = parser.parse_args(argv)
     parts = args.parts.split(",")
@@ -187,11 +192,13 @@ def live_part(args):
 def long_part(args):
     long_s = 3600.0 * (args.hours if args.hours is not None else 3.0 if args.quick else 24.0)
     with tempfile.TemporaryDirectory() as directory:
-        _, rss, wall = worker(*simulated_files(long_s, args.seed, directory, truth=False), "fixed-lag")
+        files = simulated_files(long_s, args.seed, directory, truth=False)
+        _, rss, wall = worker(*files, "fixed-lag", args.keyframe_s)
     ok = print_figure("fixedlag_24h_peak_rss_mb", rss, "MB")
     ok &= print_figure("fixedlag_24h_realtime_ratio", long_s / wall, "x")
     if long_s != 24 * 3600.0:
         print(f"(the long run is {long_s / 3600:g} h; the '24h' figures hold its values)")
+    keyframes_said(args)
     return ok
 
 
@@ -201,13 +208,20 @@ def workers_part(args):
     with tempfile.TemporaryDirectory() as directory:
         files = simulated_files(minutes * 60.0, args.seed, directory)
         for name in WORKER_ESTIMATORS:
-            libs, peaks[name], _ = worker(*files, name)
+            libs, peaks[name], _ = worker(*files, name, args.keyframe_s)
             print(f"study worker, {name}: peak RSS {peaks[name]:.0f} MB (after the imports {libs:.0f} MB)")
     ok = print_figure("study_worker_peak_rss_mb", max(peaks.values()), "MB")
     ok &= print_figure("streaming_worker_peak_rss_mb", max(v for k, v in peaks.items() if k not in WHOLE_RUN), "MB")
     if minutes != 300.0:
         print(f"(worker streams of {minutes:g} min; the figures are for 300 min by name)")
+    keyframes_said(args)
     return ok
+
+
+def keyframes_said(args):
+    """Say the smoothers' keyframe interval under the figures when it is not the default."""
+    if args.keyframe_s is not None:
+        print(f"(the smoothers' keyframes every {args.keyframe_s:g} s)")
 
 
 def study_part(args):
@@ -218,8 +232,7 @@ def study_part(args):
     for name, seconds in per_run.items():
         print(f"study task wall, {name}: {seconds:.1f} s per run")
     ok = print_figure("study_wall_s", wall * STUDY_RUNS / runs, "s")
-    if args.keyframe_s is not None:
-        print(f"(the smoothers' keyframes every {args.keyframe_s:g} s)")
+    keyframes_said(args)
     if runs != STUDY_RUNS or minutes != 300.0:
         print(f"(measured {wall:.0f} s for {runs} runs of {minutes:g} min, scaled to {STUDY_RUNS} runs)")
     return ok
