@@ -85,9 +85,10 @@ class GraphConfig:
     marginals, the factors), while its information is not: gravity enters once per
     ``gravity_interval_s`` and a keyframe's log readings are averaged. On seeded paper streams
     5-s keyframes keep the 1-s accuracy (horizontal RMS within 0.4 %, the same NEES;
-    ``tests/unit/test_graph_modes.py``) at a quarter of the fixed-lag smoother's cost and
-    about 40 % of isam2's (60-min runs: 3.1 against 12.6-15.5 s and 3.0-3.6 against 8.5-9.6
-    s). The default stays 1 s, at which the project's figures were measured.
+    ``tests/unit/test_graph_modes.py``) at about a quarter of the smoothers' cost (300-min
+    paper runs of ``experiments/bench_online.py --parts study``: fixed-lag 14.6 against
+    58.1 s per run, isam2 15.7 against 55.9 s). The default stays 1 s, at which the
+    project's figures were measured.
 
     ``linearization``: how the online modes linearize: ``"once"`` (default) freezes every
     measurement factor at the keyframe's prediction (:func:`.factors.freeze`) and runs ISAM2

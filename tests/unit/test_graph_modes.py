@@ -650,9 +650,10 @@ def test_five_second_keyframes_keep_the_accuracy_of_one_second_ones():
     factors per keyframe), not their information: gravity enters once per
     ``gravity_interval_s`` (60 s) and a keyframe's log readings are averaged with sigma /
     sqrt(n). On three seeded 20-min paper streams the fixed-lag, isam2 and batch primary
-    tracks with 5-s keyframes have each run's horizontal RMS within 1 % of the 1-s run's and the same
-    fraction of epochs with their position NEES inside the single-run band, within 0.02
-    (measured: RMS within 0.4 %, fractions equal)."""
+    tracks (the batch from the same keyframes' fixed-lag start) with 5-s keyframes have each
+    run's horizontal RMS within 1 % of the 1-s run's and the same fraction of epochs with
+    their position NEES inside the single-run band, within 0.02 (measured: RMS within 0.4 %,
+    fractions equal)."""
     from _paper import paper_scenario
     from gravnav_fg import metrics
     from gravnav_fg.estimators import run_estimator
@@ -660,15 +661,22 @@ def test_five_second_keyframes_keep_the_accuracy_of_one_second_ones():
     scenario = paper_scenario(1200.0)
     for seed in (1, 2, 3):
         stream, map_db = simulate(scenario, seed=seed)
+        solutions = {}
+        for dt in (1.0, 5.0):
+            config = {"graph": {"dt_kf_s": dt}}
+            for name in ("fixed-lag", "isam2"):
+                solutions[name, dt] = run_estimator(name, stream, map_db, config=config)
+            solutions["batch", dt] = run_estimator("batch", stream, map_db, config=config,
+                                                   start=solutions["fixed-lag", dt])
         for name in ("fixed-lag", "isam2", "batch"):
             errors = {}
             for dt in (1.0, 5.0):
-                sol = run_estimator(name, stream, map_db, config={"graph": {"dt_kf_s": dt}})
+                sol = solutions[name, dt]
                 assert sol.meta["dt_kf_s"] == dt
                 errors[dt] = metrics.track_errors(sol.tracks[sol.primary], stream.truth)
             rms = {dt: metrics.rms(e.horizontal_m) for dt, e in errors.items()}
             inside = {dt: metrics.fraction_inside(e.nees_pos[np.isfinite(e.nees_pos)], metrics.chi2_band(2))
                       for dt, e in errors.items()}
             print(seed, name, rms, inside, {dt: np.nanmean(e.nees_pos) for dt, e in errors.items()})
-            assert abs(rms[5.0] / rms[1.0] - 1.0) < 0.01 and abs(inside[5.0] - inside[1.0]) < 0.02, (seed, name, rms,
-                                                                                                   inside)
+            assert abs(rms[5.0] / rms[1.0] - 1.0) < 0.01 and abs(inside[5.0] - inside[1.0]) < 0.02, \
+                (seed, name, rms, inside)
