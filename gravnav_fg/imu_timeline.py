@@ -172,11 +172,12 @@ class ImuBuffer:
         k = (t - self.t0) * self._rate
         m = np.rint(k).astype(np.int64)
         off = np.abs(k - m) > GRID_TOLERANCE * np.maximum(np.abs(k), 1.0)
-        late = np.diff(np.r_[self.last, m]) <= 0
+        previous = np.concatenate(([self.last], m[:-1]))
+        late = m <= previous
         if off.any() or late.any():
             i = int(np.argmax(off | late))
             why = (f"not a whole number (>= 1) of IMU periods {self.dt!r} s after t0 = {self.t0!r} s"
-                   if off[i] else f"not after the previous sample (grid index {int(np.r_[self.last, m][i])})")
+                   if off[i] else f"not after the previous sample (grid index {int(previous[i])})")
             raise SampleRefused("off_grid" if off[i] else "out_of_order", f"IMU sample ending at {float(t[i])!r} s: {why}")
         self.index = np.concatenate([self.index, m])
         self.dtheta = np.concatenate([self.dtheta, np.reshape(dtheta, (-1, 3))])

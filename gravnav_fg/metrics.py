@@ -10,7 +10,7 @@ is chi-square with M d degrees of freedom, which gives the 95 % acceptance band.
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from . import earth
 from .sins import platform_error
@@ -132,9 +132,17 @@ def nis(innovations):
     return np.einsum("ki,kij,kj->k", innovations.z, np.linalg.inv(innovations.s), innovations.z)
 
 
+def chi2_quantile(probability, dof):
+    """Quantile of the chi-square distribution with ``dof`` degrees of freedom, 2 P^-1(dof/2,
+    probability) with P the regularized lower incomplete gamma function: the formula of
+    ``scipy.stats.chi2.ppf``, bit for bit, without importing ``scipy.stats`` (0.7 s in every
+    fresh estimator process)."""
+    return 2.0 * gammaincinv(0.5 * np.asarray(dof, float), probability)
+
+
 def chi2_band(dof, runs=1, probability=0.95):
     """Two-sided acceptance band of the run-averaged NEES/NIS (Bar-Shalom sec. 5.4.2)."""
-    lo, hi = chi2.ppf([(1 - probability) / 2, (1 + probability) / 2], dof * runs)
+    lo, hi = chi2_quantile(np.array([(1 - probability) / 2, (1 + probability) / 2]), dof * runs)
     return lo / runs, hi / runs
 
 
@@ -197,7 +205,7 @@ def error_summary(errors, cell_m):
 
 
 #: Chi-square(2) point of the 3-sigma ellipse of a horizontal position (probability 0.9973).
-THREE_SIGMA_NEES_2D = float(chi2.ppf(0.9973, 2))
+THREE_SIGMA_NEES_2D = float(chi2_quantile(0.9973, 2))
 
 
 @dataclass(frozen=True)

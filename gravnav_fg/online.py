@@ -31,16 +31,17 @@ class TimeOrder:
 
     def check(self, t, what):
         """Raise :class:`SampleRefused` if samples at times ``t`` (a scalar or an increasing
-        block) from sensor ``what`` come before the newest sample."""
-        first = float(np.min(t))
+        block, whose first time is its earliest) from sensor ``what`` come before the newest
+        sample."""
+        first = float(t) if np.ndim(t) == 0 else float(t[0])
         if first < self.now:
             raise SampleRefused("out_of_order", f"{what} sample at {first!r} s is out of time order "
                              f"(a sample at {self.now!r} s came first)")
 
     def arrive(self, t, what):
-        """:meth:`check`, then make the newest of ``t`` the newest sample's time."""
+        """:meth:`check`, then make the newest of ``t`` (its last time) the newest sample's time."""
         self.check(t, what)
-        self.now = float(np.max(t))
+        self.now = float(t) if np.ndim(t) == 0 else float(t[-1])
 
 
 def stream_samples(stream, single=False):

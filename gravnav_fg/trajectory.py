@@ -62,7 +62,6 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from numba import njit, prange
-from scipy.optimize import brentq
 
 from . import earth
 from .attitude import dcm_from_quat, euler_from_dcm
@@ -399,6 +398,8 @@ def _depth_pieces(seg, psi, theta, speed, height, dt, source, key):
     if lo * hi > 0.0:
         raise ScenarioError(source, f"{key}.to_height_m",
                             f"height change {dh:.6g} m cannot be flown from pitch {np.rad2deg(theta):.6g} deg")
+    from scipy.optimize import brentq  # here: not imported with the module, which estimators load
+
     hold = brentq(lambda x: height_change(x, t_hold) - dh, -bound, bound, xtol=1e-15, rtol=1e-15)
     pieces = [_piece(n_in, psi, 0.0, theta, (hold - theta) / t_in, speed, 0.0)]
     if n_hold:

@@ -51,7 +51,6 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.stats import chi2
 
 from .. import earth, noise
 from ..errors import ScenarioError
@@ -63,6 +62,7 @@ from ..schema import build_dataclass
 from ..sins import apply_correction, mechanize
 from ..solution import Innovations, Solution, Track
 from ..imu_timeline import ImuBuffer
+from ..metrics import chi2_quantile
 from ..online import TimeOrder, run_pushed
 from ..rows import RowTable
 from ..start import estimator_scenario, initial_sins_state
@@ -257,8 +257,8 @@ class Ekf:
         self.m_hat = 0.0              # fed-back map error estimate (m/s^2), with a map-error model
         if self.map_error.enabled:
             self.p[self.n_nav, self.n_nav] = self.map_error.sigma_m_s2**2
-        self.gate_1 = chi2.ppf(config.gate_probability, 1)
-        self.gate_2 = chi2.ppf(config.gate_probability, 2)
+        self.gate_1 = chi2_quantile(config.gate_probability, 1)
+        self.gate_2 = chi2_quantile(config.gate_probability, 2)
         self.r_grav = np.array([[tuning.gravity_sigma_m_s2**2]])
         self.r_log = np.eye(2) * tuning.log_sigma_m_s**2
         self.counters = {"gravity_updates": 0, "gravity_rejected": 0, "gravity_outside_map": 0,
@@ -269,7 +269,7 @@ class Ekf:
         self.k = 0                    # IMU grid index of the state
         self.order = TimeOrder()
         self.imu = ImuBuffer(self.t0, self.rate)
-        self.depth_t, self.depth_h = np.empty(0), np.empty(0)
+        self.depth_t, self.depth_h = [], []     # depth samples not yet used up
         self.logs, self.gravs = {}, {}         # pending measurements by grid index: (t, value)
         self.grav_bin = None
         self.rec = RowTable(t=(), lat=(), lon=(), h=(), v=(3,), q=(4,), sig=(self.n_states,), acov=(3, 3),
@@ -315,7 +315,8 @@ class Ekf:
     def push_depth(self, t, h):
         """A depth-sensor height ``h`` (m, up) at ``t``."""
         self.order.arrive(t, "depth")
-        self.depth_t, self.depth_h = np.r_[self.depth_t, float(t)], np.r_[self.depth_h, float(h)]
+        self.depth_t.append(float(t))
+        self.depth_h.append(float(h))
         self._advance()
 
     def finish(self):
@@ -339,9 +340,9 @@ class Ekf:
             t_k = self.t0 + k * self.dt
             if k > self.imu.last or not self.imu.ready(k, final):
                 break
-            if not final and (self.order.now <= t_k + 0.5 * self.dt or not (self.depth_t.size and self.depth_t[-1] >= t_k)):
+            if not final and (self.order.now <= t_k + 0.5 * self.dt or not (self.depth_t and self.depth_t[-1] >= t_k)):
                 break
-            if not self.depth_t.size:
+            if not self.depth_t:
                 raise ValueError("no depth-sensor sample: the SINS height comes from the depth sensor")
             self._epoch(k, t_k)
         if final:
@@ -352,7 +353,7 @@ class Ekf:
         times = self.t0 + np.arange(a, b + 1) * self.dt
         heights = np.interp(times, self.depth_t, self.depth_h)
         keep = max(0, int(np.searchsorted(self.depth_t, times[-1], side="right")) - 1)
-        self.depth_t, self.depth_h = self.depth_t[keep:], self.depth_h[keep:]
+        del self.depth_t[:keep], self.depth_h[:keep]
         return heights
 
     def _epoch(self, k, t_k):

@@ -32,13 +32,18 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy import optimize, sparse, special
+from scipy import sparse, special
 from scipy.sparse import linalg as sparse_linalg
 
 from .. import earth
 
-#: kappa L of a Matern (nu = 1) correlation whose e-folding length is L: x K_1(x) = 1/e.
-EFOLDING_KAPPA_L = float(optimize.brentq(lambda x: x * special.k1(x) - np.exp(-1.0), 0.1, 10.0))
+@lru_cache(maxsize=1)
+def efolding_kappa_l():
+    """kappa L of a Matern (nu = 1) correlation whose e-folding length is L: the root of
+    x K_1(x) = 1/e (solved on first use: ``scipy.optimize`` is not imported with this module)."""
+    from scipy.optimize import brentq
+
+    return float(brentq(lambda x: x * special.k1(x) - np.exp(-1.0), 0.1, 10.0))
 
 
 def matern_correlation(distance_m, kappa_per_m):
@@ -81,7 +86,7 @@ class MapErrorField:
     @property
     def kappa_per_m(self):
         """Matern kappa, 1/m."""
-        return EFOLDING_KAPPA_L / (self.length_km * 1e3)
+        return efolding_kappa_l() / (self.length_km * 1e3)
 
     @property
     def spacing_m(self):

@@ -12,7 +12,6 @@ Estimation and Control* vol. 1, 1979, section 4.9). This is the paper's gyro err
 """
 
 import numpy as np
-from scipy.signal import lfilter
 
 
 def gauss_markov(n, dt, sigma, tau, rng, shape=()):
@@ -43,6 +42,8 @@ def gauss_markov(n, dt, sigma, tau, rng, shape=()):
     numpy.ndarray
         Shape ``(n,) + shape``.
     """
+    from scipy.signal import lfilter  # here: scipy.signal costs 1 s and 40 MB in every estimator process
+
     if not tau > 0:
         raise ValueError(f"Gauss-Markov correlation time must be > 0, got {tau!r}")
     a = np.exp(-dt / tau)

@@ -172,6 +172,21 @@ def test_every_task_runs_in_a_new_process_after_a_warm_up(study):
     assert all(s["warmup_s"] > 0 for s in study.summaries)
 
 
+#: What a fresh study worker imports before any estimator runs, and the SciPy modules it must
+#: not load: scipy.signal (with scipy.stats) and scipy.optimize cost about 1 s and 45 MB per
+#: process; only the simulation, the map budget and the point-mass filter use them, lazily.
+WORKER_IMPORTS = ("gravnav_fg.study.tasks", "gravnav_fg.estimators", "gravnav_fg.ekf.filter", "gravnav_fg.graph.modes",
+                  "gravnav_fg.simulation", "gravnav_fg.gravity.io")
+HEAVY_SCIPY = ("scipy.signal", "scipy.stats", "scipy.optimize")
+
+
+def test_a_study_worker_loads_no_heavy_scipy_module():
+    code = (f"import importlib, sys\nfor m in {WORKER_IMPORTS!r}: importlib.import_module(m)\n"
+            f"print(' '.join(m for m in {HEAVY_SCIPY!r} if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split() == [], f"a study worker's imports load {done.stdout.strip()}"
+
+
 def test_each_estimator_starts_from_the_runs_solution_it_needs(study):
     """The driver runs each run's batch after its fixed-lag smoother and its ``pmf-ekf`` after
     its point-mass filter (although the study lists them first), and each starts from that

@@ -24,7 +24,7 @@ def test_gauss_markov_fit_recovers_an_ar1_sequence():
 
 def matern_field(rng, n, spacing_m, length_m, sigma):
     """A periodic Gaussian field with the Matern nu = 1 spectrum (kappa^2 + k^2)^-2."""
-    kappa = error_field.EFOLDING_KAPPA_L / length_m
+    kappa = error_field.efolding_kappa_l() / length_m
     k = 2 * np.pi * np.fft.fftfreq(n, spacing_m)
     k2 = k[:, None] ** 2 + k[None, :] ** 2
     amplitude = 1.0 / (kappa**2 + k2)

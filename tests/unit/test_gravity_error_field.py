@@ -22,7 +22,7 @@ def centre_column(nodes, field):
 
 
 def test_efolding_constant_and_matern_correlation():
-    x = ef.EFOLDING_KAPPA_L
+    x = ef.efolding_kappa_l()
     assert x * special.k1(x) == pytest.approx(np.exp(-1.0), rel=1e-10)
     field = ef.MapErrorField(3.0, 2.5)
     assert field.correlation(2500.0) == pytest.approx(np.exp(-1.0), rel=1e-9)
