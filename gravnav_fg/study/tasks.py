@@ -1,8 +1,9 @@
 """The work of one study task, run in a worker: simulate a run, run an estimator on it, compute
 its bounds; each writes its file atomically and returns a summary dict.
 
-Cost: each local task runs in a new worker process (so every estimator starts from the same
-state: stream read, map loaded), first on the stream's first :data:`WARMUP_S` seconds,
+Cost: each local task runs in a new worker process, forked from a server that has the common
+modules imported (:data:`.executors.WORKER_PRELOAD`), so every estimator starts from the same
+state (stream read, map loaded), first on the stream's first :data:`WARMUP_S` seconds,
 unmeasured (numba compiles or loads its kernels then; the time is recorded as ``warmup_s``),
 then on the whole stream, measured. Peak memory: the worker resets the kernel's resident-set
 high-water mark (``/proc/self/clear_refs``, Linux) before the measured run and reads ``VmHWM``

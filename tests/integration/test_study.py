@@ -17,6 +17,7 @@ from gravnav_fg import metrics
 from gravnav_fg.estimators import REFERENCE
 from gravnav_fg.report.tables import EFFICIENCY_TITLE
 from gravnav_fg.study import BOUND, MATCHING_BOUND, find_pair, result_path, run_seed, run_study, stream_path
+from gravnav_fg.study.executors import WORKER_PRELOAD
 from gravnav_fg.scenario import with_duration
 from gravnav_fg.scenario import parse_scenario
 from gravnav_fg.simulation import simulate
@@ -172,16 +173,15 @@ def test_every_task_runs_in_a_new_process_after_a_warm_up(study):
     assert all(s["warmup_s"] > 0 for s in study.summaries)
 
 
-#: What a fresh study worker imports before any estimator runs, and the SciPy modules it must
-#: not load: scipy.signal (with scipy.stats) and scipy.optimize cost about 1 s and 45 MB per
+#: SciPy modules a study worker must not load with its common imports (the fork server's
+#: preload): scipy.signal (with scipy.stats) and scipy.optimize cost about 1 s and 45 MB per
 #: process; only the simulation, the map budget and the point-mass filter use them, lazily.
-WORKER_IMPORTS = ("gravnav_fg.study.tasks", "gravnav_fg.estimators", "gravnav_fg.ekf.filter", "gravnav_fg.graph.modes",
-                  "gravnav_fg.simulation", "gravnav_fg.gravity.io")
 HEAVY_SCIPY = ("scipy.signal", "scipy.stats", "scipy.optimize")
 
 
 def test_a_study_worker_loads_no_heavy_scipy_module():
-    code = (f"import importlib, sys\nfor m in {WORKER_IMPORTS!r}: importlib.import_module(m)\n"
+    modules = WORKER_PRELOAD + ("gravnav_fg.graph.modes",)      # and what a smoother's worker adds
+    code = (f"import importlib, sys\nfor m in {modules!r}: importlib.import_module(m)\n"
             f"print(' '.join(m for m in {HEAVY_SCIPY!r} if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.split() == [], f"a study worker's imports load {done.stdout.strip()}"
