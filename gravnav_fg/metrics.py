@@ -135,8 +135,8 @@ def nis(innovations):
 def chi2_quantile(probability, dof):
     """Quantile of the chi-square distribution with ``dof`` degrees of freedom, 2 P^-1(dof/2,
     probability) with P the regularized lower incomplete gamma function: the formula of
-    ``scipy.stats.chi2.ppf``, bit for bit, without importing ``scipy.stats`` (0.7 s in every
-    fresh estimator process)."""
+    ``scipy.stats.chi2.ppf``, bit for bit, without importing ``scipy.stats`` (0.6 s and 38 MB in
+    every fresh estimator process)."""
     return 2.0 * gammaincinv(0.5 * np.asarray(dof, float), probability)
 
 

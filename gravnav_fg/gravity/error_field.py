@@ -37,6 +37,7 @@ from scipy.sparse import linalg as sparse_linalg
 
 from .. import earth
 
+
 @lru_cache(maxsize=1)
 def efolding_kappa_l():
     """kappa L of a Matern (nu = 1) correlation whose e-folding length is L: the root of

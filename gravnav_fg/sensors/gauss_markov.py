@@ -42,7 +42,7 @@ def gauss_markov(n, dt, sigma, tau, rng, shape=()):
     numpy.ndarray
         Shape ``(n,) + shape``.
     """
-    from scipy.signal import lfilter  # here: scipy.signal costs 1 s and 40 MB in every estimator process
+    from scipy.signal import lfilter  # here: scipy.signal (with scipy.stats) costs 1 s and 42 MB per process
 
     if not tau > 0:
         raise ValueError(f"Gauss-Markov correlation time must be > 0, got {tau!r}")
