@@ -80,9 +80,9 @@ def live_figures(stream, map_db):
 WORKER_ESTIMATORS = ("free-inertial", "ekf", "ekf-full", "pmf-ekf", "fixed-lag", "isam2", "batch")
 #: Those that keep the whole run's factor graph (their memory grows with it).
 WHOLE_RUN = ("isam2", "batch")
-#: A study worker: read the stream and the map, run one estimator (the smoothers' keyframe
-#: interval the fourth argument, if not empty), print the resident set after the imports, the
-#: process's peak and the run's wall time (s).
+#: A study worker: read the stream (not its truth, as a study task's estimator run) and the map,
+#: run one estimator (the smoothers' keyframe interval the fourth argument, if not empty), print
+#: the resident set after the imports, the process's peak and the run's wall time (s).
 WORKER = """
 import sys, time
 from gravnav_fg.estimators import AIDED, run_estimator
@@ -91,7 +91,7 @@ from gravnav_fg.simulation import check_map_identity
 from gravnav_fg.stream import read_stream
 from gravnav_fg.study.tasks import proc_status_mb
 libs = proc_status_mb("VmRSS")
-stream = read_stream(sys.argv[1])
+stream = read_stream(sys.argv[1], truth=False)
 started = time.perf_counter()
 config = {"graph": {"dt_kf_s": float(sys.argv[4])}} if sys.argv[4] else None
 run_estimator(sys.argv[3], stream, check_map_identity(stream, read_grid(sys.argv[2])), config=config)

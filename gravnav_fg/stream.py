@@ -315,8 +315,9 @@ def read_dataset(path, required, kind="stream", nan_allowed=None, unloaded=()):
         ``nan_allowed(variable_name) -> bool``: variables where NaN is a value (e.g. a
         solution's 1-sigma "not computed at this epoch"); infinities are refused there too.
     unloaded : sequence of str
-        Required variables whose presence and dimensions are checked but which are neither
-        loaded nor value-checked (the caller reads them; a stream's IMU, read in chunks).
+        Variables neither loaded nor value-checked (the caller reads them, or not: a stream's
+        IMU, read in chunks; its truth, read after an estimator ran). Those among ``required``
+        are checked for presence and dimensions; the others may be absent.
 
     Returns
     -------
@@ -351,7 +352,7 @@ def read_dataset(path, required, kind="stream", nan_allowed=None, unloaded=()):
             raise StreamError(path, "gravnav_kind", f"attribute is {found!r}, expected {kind!r}")
         check_variables(opened, path, required)
         try:
-            ds = opened.drop_vars(list(unloaded)).load()
+            ds = opened.drop_vars(list(unloaded), errors="ignore").load()
         except Exception as exc:  # noqa: BLE001
             raise unreadable(exc) from None
     _check_values(ds, path, nan_allowed)
@@ -536,7 +537,7 @@ def _read_imu(path, rate_hz, t0, in_memory):
     return {name: StreamColumn(path, name) for name in IMU_VARIABLES}
 
 
-def read_stream(path, imu_in_memory=False):
+def read_stream(path, imu_in_memory=False, truth=True):
     """Read and validate a stream file written by :func:`write_stream`.
 
     Parameters
@@ -547,6 +548,10 @@ def read_stream(path, imu_in_memory=False):
         (:class:`StreamColumn`) and the estimators read them in chunks, so that the memory of a
         run does not grow with the stream's length (a 300-min 100-Hz stream holds 100 MB of
         IMU data). Either way they are validated in chunks.
+    truth : bool
+        Read the truth, if the file has it. ``False`` leaves it in the file (``Stream.truth``
+        is None; :func:`read_truth` reads it later): an estimator never uses it, and a 300-min
+        stream's 10-Hz truth is 26 MB.
 
     Returns
     -------
@@ -560,8 +565,8 @@ def read_stream(path, imu_in_memory=False):
         multiples of the IMU period.
     """
     path = Path(path)
-    ds = read_dataset(path, STREAM_VARIABLES, kind="stream", unloaded=IMU_VARIABLES)
-    has_truth = any(name in ds.variables for name in TRUTH_VARIABLES)
+    skipped = () if truth else (*TRUTH_VARIABLES, *TRUTH_BIAS_VARIABLES)
+    ds = read_dataset(path, STREAM_VARIABLES, kind="stream", unloaded=(*IMU_VARIABLES, *skipped))
     for dim, size in FIXED_SIZES.items():
         if dim in ds.sizes and ds.sizes[dim] != size:
             raise StreamError(path, f"dimension {dim}",
@@ -573,15 +578,9 @@ def read_stream(path, imu_in_memory=False):
     text = ds["scenario_text"].values.item()
     if not isinstance(text, str):
         raise StreamError(path, "scenario_text", f"expected a string, got {type(text).__name__}")
-    truth_vars = {}
-    if has_truth:
-        truth_vars = {**TRUTH_VARIABLES, **{name: dims for name, dims in TRUTH_BIAS_VARIABLES.items()
-                                            if name in ds.variables}}
-        check_variables(ds, path, truth_vars)
-    arrays = {name: _numbers(ds, path, name) for name in (*STREAM_VARIABLES, *truth_vars)
+    arrays = {name: _numbers(ds, path, name) for name in STREAM_VARIABLES
               if name != "scenario_text" and name not in IMU_VARIABLES}
     arrays.update(_read_imu(path, rate, float(arrays["nav_init_t0"]), imu_in_memory))
-    truth = TruthSamples(**{name[len("truth_"):]: arrays[name] for name in truth_vars}) if has_truth else None
     nav = NavInit(t0=float(arrays["nav_init_t0"]), lat=float(arrays["nav_init_lat"]),
                   lon=float(arrays["nav_init_lon"]), h=float(arrays["nav_init_h"]),
                   v_enu=arrays["nav_init_v_enu"], q_bn=arrays["nav_init_q_bn"])
@@ -589,9 +588,27 @@ def read_stream(path, imu_in_memory=False):
         imu_t=arrays["imu_t"], imu_dtheta=arrays["imu_dtheta"], imu_dv=arrays["imu_dv"],
         imu_rate_hz=rate, log_t=arrays["log_t"], log_v=arrays["log_v"], log_model=log_model,
         grav_t=arrays["grav_t"], grav_g=arrays["grav_g"], depth_t=arrays["depth_t"],
-        depth_h=arrays["depth_h"], nav_init=nav, truth=truth, scenario_text=text,
+        depth_h=arrays["depth_h"], nav_init=nav, truth=_truth_samples(ds, path) if truth else None,
+        scenario_text=text,
         seeds=_attribute(ds, path, "seeds_json", dict),
         map_identity=_attribute(ds, path, "map_identity", str),
         meta=_attribute(ds, path, "meta_json", dict),
         source=str(path),
     )
+
+
+def _truth_samples(ds, path):
+    """The truth of a loaded stream dataset (validated), or None if it has none."""
+    if not any(name in ds.variables for name in TRUTH_VARIABLES):
+        return None
+    names = {**TRUTH_VARIABLES, **{name: dims for name, dims in TRUTH_BIAS_VARIABLES.items() if name in ds.variables}}
+    check_variables(ds, path, names)
+    return TruthSamples(**{name[len("truth_"):]: _numbers(ds, path, name) for name in names})
+
+
+def read_truth(path):
+    """The truth of a stream file (:class:`~gravnav_fg.trajectory.TruthSamples`), or None if it
+    has none (a recorded stream); validated as :func:`read_stream` does. For reading it after
+    an estimator ran on ``read_stream(path, truth=False)``."""
+    others = [name for name in STREAM_VARIABLES if name not in TRUTH_VARIABLES]
+    return _truth_samples(read_dataset(path, {}, kind="stream", unloaded=others), Path(path))

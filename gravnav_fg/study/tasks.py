@@ -3,14 +3,15 @@ its bounds; each writes its file atomically and returns a summary dict.
 
 Cost: each local task runs in a new worker process, forked from a server that has the common
 modules imported (:data:`.executors.WORKER_PRELOAD`), so every estimator starts from the same
-state (stream read, map loaded), first on the stream's first :data:`WARMUP_S` seconds,
+state (stream read without its truth, map loaded), first on the stream's first :data:`WARMUP_S` seconds,
 unmeasured (numba compiles or loads its kernels then; the time is recorded as ``warmup_s``),
 then on the whole stream, measured. Peak memory: the worker resets the kernel's resident-set
 high-water mark (``/proc/self/clear_refs``, Linux) before the measured run and reads ``VmHWM``
 after it, which counts C++ (GTSAM) allocations too; ``peak_increase_mb`` subtracts the
 resident set at the start. Where that is unavailable, ``resource.getrusage`` ``ru_maxrss``
 (the process's lifetime peak) is reported; ``memory_method`` says which. Tasks sharing one
-process (Dask threads) share its peak.
+process (Dask threads) share its peak. The truth is read for the evaluation after the run,
+once the run's freed memory is returned (:func:`release_freed_memory`).
 """
 
 import functools
@@ -18,6 +19,7 @@ import json
 import os
 import re
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +33,7 @@ from ..provenance import portable_path
 from ..scenario import parse_scenario
 from ..solution import write_solution
 from ..start import estimator_scenario
-from ..stream import read_stream, stream_hash, stream_head, write_dataset_atomic, write_stream
+from ..stream import read_stream, read_truth, stream_hash, stream_head, write_dataset_atomic, write_stream
 from .spec import BOUND, result_path, run_seed, solution_path, stream_path
 
 #: Seconds of the stream every estimator first runs on, unmeasured, so that compiling its
@@ -96,6 +98,20 @@ def proc_status_mb(field):
     """A memory field of /proc/self/status (``VmRSS``, ``VmHWM``, ...) in MB (Linux)."""
     match = re.search(rf"^{field}:\s+(\d+)\s+kB", Path("/proc/self/status").read_text(), re.M)
     return int(match.group(1)) / 1024.0
+
+
+def release_freed_memory():
+    """Return the memory the C library holds freed to the system (glibc's ``malloc_trim``; a
+    no-op elsewhere). After an estimator's run its freed objects (GTSAM's graph) stay in the
+    process's heap; returned, the evaluation that follows (the truth read) fits in them and the
+    worker's lifetime peak stays the run's (a 300-min isam2 run: 428 MB, 310 MB after the trim)."""
+    import ctypes
+
+    try:
+        trim = ctypes.CDLL(None).malloc_trim          # the process's own symbols: glibc's, on Linux
+    except (AttributeError, OSError, TypeError):
+        return
+    trim(0)
 
 
 def measured(fn):
@@ -179,7 +195,7 @@ def estimate_task(spec, run, estimator, stream_file, sha256):
     their cost then includes that solution's wall time (``init_wall_s``). Returns the run's
     summary dict.
     """
-    stream = read_stream(stream_file)
+    stream = read_stream(stream_file, truth=False)
     if stream_hash(stream_file) != sha256:
         raise RuntimeError(f"{stream_file}: content changed during the study (SHA-256 mismatch)")
     map_db = _map_for(spec, stream)
@@ -196,7 +212,8 @@ def estimate_task(spec, run, estimator, stream_file, sha256):
         cost["wall_s"] += start.wall_time_s
     solution.stream_hash = sha256
     write_solution(solution, solution_path(spec, run, estimator))
-    ds, summary = evaluate(solution, stream, map_db, cost)
+    release_freed_memory()
+    ds, summary = evaluate(solution, replace(stream, truth=read_truth(stream_file)), map_db, cost)
     summary.update(run=run, estimator=estimator, stream_sha256=sha256, stream=portable_path(stream_file, spec.out),
                    run_seed=stream.seeds.get("run_seed"), code_version=spec.code_version)
     ds.attrs["summary_json"] = json.dumps(summary, sort_keys=True)

@@ -206,12 +206,14 @@ def test_each_estimator_starts_from_the_runs_solution_it_needs(study):
 
 
 def test_the_warm_up_runs_first_on_the_head_of_the_stream(study, monkeypatch, tmp_path):
+    """... and the estimator runs without the truth in memory; the evaluation reads it after."""
     from gravnav_fg.study import tasks
 
     spec = study.spec
     seen = []
 
     def fake_run_estimator(name, stream, map_db, lag_s, config, start=None):
+        assert stream.truth is None
         seen.append(float(stream.imu_t[-1]))
         return real(name, stream, map_db, lag_s=lag_s, config=config, start=start)
 
@@ -223,6 +225,8 @@ def test_the_warm_up_runs_first_on_the_head_of_the_stream(study, monkeypatch, tm
     summary = tasks.estimate_task(spec, 0, "ekf", str(path), stream_hash(path))
     assert seen == [pytest.approx(tasks.WARMUP_S, abs=0.02), pytest.approx(STUDY_DURATION_S, abs=0.02)]
     assert summary["wall_s"] > 0 and summary["warmup_s"] > 0
+    ran = next(s for s in study.summaries if s["run"] == 0 and s["estimator"] == "ekf")
+    assert np.isfinite(summary["pos_rms_m"]) and summary["pos_rms_m"] == ran["pos_rms_m"]
 
 
 def test_study_position_rms_matches_an_independent_computation(study):

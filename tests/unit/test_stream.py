@@ -108,6 +108,29 @@ def test_a_truth_without_imu_biases_reads_back_without_them(tmp_path):
     assert with_bias.truth.gyro_bias_rad_s.shape == with_bias.truth.accel_bias_m_s2.shape == (201, 3)
 
 
+@pytest.mark.parametrize("truth_bias", [True, False])
+def test_the_truth_can_be_left_in_the_file_and_read_later(tmp_path, truth_bias):
+    """An estimator's read leaves the truth out; read_truth gives exactly what read_stream would."""
+    s = make_stream(truth_bias=truth_bias)
+    st.write_stream(s, tmp_path / "s.nc")
+    without = st.read_stream(tmp_path / "s.nc", truth=False)
+    assert without.truth is None
+    assert_streams_equal(dataclasses.replace(s, truth=None), without)
+    assert_streams_equal(s, dataclasses.replace(without, truth=st.read_truth(tmp_path / "s.nc")))
+    st.write_stream(make_stream(truth=False), tmp_path / "recorded.nc")
+    assert st.read_truth(tmp_path / "recorded.nc") is None
+
+
+def test_read_truth_validates_what_it_reads(good, tmp_path):
+    def poke(f):
+        f["truth_lat"][4] = np.nan
+
+    path = edited(good, tmp_path / "bad_truth.nc", poke)
+    assert st.read_stream(path, truth=False).truth is None       # the estimators' read does not look at it
+    with pytest.raises(StreamError, match=r"bad_truth\.nc.*truth_lat.*non-finite.*truth_t = 0\.4 s"):
+        st.read_truth(path)
+
+
 def test_empty_sensor_series_round_trip(tmp_path):
     s = dataclasses.replace(make_stream(), log_t=np.zeros(0), log_v=np.zeros((0, 2)))
     st.write_stream(s, tmp_path / "s.nc")
