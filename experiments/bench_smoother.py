@@ -64,12 +64,14 @@ def proof():
     """Preintegration proof on error-free manoeuvre increments (see module docstring)."""
     from gravnav_fg import noise
     from gravnav_fg.graph import preintegration as pre
+    from gravnav_fg.graph.builder import GraphConfig
     from gravnav_fg.scenario import load_scenario
     from gravnav_fg.trajectory import generate_truth
     sc = load_scenario(SCENARIOS / "manoeuvre.toml")
     tr = generate_truth(sc)
     imu = noise.imu_noise(sc.imu)
     dt, step = 1.0 / tr.imu_rate_hz, int(round(tr.imu_rate_hz))
+    imu_step = GraphConfig().imu_step_samples(tr.imu_rate_hz)          # as the graph feeds it
 
     def true_state(k):
         return pre.navstate_from_geodetic(tr.lat[k], tr.lon[k], tr.h[k], tr.v_enu[k], tr.q_bn[k])
@@ -78,9 +80,8 @@ def proof():
         state, errors = true_state(k0), []
         for j in range(n_kf):
             a, b = k0 + j * step, k0 + (j + 1) * step
-            omega, acc = pre.compensated_rates(tr.dtheta[a:b], tr.dv[a:b], dt)
             params = pre.interval_params(imu, np.zeros(3))
-            pim = pre.preintegrate(params, omega, acc, np.full(b - a, dt))
+            pim = pre.preintegrate_increments(params, tr.dtheta[a:b], tr.dv[a:b], dt, imu_step)
             state = pre.predict_interval(state, params, pim, height=tr.h[(a + b) // 2] if depth else None)
             if (j + 1) % 600 == 0 or j + 1 == n_kf:
                 errors.append(np.linalg.norm(state.position() - true_state(b).position()))

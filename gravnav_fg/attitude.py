@@ -121,6 +121,16 @@ def quat_from_rotvec_single(rv):
 
 
 @njit(cache=True)
+def rotvec_from_quat_single(q):
+    """Rotation vector (angle in [0, pi]) of a unit quaternion [w, x, y, z] (series for small
+    angles); the inverse of :func:`quat_from_rotvec_single`."""
+    sign = -1.0 if q[0] < 0.0 else 1.0
+    w, sin_half = sign * q[0], np.sqrt(q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    scale = 2.0 / w if sin_half < 1e-12 else 2.0 * np.arctan2(sin_half, w) / sin_half
+    return np.array([sign * scale * q[1], sign * scale * q[2], sign * scale * q[3]])
+
+
+@njit(cache=True)
 def dcm_from_quat_single(q):
     """Rotation matrix of one unit quaternion [w, x, y, z]."""
     w, x, y, z = q[0], q[1], q[2], q[3]

@@ -97,6 +97,13 @@ class GraphConfig:
     whose Jacobians GTSAM re-evaluates at each new linearization point (see :mod:`.modes` for
     why ``"once"`` is the default).
 
+    ``preintegration_step_s``: GTSAM integrates the IMU in steps of this length, each the exact
+    composition of its samples (:func:`.preintegration.step_rates`; 0: every sample). The
+    rotation and velocity do not depend on the step; the position is integrated at constant
+    acceleration within a step (0.1-s steps through the manoeuvre scenario's 2-deg/s turn: 0.4
+    mm a minute against single samples' 0.1 mm, ``tests/unit/test_graph_preintegration.py``),
+    at a quarter of the cost (0.08 against 0.34 ms a 1-s keyframe).
+
     ``relinearize_*``: ISAM2 relinearizes a variable when a component of its update exceeds the
     threshold of its kind (Pose3 rotation and translation tangent, velocity, accelerometer and
     gyro bias; the map-error state is never relinearized: every factor on it is linear in it),
@@ -137,6 +144,7 @@ class GraphConfig:
     """
 
     dt_kf_s: float = field(default=1.0, metadata={"min": 0.0, "exclusive": True})
+    preintegration_step_s: float = field(default=0.1, metadata={"min": 0.0})
     gravity_interval_s: float = field(default=measurements.GRAVITY_INTERVAL_S, metadata={"min": 0.0})
     lag_s: float = field(default=60.0, metadata={"min": 0.0, "exclusive": True})
     lookup: str = field(default="bilinear", metadata={"choices": ("bilinear", "bicubic")})
@@ -167,6 +175,10 @@ class GraphConfig:
     innovations: bool = True
     fixed_lag_rebase_s: float = field(default=3600.0, metadata={"min": 0.0, "exclusive": True})
     map_error_state: bool = True
+
+    def imu_step_samples(self, imu_rate_hz):
+        """IMU samples per preintegration step (``preintegration_step_s``, at least one)."""
+        return max(1, int(round(self.preintegration_step_s * imu_rate_hz)))
 
 
 def graph_config_from_scenario(scenario, **overrides):
@@ -385,6 +397,7 @@ class GraphBuilder:
         self.map_db, self.scenario, self.config = map_db, scenario, config
         self.imu = noise.imu_noise(scenario.imu)
         self.dt_imu = 1.0 / imu_rate_hz
+        self.imu_step = config.imu_step_samples(imu_rate_hz)
         self.gravity_model = GravityModel(config.lookup, config.gradient)
         self.map_error = (measurements.map_error_model_from_scenario(scenario) if config.map_error_state
                           else measurements.MapErrorModel())
@@ -513,9 +526,8 @@ class GraphBuilder:
         # IMU gaps are bridged as in every estimator (gravnav_fg.imu_timeline); the graph does
         # not add the gap's extra process noise.
         dtheta, dv, _, _ = self.imu_block(a, b)
-        omega, acc = pre.compensated_rates(dtheta, dv, self.dt_imu)
         params = pre.interval_params(self.imu, np.zeros(3))
-        return params, pre.preintegrate(params, omega, acc, np.full(b - a, self.dt_imu), bias)
+        return params, pre.preintegrate_increments(params, dtheta, dv, self.dt_imu, self.imu_step, bias)
 
     def midpoint_height(self, k):
         """Depth sensor height at interval k's midpoint, or None without depth data."""

@@ -22,13 +22,21 @@ t = r^e and v^e = C_n^e v^n, with C_n^e from :func:`gravnav_fg.earth.enu_to_ecef
 Feeding increments
 ------------------
 The stream holds increments dtheta = int omega_ib^b dt and dv = int f^b dt per IMU sample.
-``integrateMeasurement`` wants rates held constant over the sample, so we pass dtheta/dt and
-dv'/dt with the rotation-compensated velocity increment dv' = dv + 1/2 dtheta x dv (Savage
-1998, "Strapdown inertial navigation integration algorithm design, part 2", Eq. (17): the
-first-order effect of the body turning during the sample, which constant-rate integration in
-the sample's start frame would miss). What remains is the sculling/coning content of
-non-constant rates within one 10 ms sample (second order in the sample length); the size of
-every approximation is measured in ``tests/unit/test_graph_preintegration.py``.
+``integrateMeasurement`` takes rates held constant over a step and integrates the rotation to
+first order in its tangent space, theta <- theta + J_r(theta)^-1 omega T (GTSAM's tangent
+preintegration), which departs from the composed rotation where the rotation does not keep
+its axis (coning, as in a rolling and pitching hull: 0.04 deg/h for a 5-deg cone every 10 s
+fed at 100 Hz). :func:`step_rates` therefore feeds steps of ``n`` samples, each composed
+exactly in its start frame (rotation C = Exp(dtheta_1) ... Exp(dtheta_n), velocity increment
+sum_j C_j dv'_j with the rotation-compensated dv' = dv + 1/2 dtheta x dv of Savage 1998,
+"Strapdown inertial navigation integration algorithm design, part 2", Eq. (17)), with the
+rate omega = J_r(theta_k) (theta_k+1 - theta_k) / T that makes GTSAM's first-order update land
+on the exactly composed rotation theta_k+1 = Log(Exp(theta_k) C) (plus the gyro bias GTSAM
+subtracts). The preintegrated rotation and velocity are then those of the composed samples
+for any step length; within a step the position is integrated at constant acceleration (in
+a 2-deg/s turn 0.1-s steps add up to 0.3 mm a minute to the 0.1 mm of single samples). The sizes of these approximations are
+measured in ``tests/unit/test_graph_preintegration.py``. An interval must turn by less than
+pi (the rotation vector's range).
 
 The gravitation gradient
 ------------------------
@@ -43,9 +51,11 @@ Jacobian itself, for the bound that must be the information of the full model
 
 import gtsam
 import numpy as np
+from numba import njit
 
 from .. import earth
-from ..attitude import dcm_from_quat, quat_from_dcm
+from ..attitude import (dcm_from_quat, dcm_from_quat_single, quat_from_dcm, quat_from_rotvec_single,
+                        quat_multiply_single, rotvec_from_quat_single)
 
 #: Earth rate in ECEF (rad/s), GTSAM's ``omegaCoriolis`` for the ECEF navigation frame.
 OMEGA_IE_ECEF = np.array([0.0, 0.0, earth.OMEGA_IE])
@@ -104,16 +114,82 @@ def interval_params(imu, gravitation):
     return params
 
 
-def compensated_rates(dtheta, dv, dt):
-    """IMU increments -> the constant rates GTSAM integrates per sample.
+@njit(cache=True)
+def _right_jacobian_times(theta, v):
+    """J_r(theta) v, J_r the right Jacobian of SO(3)'s exponential (GTSAM's
+    ``Rot3.ExpmapDerivative``): v - (1 - cos a) / a^2 theta x v + (a - sin a) / a^3 theta x (theta x v)."""
+    angle2 = theta[0] * theta[0] + theta[1] * theta[1] + theta[2] * theta[2]
+    if angle2 < 1e-12:
+        c1, c2 = 0.5 - angle2 / 24.0, 1.0 / 6.0 - angle2 / 120.0
+    else:
+        angle = np.sqrt(angle2)
+        c1, c2 = (1.0 - np.cos(angle)) / angle2, (angle - np.sin(angle)) / (angle2 * angle)
+    tv = np.cross(theta, v)
+    return v - c1 * tv + c2 * np.cross(theta, tv)
 
-    Returns (omega, acc), arrays like ``dtheta``: dtheta/dt and (dv + 1/2 dtheta x dv)/dt
-    (rotation compensation, see the module docstring). ``dt`` is a scalar or per-sample array.
+
+@njit(cache=True)
+def _step_rates(dtheta, dv, n, dt, gyro_bias, accel_bias):
+    m = dtheta.shape[0]
+    steps = (m + n - 1) // n
+    omega, acc, span = np.empty((steps, 3)), np.zeros((steps, 3)), np.empty(steps)
+    total, theta = np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3)
+    for i in range(steps):
+        q = np.array([1.0, 0.0, 0.0, 0.0])
+        lo, hi = i * n, min(m, (i + 1) * n)
+        for j in range(lo, hi):
+            a, u = dtheta[j] - gyro_bias * dt, dv[j] - accel_bias * dt
+            comp = u + 0.5 * np.cross(a, u)
+            c = dcm_from_quat_single(q)
+            for r in range(3):
+                acc[i, r] += c[r, 0] * comp[0] + c[r, 1] * comp[1] + c[r, 2] * comp[2]
+            q = quat_multiply_single(q, quat_from_rotvec_single(a))
+        span[i] = (hi - lo) * dt
+        total = quat_multiply_single(total, q)
+        total = total / np.sqrt(total[0] ** 2 + total[1] ** 2 + total[2] ** 2 + total[3] ** 2)
+        theta_next = rotvec_from_quat_single(total)
+        omega[i] = _right_jacobian_times(theta, theta_next - theta) / span[i] + gyro_bias
+        acc[i] = acc[i] / span[i] + accel_bias
+        theta = theta_next
+    return omega, acc, span
+
+
+def step_rates(dtheta, dv, dt, n=1, bias=None):
+    """IMU increments (N, 3) of period ``dt`` -> the constant rates GTSAM integrates, one step
+    per ``n`` samples (the last step may be shorter; see the module docstring).
+
+    The steps compose the increments less ``bias`` (the preintegration's linearization point)
+    and the rates carry it back, since GTSAM subtracts it: the preintegrated rotation and
+    velocity are those of the bias-corrected samples composed exactly.
+
+    Parameters
+    ----------
+    dtheta, dv : array_like (N, 3)
+        Angle (rad) and velocity (m/s) increments, body frame.
+    dt : float
+        IMU period, s.
+    n : int
+        Samples per step.
+    bias : gtsam.imuBias.ConstantBias, optional
+        Default zero.
+
+    Returns
+    -------
+    omega, acc : ndarray (S, 3)
+        Rates (rad/s) and specific forces (m/s^2), constant over each step.
+    span : ndarray (S,)
+        The steps' lengths, s.
     """
-    dtheta = np.asarray(dtheta, float)
-    dv = np.asarray(dv, float)
-    dt = np.asarray(dt, float)[..., None] if np.ndim(dt) else float(dt)
-    return dtheta / dt, (dv + 0.5 * np.cross(dtheta, dv)) / dt
+    bias = bias or gtsam.imuBias.ConstantBias()
+    return _step_rates(np.ascontiguousarray(dtheta, float), np.ascontiguousarray(dv, float), int(n), float(dt),
+                       np.asarray(bias.gyroscope(), float), np.asarray(bias.accelerometer(), float))
+
+
+def preintegrate_increments(params, dtheta, dv, dt, n=1, bias=None):
+    """Preintegrate IMU increments in steps of ``n`` samples (:func:`step_rates`), linearized
+    at ``bias`` (a ``gtsam.imuBias.ConstantBias``, default zero). Returns a
+    ``gtsam.PreintegratedCombinedMeasurements``."""
+    return preintegrate(params, *step_rates(dtheta, dv, dt, n, bias), bias)
 
 
 def preintegrate(params, omega, acc, dt, bias=None):

@@ -58,6 +58,14 @@ def test_single_kernels_agree_with_batch():
                                att.rotvec_to_dcm(tiny), atol=1e-17)
 
 
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 1.0, 3.0, np.pi - 1e-6])
+def test_rotation_vector_from_quaternion_inverts_its_inverse(angle):
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    q = att.quat_from_rotvec_single(angle * axis)
+    for sign in (1.0, -1.0):                          # q and -q are the same rotation
+        np.testing.assert_allclose(att.rotvec_from_quat_single(sign * q), angle * axis, rtol=1e-12, atol=1e-20)
+
+
 def test_skew_is_cross_product():
     rng = np.random.default_rng(3)
     a, b = rng.normal(size=3), rng.normal(size=3)

@@ -59,9 +59,10 @@ def horizontal_vertical_error(state, truth_state):
 
 def constant_pim(omega_b, f_b, n=100, dt=0.01, compensate=True):
     dtheta, dv = np.tile(omega_b * dt, (n, 1)), np.tile(f_b * dt, (n, 1))
-    omega, acc = pre.compensated_rates(dtheta, dv, dt) if compensate else (dtheta / dt, dv / dt)
     params = pre.interval_params(IMU, np.zeros(3))
-    return params, pre.preintegrate(params, omega, acc, np.full(n, dt))
+    if compensate:
+        return params, pre.preintegrate_increments(params, dtheta, dv, dt)
+    return params, pre.preintegrate(params, dtheta / dt, dv / dt, np.full(n, dt))
 
 
 def test_stationary_60s_earth_rate_and_rotation_compensation():
@@ -161,21 +162,21 @@ def truth_state(tr, k):
     return pre.navstate_from_geodetic(tr.lat[k], tr.lon[k], tr.h[k], tr.v_enu[k], tr.q_bn[k])
 
 
-def chain(tr, imu, k0, n_kf, compensate=True, depth=True, report_every=None):
+def chain(tr, imu, k0, n_kf, compensate=True, depth=True, report_every=None, imu_step=1):
     """Chained keyframe-to-keyframe prediction over n_kf 1-s intervals from the true state at
-    sample k0 (open loop: each interval starts from the previous prediction). Returns the
-    final position error norm (m) and the largest at every ``report_every`` keyframes."""
+    sample k0 (open loop: each interval starts from the previous prediction), the IMU
+    integrated in steps of ``imu_step`` samples. Returns the final position error norm (m) and
+    the largest at every ``report_every`` keyframes."""
     step = int(round(tr.imu_rate_hz))
     dt = 1.0 / tr.imu_rate_hz
     state, worst = truth_state(tr, k0), 0.0
     for j in range(n_kf):
         a, b = k0 + j * step, k0 + (j + 1) * step
-        if compensate:
-            omega, acc = pre.compensated_rates(tr.dtheta[a:b], tr.dv[a:b], dt)
-        else:
-            omega, acc = tr.dtheta[a:b] / dt, tr.dv[a:b] / dt
         params = pre.interval_params(imu, np.zeros(3))
-        pim = pre.preintegrate(params, omega, acc, np.full(b - a, dt))
+        if not compensate:
+            pim = pre.preintegrate(params, tr.dtheta[a:b] / dt, tr.dv[a:b] / dt, np.full(b - a, dt))
+        else:
+            pim = pre.preintegrate_increments(params, tr.dtheta[a:b], tr.dv[a:b], dt, imu_step)
         state = pre.predict_interval(state, params, pim, height=tr.h[(a + b) // 2] if depth else None)
         if report_every and (j + 1) % report_every == 0:
             worst = max(worst, np.linalg.norm(state.position() - truth_state(tr, b).position()))
@@ -195,13 +196,68 @@ def test_manoeuvre_60s_from_truth(manoeuvre, t0):
         assert chain(tr, imu, k0, 60, compensate=False, depth=False)[0] > 1e-2
 
 
+@pytest.mark.parametrize("t0", [0.0, 740.0, 830.0, 2894.0, 13970.0, 14100.0])
+def test_manoeuvre_60s_in_0p1s_steps(manoeuvre, t0):
+    """The graph's default feed, ten samples per GTSAM step: in the turns the steps' constant
+    acceleration (the centripetal one turns with the body within 0.1 s) adds up to 0.3 mm a
+    minute to the single samples' 0.1 mm; the paper accelerometer's white noise alone moves the
+    position by about 1 m a minute."""
+    tr, imu = manoeuvre
+    k0 = int(t0 * tr.imu_rate_hz)
+    err, _ = chain(tr, imu, k0, 60, depth=False, imu_step=10)
+    assert err < 5e-4                                              # measured <= 4.4e-4 m (2 deg/s turn)
+
+
+def test_steps_reproduce_single_samples(manoeuvre):
+    """1-s intervals through the manoeuvres, with a bias to linearize at: steps of 10 samples
+    against single samples."""
+    tr, imu = manoeuvre
+    dt, worst = 1.0 / tr.imu_rate_hz, np.zeros(3)
+    bias = gtsam.imuBias.ConstantBias(np.array([2e-3, -1e-3, 3e-3]), np.array([1e-6, -2e-6, 5e-7]))
+    for a in range(0, len(tr.dtheta) - 100, 100 * 37):
+        dtheta, dv = tr.dtheta[a:a + 100], tr.dv[a:a + 100]
+        params = pre.interval_params(imu, np.zeros(3))
+        single, steps = (pre.preintegrate_increments(params, dtheta, dv, dt, n, bias) for n in (1, 10))
+        worst = np.maximum(worst, [np.linalg.norm(gtsam.Rot3.Logmap(single.deltaRij().between(steps.deltaRij()))),
+                                   np.linalg.norm(single.deltaVij() - steps.deltaVij()),
+                                   np.linalg.norm(single.deltaPij() - steps.deltaPij())])
+    assert worst[0] < 1e-14 and worst[1] < 1e-12 and worst[2] < 1e-4     # measured 5e-17 rad, 2e-14 m/s, 8 um
+
+
+def coning_increments(half_angle_rad, period_s, seconds, rate_hz=100.0):
+    """Exact rotation increments of a body whose z axis circles a cone about the vertical
+    (C(t) = Rz(W t) Rx(half angle) Rz(-W t)), and the C(0)^T C(end) they compose to."""
+    w = 2 * np.pi / period_s
+    attitude = [gtsam.Rot3.Rz(w * t).compose(gtsam.Rot3.Rx(half_angle_rad)).compose(gtsam.Rot3.Rz(-w * t))
+                for t in np.arange(int(seconds * rate_hz) + 1) / rate_hz]
+    dtheta = np.array([gtsam.Rot3.Logmap(a.between(b)) for a, b in zip(attitude[:-1], attitude[1:])])
+    return dtheta, attitude[0].between(attitude[-1])
+
+
+def test_coning_is_integrated_exactly():
+    """A 5-deg cone every 10 s (a rolling and pitching hull) over a 5-s interval: the rates
+    make GTSAM's first-order tangent-space update land on the composed rotation, for single
+    samples and 0.1-s steps alike; rates held at dtheta / dt drift by 0.04 deg/h."""
+    dtheta, truth = coning_increments(np.radians(5.0), 10.0, 5.0)
+    dv, dt = np.zeros_like(dtheta), 0.01
+    params = pre.interval_params(IMU, np.zeros(3))
+
+    def error(pim):
+        return np.linalg.norm(gtsam.Rot3.Logmap(truth.between(pim.deltaRij())))
+
+    held = pre.preintegrate(params, dtheta / dt, dv, np.full(len(dtheta), dt))
+    assert 5e-7 < error(held) < 2e-6                                        # measured 8.8e-7 rad in 5 s
+    for n in (1, 10):
+        assert error(pre.preintegrate_increments(params, dtheta, dv, dt, n)) < 1e-14     # measured 7e-16 rad
+
+
 def test_manoeuvre_chained_prediction(manoeuvre):
     """The first 50 min (cruise, acceleration, turn, dive, cruise, turn) chained open loop.
     The full 300 min is run by ``experiments/bench_smoother.py --proof`` (6 mm, too slow for
     a unit test: 1.8 million GTSAM integration calls)."""
     tr, imu = manoeuvre
-    final, worst = chain(tr, imu, 0, 3000, report_every=300)
-    assert final < 0.01 and worst < 0.01                           # measured 2.3 mm, 2.3 mm
+    final, worst = chain(tr, imu, 0, 3000, report_every=300, imu_step=10)
+    assert final < 0.01 and worst < 0.01                           # measured 0.2 mm, 1.6 mm
 
 
 def test_straight_20ms_leg_60s():
