@@ -34,9 +34,9 @@ rate omega = J_r(theta_k) (theta_k+1 - theta_k) / T that makes GTSAM's first-ord
 on the exactly composed rotation theta_k+1 = Log(Exp(theta_k) C) (plus the gyro bias GTSAM
 subtracts). The preintegrated rotation and velocity are then those of the composed samples
 for any step length; within a step the position is integrated at constant acceleration (in
-a 2-deg/s turn 0.1-s steps add up to 0.3 mm a minute to the 0.1 mm of single samples). The sizes of these approximations are
-measured in ``tests/unit/test_graph_preintegration.py``. An interval must turn by less than
-pi (the rotation vector's range).
+a 2-deg/s turn 0.1-s steps add up to 0.3 mm a minute to the 0.1 mm of single samples). The
+sizes of these approximations are measured in ``tests/unit/test_graph_preintegration.py``.
+An interval must turn by less than pi (the rotation vector's range).
 
 The gravitation gradient
 ------------------------

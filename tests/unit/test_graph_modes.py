@@ -214,7 +214,7 @@ def _flaky(base, fail_at):
     ("isam2", "ISAM2", 100, "solver_restarts", False),
     ("fixed-lag", "IncrementalFixedLagSmoother", 100, "solver_restarts", False),
     ("batch", "_eliminate", 1, "solver_regularized", False),     # batch_init dead-reckoning: no online run
-    ("batch", "_eliminate", 9, "solver_regularized", False),     # at the marginals (after 8 steps)
+    ("batch", "_eliminate", "last", "solver_regularized", False),   # at the marginals: the last elimination
     ("isam2", "ISAM2", 100, "solver_restarts", True),       # restart between two map-error states
     ("fixed-lag", "IncrementalFixedLagSmoother", 68, "solver_restarts", True),   # ... and at one (k = 60)
     ("isam2", "ISAM2", 100, "solver_restarts", "field"),    # fresh field nodes for the fresh solver
@@ -228,8 +228,14 @@ def test_solver_recovers_from_indeterminate_system(closure_stream, monkeypatch, 
         stream = replace(stream, scenario_text=scenario.text)
     import gtsam
     owner = modes if mode == "batch" else gtsam
-    monkeypatch.setattr(owner, target, _flaky(getattr(owner, target), fail_at))
     config = graph_config_from_scenario(scenario, batch_init="dead-reckoning")
+    if fail_at == "last":                  # the number of Gauss-Newton steps before the marginals
+        calls, base = [], getattr(owner, target)
+        monkeypatch.setattr(owner, target, lambda *args: calls.append(1) or base(*args))
+        modes.run(stream, map_db, config, mode=mode)
+        monkeypatch.setattr(owner, target, base)
+        fail_at = len(calls)
+    monkeypatch.setattr(owner, target, _flaky(getattr(owner, target), fail_at))
     sol = modes.run(stream, map_db, config, mode=mode)
     assert sol.counters[counter] == 1
     for name, track in sol.tracks.items():
