@@ -35,10 +35,10 @@ CombinedImuFactor bias model).
 """
 
 import numpy as np
+from numba import njit
 from scipy.linalg import expm
 
-from .. import earth
-from ..attitude import skew
+from ..earth import OMEGA_IE, radii
 
 N_STATES = 10
 N_NOISES = 9
@@ -68,46 +68,63 @@ def system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s, accel_tau_s=None):
         Correlation time of the accelerometer-bias states, s (``numpy.inf``: random walk);
         ``None`` (default) leaves them out, the paper's model.
     """
+    return _system_matrices(float(lat), float(h), np.asarray(v_enu, float), np.asarray(f_enu, float),
+                            np.ascontiguousarray(c_bn, float), float(markov_tau_s),
+                            np.nan if accel_tau_s is None else float(accel_tau_s), accel_tau_s is not None)
+
+
+@njit(cache=True)
+def _skew(v):
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+@njit(cache=True)
+def _system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s, accel_tau_s, accel_states):
+    """:func:`system_matrices` (a numba kernel: the EKF and the bounds call it every epoch)."""
     v_e, v_n = v_enu[0], v_enu[1]
-    r_m, r_n = earth.radii(lat)
+    r_m, r_n = radii(lat)
     rm, rn = r_m + h, r_n + h
     s, c = np.sin(lat), np.cos(lat)
     tan, sec = s / c, 1.0 / c
-    w_ie = np.array([0.0, earth.OMEGA_IE * c, earth.OMEGA_IE * s])
+    w_ie = np.array([0.0, OMEGA_IE * c, OMEGA_IE * s])
     w_en = np.array([-v_n / rm, v_e / rn, v_e * tan / rn])
     # Derivatives of w_ie and w_en with respect to (dv_E, dv_N, dlat): columns.
-    dwie_dlat = np.array([0.0, -earth.OMEGA_IE * s, earth.OMEGA_IE * c])
+    dwie_dlat = np.array([0.0, -OMEGA_IE * s, OMEGA_IE * c])
     dwen_dv = np.array([[0.0, -1.0 / rm], [1.0 / rn, 0.0], [tan / rn, 0.0]])
     dwen_dlat = np.array([0.0, 0.0, v_e * sec**2 / rn])
 
-    n, n_noises = (N_STATES, N_NOISES) if accel_tau_s is None else (N_STATES_ACCEL, N_NOISES_ACCEL)
+    n, n_noises = (N_STATES_ACCEL, N_NOISES_ACCEL) if accel_states else (N_STATES, N_NOISES)
     a = np.zeros((n, n))
-    a[PHI, PHI] = -skew(w_ie + w_en)
-    a[PHI, DV] = dwen_dv
-    a[PHI, 5] = dwie_dlat + dwen_dlat
-    a[PHI, EPS] = -c_bn
-    v_cross = skew(v_enu)
-    a[DV, PHI] = skew(f_enu)[:2]
-    a[DV, DV] = -skew(2.0 * w_ie + w_en)[:2, :2]
+    a[0:3, 0:3] = -_skew(w_ie + w_en)                               # PHI, PHI
+    a[0:3, 3:5] = dwen_dv                                           # PHI, DV
+    a[0:3, 5] = dwie_dlat + dwen_dlat
+    a[0:3, 7:10] = -c_bn                                            # PHI, EPS
+    v_cross = _skew(v_enu)
+    a[3:5, 0:3] = _skew(f_enu)[:2]                                  # DV, PHI
+    a[3:5, 3:5] = -_skew(2.0 * w_ie + w_en)[:2, :2]
     # -(2 dw_ie + dw_en) x v = v x (2 dw_ie + dw_en)
-    a[DV, DV] += (v_cross @ dwen_dv)[:2]
-    a[DV, 5] = (v_cross @ (2.0 * dwie_dlat + dwen_dlat))[:2]
+    a[3:5, 3:5] += (v_cross @ dwen_dv)[:2]
+    a[3:5, 5] = (v_cross @ (2.0 * dwie_dlat + dwen_dlat))[:2]
     a[5, 4] = 1.0 / rm
     a[6, 3] = sec / rn
     a[6, 5] = v_e * sec * tan / rn
-    a[EPS, EPS] = -np.eye(3) / markov_tau_s
+    for i in range(7, 10):                                          # EPS, EPS
+        a[i, i] = -1.0 / markov_tau_s
 
     g = np.zeros((n, n_noises))
-    g[PHI, 0:3] = -c_bn
-    g[DV, 3:6] = c_bn[:2]
-    g[EPS, 6:9] = np.eye(3)
-    if accel_tau_s is not None:
-        a[DV, NABLA] = c_bn[:2]
-        a[NABLA, NABLA] = -np.eye(3) / accel_tau_s
-        g[NABLA, 9:12] = np.eye(3)
+    g[0:3, 0:3] = -c_bn
+    g[3:5, 3:6] = c_bn[:2]
+    for i in range(3):
+        g[7 + i, 6 + i] = 1.0
+    if accel_states:
+        a[3:5, 10:13] = c_bn[:2]                                    # DV, NABLA
+        for i in range(10, 13):
+            a[i, i] = -1.0 / accel_tau_s
+            g[i, i - 1] = 1.0
     return a, g
 
 
+@njit(cache=True)
 def _expm_series(m, order):
     """exp(m) by its Taylor series to ``order``: accurate for the navigation error model over
     propagation steps of seconds, whose only large entries (the f x phi coupling, ~g) enter
@@ -119,6 +136,29 @@ def _expm_series(m, order):
         term = term @ m / k
         total += term
     return total
+
+
+@njit(cache=True)
+def _van_loan_matrix(a, g, q_psd, dt):
+    n = a.shape[0]
+    m = np.zeros((2 * n, 2 * n))
+    m[:n, :n] = -a * dt
+    m[:n, n:] = (g * q_psd) @ g.T * dt
+    m[n:, n:] = a.T * dt
+    return m
+
+
+@njit(cache=True)
+def _van_loan_split(e):
+    n = e.shape[0] // 2
+    phi = np.ascontiguousarray(e[n:, n:].T)
+    q_d = phi @ np.ascontiguousarray(e[:n, n:])
+    return phi, 0.5 * (q_d + q_d.T)
+
+
+@njit(cache=True)
+def _discretize_series(a, g, q_psd, dt, order):
+    return _van_loan_split(_expm_series(_van_loan_matrix(a, g, q_psd, dt), order))
 
 
 def discretize(a, g, q_psd, dt, order=None):
@@ -133,14 +173,10 @@ def discretize(a, g, q_psd, dt, order=None):
     q_psd : ndarray (9,) or (12,)
         Power spectral densities of the noises W (diagonal of Q), SI units per second.
     order : int, optional
-        Taylor order of the matrix exponential; ``None`` uses ``scipy.linalg.expm``.
+        Taylor order of the matrix exponential (a numba kernel); ``None`` uses
+        ``scipy.linalg.expm``.
     """
-    n = a.shape[0]
-    m = np.zeros((2 * n, 2 * n))
-    m[:n, :n] = -a
-    m[:n, n:] = (g * q_psd) @ g.T
-    m[n:, n:] = a.T
-    e = expm(m * dt) if order is None else _expm_series(m * dt, order)
-    phi = e[n:, n:].T
-    q_d = phi @ e[:n, n:]
-    return phi, 0.5 * (q_d + q_d.T)
+    a, g, q_psd = (np.ascontiguousarray(x, float) for x in (a, g, q_psd))
+    if order is not None:
+        return _discretize_series(a, g, q_psd, float(dt), int(order))
+    return _van_loan_split(expm(_van_loan_matrix(a, g, q_psd, float(dt))))

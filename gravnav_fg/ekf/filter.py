@@ -51,6 +51,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from numba import njit
 
 from .. import earth, noise
 from ..errors import ScenarioError
@@ -184,6 +185,19 @@ def initial_covariance(uncertainty, lat, h, markov_sigma_rad_s, accel_bias_sigma
     return np.diag(np.maximum(sig, 1e-12) ** 2)
 
 
+@njit(cache=True)
+def _joseph_update(p, h_mat, r_mat, z, gate):
+    """The numbers of :func:`_gated_update` (a numba kernel): (posterior P, S, passed the
+    gate, error-state estimate dx)."""
+    s = h_mat @ p @ h_mat.T + r_mat
+    if z @ np.linalg.solve(s, z) > gate:
+        return p, s, False, np.zeros(p.shape[0])
+    k = np.linalg.solve(s, h_mat @ p).T
+    i_kh = np.eye(p.shape[0]) - k @ h_mat
+    p = i_kh @ p @ i_kh.T + k @ r_mat @ k.T
+    return 0.5 * (p + p.T), s, True, k @ z
+
+
 def _gated_update(state, p, h_mat, r_mat, z, gate, accel_bias_states):
     """Chi-square-gated Joseph-form update with closed-loop feedback and error-state reset.
 
@@ -192,16 +206,12 @@ def _gated_update(state, p, h_mat, r_mat, z, gate, accel_bias_states):
     state (zero when gated out; its map-error entry, if any, is the caller's to feed back;
     the accelerometer-bias entries, where ``p`` has them, are fed back here).
     """
-    s = h_mat @ p @ h_mat.T + r_mat
-    if float(z @ np.linalg.solve(s, z)) > gate:
-        return state, p, s, False, np.zeros(p.shape[0])
-    k = np.linalg.solve(s, h_mat @ p).T
-    i_kh = np.eye(p.shape[0]) - k @ h_mat
-    p = i_kh @ p @ i_kh.T + k @ r_mat @ k.T
-    dx = k @ z
-    state = apply_correction(state, dx[PHI], dx[DV], dx[5], dx[6], dgyro_bias=dx[EPS],
-                             daccel_bias=dx[NABLA] if accel_bias_states else None)
-    return state, 0.5 * (p + p.T), s, True, dx
+    p, s, accepted, dx = _joseph_update(p, h_mat, np.ascontiguousarray(r_mat, float), np.asarray(z, float),
+                                        float(gate))
+    if accepted:
+        state = apply_correction(state, dx[PHI], dx[DV], dx[5], dx[6], dgyro_bias=dx[EPS],
+                                 daccel_bias=dx[NABLA] if accel_bias_states else None)
+    return state, p, s, accepted, dx
 
 
 class Ekf:
