@@ -7,7 +7,8 @@ north, pitch theta nose-up positive, roll gamma right-wing-down positive, and
 
 with R1, R2, R3 the active rotations about x, y, z. Quaternions are scalar-first
 ``[w, x, y, z]`` and represent C_b^n. Batch functions are vectorized over leading axes; the
-``*_single`` functions are numba-jitted scalar kernels for the strapdown loop.
+``*_single`` functions are numba-jitted scalar kernels for the strapdown loops
+(tuples in and out).
 """
 
 import numpy as np
@@ -95,15 +96,30 @@ def rotvec_to_dcm(rv):
     return np.eye(3) + a * k + b * (k @ k)
 
 
+# The ``*_single`` kernels take quaternions and vectors as tuples or arrays and return tuples
+# (values on the stack, so the strapdown loops allocate nothing per sample); ``np.array`` of a
+# result is the array.
+
+@njit(cache=True)
+def cross_single(a, b):
+    """Cross product a x b of two 3-vectors."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
 @njit(cache=True)
 def quat_multiply_single(p, q):
     """Hamilton product p * q of two quaternions [w, x, y, z]."""
-    return np.array([
-        p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
-        p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
-        p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
-        p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0],
-    ])
+    return (p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
+            p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
+            p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
+            p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0])
+
+
+@njit(cache=True)
+def quat_normalize_single(q):
+    """q / |q|."""
+    norm = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
 
 
 @njit(cache=True)
@@ -117,7 +133,7 @@ def quat_from_rotvec_single(rv):
         a = np.sqrt(a2)
         c = np.cos(0.5 * a)
         s = np.sin(0.5 * a) / a
-    return np.array([c, s * rv[0], s * rv[1], s * rv[2]])
+    return (c, s * rv[0], s * rv[1], s * rv[2])
 
 
 @njit(cache=True)
@@ -127,15 +143,23 @@ def rotvec_from_quat_single(q):
     sign = -1.0 if q[0] < 0.0 else 1.0
     w, sin_half = sign * q[0], np.sqrt(q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     scale = 2.0 / w if sin_half < 1e-12 else 2.0 * np.arctan2(sin_half, w) / sin_half
-    return np.array([sign * scale * q[1], sign * scale * q[2], sign * scale * q[3]])
+    return (sign * scale * q[1], sign * scale * q[2], sign * scale * q[3])
+
+
+@njit(cache=True)
+def quat_rotate_single(q, v):
+    """C v, C the rotation matrix of the unit quaternion q = [w, x, y, z]."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ((1 - 2 * (y * y + z * z)) * v[0] + 2 * (x * y - w * z) * v[1] + 2 * (x * z + w * y) * v[2],
+            2 * (x * y + w * z) * v[0] + (1 - 2 * (x * x + z * z)) * v[1] + 2 * (y * z - w * x) * v[2],
+            2 * (x * z - w * y) * v[0] + 2 * (y * z + w * x) * v[1] + (1 - 2 * (x * x + y * y)) * v[2])
 
 
 @njit(cache=True)
 def dcm_from_quat_single(q):
-    """Rotation matrix of one unit quaternion [w, x, y, z]."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    """Rotation matrix (3, 3) array of one unit quaternion [w, x, y, z] (its columns rotate the
+    axes, :func:`quat_rotate_single`)."""
+    c0 = quat_rotate_single(q, (1.0, 0.0, 0.0))
+    c1 = quat_rotate_single(q, (0.0, 1.0, 0.0))
+    c2 = quat_rotate_single(q, (0.0, 0.0, 1.0))
+    return np.array([[c0[0], c1[0], c2[0]], [c0[1], c1[1], c2[1]], [c0[2], c1[2], c2[2]]])

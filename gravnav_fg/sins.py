@@ -67,8 +67,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .attitude import (dcm_from_quat, dcm_from_quat_single, quat_from_dcm,
-                       quat_from_rotvec_single, quat_multiply_single)
+from .attitude import (cross_single, dcm_from_quat, quat_from_dcm, quat_from_rotvec_single, quat_multiply_single,
+                       quat_normalize_single, quat_rotate_single)
 from .earth import earth_rate_enu, radii, transport_rate_enu
 from .states import NavStates
 
@@ -138,23 +138,11 @@ _Q, _V, _LAT, _LON, _H, _BG, _BA, _PA, _PU, _T = (
 _NX = 23
 
 
-# 3-vectors inside the kernel are tuples (stack values, no allocation per sample).
-@njit(cache=True)
-def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
+# 3-vectors and quaternions inside the kernel are tuples (stack values, no allocation per sample).
 @njit(cache=True)
 def _axpy(alpha, x, y):
     """alpha * x + y."""
     return (alpha * x[0] + y[0], alpha * x[1] + y[1], alpha * x[2] + y[2])
-
-
-@njit(cache=True)
-def _matvec(m, b):
-    return (m[0, 0] * b[0] + m[0, 1] * b[1] + m[0, 2] * b[2],
-            m[1, 0] * b[0] + m[1, 1] * b[1] + m[1, 2] * b[2],
-            m[2, 0] * b[0] + m[2, 1] * b[1] + m[2, 2] * b[2])
 
 
 @njit(cache=True)
@@ -171,7 +159,7 @@ def _mechanize_kernel(x0, dtheta, dv, heights, dt, record_every):
     """Integrate the packed state ``x0`` over the increments; see the module docstring."""
     n = dtheta.shape[0]
     x = x0.copy()
-    q = x[0:4].copy()
+    q = (x[0], x[1], x[2], x[3])
     v = (x[4], x[5], x[6])
     lat, lon = x[7], x[8]
     bg = (x[10], x[11], x[12])
@@ -190,15 +178,15 @@ def _mechanize_kernel(x0, dtheta, dv, heights, dt, record_every):
         v_up = (h1 - h0) / dt
 
         # Body-frame rotation vector (coning) and velocity increment (rotation + sculling).
-        phi = _axpy(1.0 / 12.0, _cross(a_prev, a), a)
-        scull = _axpy(1.0, _cross(a_prev, u), _cross(u_prev, a))
-        dv_b = _axpy(1.0 / 12.0, scull, _axpy(0.5, _cross(a, u), u))
-        f = _matvec(dcm_from_quat_single(q), dv_b)
+        phi = _axpy(1.0 / 12.0, cross_single(a_prev, a), a)
+        scull = _axpy(1.0, cross_single(a_prev, u), cross_single(u_prev, a))
+        dv_b = _axpy(1.0 / 12.0, scull, _axpy(0.5, cross_single(a, u), u))
+        f = quat_rotate_single(q, dv_b)
 
         # Second-order prediction of the mid-interval horizontal velocity and latitude.
         w_in, w_cor = _nav_rates(lat, h0, v[0], v[1])
-        dv_sf = _axpy(-0.5 * dt, _cross(w_in, f), f)
-        cor = _cross(w_cor, v)
+        dv_sf = _axpy(-0.5 * dt, cross_single(w_in, f), f)
+        cor = cross_single(w_cor, v)
         v_mid_e = v[0] + 0.5 * (dv_sf[0] - cor[0] * dt)
         v_mid_n = v[1] + 0.5 * (dv_sf[1] - cor[1] * dt)
         r_m0, _ = radii(lat)
@@ -206,8 +194,8 @@ def _mechanize_kernel(x0, dtheta, dv, heights, dt, record_every):
 
         # Velocity: specific force at the mid-interval attitude, Coriolis/transport at v_mid.
         w_in, w_cor = _nav_rates(lat_mid, h_mid, v_mid_e, v_mid_n)
-        dv_sf = _axpy(-0.5 * dt, _cross(w_in, f), f)
-        cor = _cross(w_cor, (v_mid_e, v_mid_n, v_up))
+        dv_sf = _axpy(-0.5 * dt, cross_single(w_in, f), f)
+        cor = cross_single(w_cor, (v_mid_e, v_mid_n, v_up))
         v_e_new = v[0] + dv_sf[0] - cor[0] * dt
         v_n_new = v[1] + dv_sf[1] - cor[1] * dt
 
@@ -218,10 +206,9 @@ def _mechanize_kernel(x0, dtheta, dv, heights, dt, record_every):
         v = (v_e_new, v_n_new, v_up)
 
         # Attitude: navigation-frame rotation zeta = w_in dt on the left, body rotation on the right.
-        zeta_neg = np.array([-w_in[0] * dt, -w_in[1] * dt, -w_in[2] * dt])
-        q = quat_multiply_single(quat_from_rotvec_single(zeta_neg),
-                                 quat_multiply_single(q, quat_from_rotvec_single(np.array(phi))))
-        q = q / np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        zeta_neg = (-w_in[0] * dt, -w_in[1] * dt, -w_in[2] * dt)
+        q = quat_normalize_single(quat_multiply_single(quat_from_rotvec_single(zeta_neg),
+                                                       quat_multiply_single(q, quat_from_rotvec_single(phi))))
 
         a_prev, u_prev = a, u
         if record_every > 0 and ((k + 1) % record_every == 0 or k + 1 == n):
@@ -232,10 +219,11 @@ def _mechanize_kernel(x0, dtheta, dv, heights, dt, record_every):
             rec[i_rec, 4] = h1
             for i in range(3):
                 rec[i_rec, 5 + i] = v[i]
-            rec[i_rec, 8:12] = q
+            for i in range(4):
+                rec[i_rec, 8 + i] = q[i]
             i_rec += 1
 
-    x[0:4] = q
+    x[0], x[1], x[2], x[3] = q
     x[4], x[5], x[6] = v
     x[7] = lat
     x[8] = lon
@@ -356,7 +344,7 @@ def apply_correction(state, phi_enu, dv_enu, dlat, dlon, dgyro_bias=None, daccel
     if phi.shape != (3,) or dvel.shape not in ((2,), (3,)):
         raise ValueError(f"phi_enu must have shape (3,) and dv_enu (2,) or (3,); got "
                          f"{phi.shape} and {dvel.shape}")
-    q = quat_multiply_single(quat_from_rotvec_single(phi), np.asarray(state.q_bn, float))
+    q = np.array(quat_multiply_single(quat_from_rotvec_single(phi), np.asarray(state.q_bn, float)))
     v = state.v_enu.astype(float)
     v[:dvel.size] -= dvel
     bias = state.gyro_bias_rad_s.astype(float)

@@ -54,8 +54,8 @@ import numpy as np
 from numba import njit
 
 from .. import earth
-from ..attitude import (dcm_from_quat, dcm_from_quat_single, quat_from_dcm, quat_from_rotvec_single,
-                        quat_multiply_single, rotvec_from_quat_single)
+from ..attitude import (cross_single, dcm_from_quat, quat_from_dcm, quat_from_rotvec_single, quat_multiply_single,
+                        quat_normalize_single, quat_rotate_single, rotvec_from_quat_single)
 
 #: Earth rate in ECEF (rad/s), GTSAM's ``omegaCoriolis`` for the ECEF navigation frame.
 OMEGA_IE_ECEF = np.array([0.0, 0.0, earth.OMEGA_IE])
@@ -124,32 +124,37 @@ def _right_jacobian_times(theta, v):
     else:
         angle = np.sqrt(angle2)
         c1, c2 = (1.0 - np.cos(angle)) / angle2, (angle - np.sin(angle)) / (angle2 * angle)
-    tv = np.cross(theta, v)
-    return v - c1 * tv + c2 * np.cross(theta, tv)
+    tv = cross_single(theta, v)
+    ttv = cross_single(theta, tv)
+    return (v[0] - c1 * tv[0] + c2 * ttv[0], v[1] - c1 * tv[1] + c2 * ttv[1], v[2] - c1 * tv[2] + c2 * ttv[2])
 
 
 @njit(cache=True)
 def _step_rates(dtheta, dv, n, dt, gyro_bias, accel_bias):
     m = dtheta.shape[0]
     steps = (m + n - 1) // n
-    omega, acc, span = np.empty((steps, 3)), np.zeros((steps, 3)), np.empty(steps)
-    total, theta = np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3)
+    omega, acc, span = np.empty((steps, 3)), np.empty((steps, 3)), np.empty(steps)
+    total, theta = (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    bg, ba = (gyro_bias[0] * dt, gyro_bias[1] * dt, gyro_bias[2] * dt), (accel_bias[0] * dt, accel_bias[1] * dt,
+                                                                          accel_bias[2] * dt)
     for i in range(steps):
-        q = np.array([1.0, 0.0, 0.0, 0.0])
+        q, sum_dv = (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         lo, hi = i * n, min(m, (i + 1) * n)
         for j in range(lo, hi):
-            a, u = dtheta[j] - gyro_bias * dt, dv[j] - accel_bias * dt
-            comp = u + 0.5 * np.cross(a, u)
-            c = dcm_from_quat_single(q)
-            for r in range(3):
-                acc[i, r] += c[r, 0] * comp[0] + c[r, 1] * comp[1] + c[r, 2] * comp[2]
+            a = (dtheta[j, 0] - bg[0], dtheta[j, 1] - bg[1], dtheta[j, 2] - bg[2])
+            u = (dv[j, 0] - ba[0], dv[j, 1] - ba[1], dv[j, 2] - ba[2])
+            au = cross_single(a, u)
+            rotated = quat_rotate_single(q, (u[0] + 0.5 * au[0], u[1] + 0.5 * au[1], u[2] + 0.5 * au[2]))
+            sum_dv = (sum_dv[0] + rotated[0], sum_dv[1] + rotated[1], sum_dv[2] + rotated[2])
             q = quat_multiply_single(q, quat_from_rotvec_single(a))
         span[i] = (hi - lo) * dt
-        total = quat_multiply_single(total, q)
-        total = total / np.sqrt(total[0] ** 2 + total[1] ** 2 + total[2] ** 2 + total[3] ** 2)
+        total = quat_normalize_single(quat_multiply_single(total, q))
         theta_next = rotvec_from_quat_single(total)
-        omega[i] = _right_jacobian_times(theta, theta_next - theta) / span[i] + gyro_bias
-        acc[i] = acc[i] / span[i] + accel_bias
+        rate = _right_jacobian_times(theta, (theta_next[0] - theta[0], theta_next[1] - theta[1],
+                                             theta_next[2] - theta[2]))
+        for r in range(3):
+            omega[i, r] = rate[r] / span[i] + gyro_bias[r]
+            acc[i, r] = sum_dv[r] / span[i] + accel_bias[r]
         theta = theta_next
     return omega, acc, span
 

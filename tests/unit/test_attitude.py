@@ -56,12 +56,16 @@ def test_single_kernels_agree_with_batch():
     tiny = np.array([1e-9, -2e-9, 3e-9])
     np.testing.assert_allclose(att.dcm_from_quat_single(att.quat_from_rotvec_single(tiny)),
                                att.rotvec_to_dcm(tiny), atol=1e-17)
+    v = rng.normal(size=3)
+    np.testing.assert_allclose(att.quat_rotate_single(qa, v), att.rotvec_to_dcm(a) @ v, atol=1e-14)
+    np.testing.assert_allclose(att.cross_single(a, v), np.cross(a, v), atol=1e-15)
+    np.testing.assert_allclose(att.quat_normalize_single(3.0 * np.array(qa)), qa, atol=1e-15)
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 1.0, 3.0, np.pi - 1e-6])
 def test_rotation_vector_from_quaternion_inverts_its_inverse(angle):
     axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
-    q = att.quat_from_rotvec_single(angle * axis)
+    q = np.array(att.quat_from_rotvec_single(angle * axis))
     for sign in (1.0, -1.0):                          # q and -q are the same rotation
         np.testing.assert_allclose(att.rotvec_from_quat_single(sign * q), angle * axis, rtol=1e-12, atol=1e-20)
 
