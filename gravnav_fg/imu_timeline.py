@@ -14,6 +14,7 @@ unknown constant acceleration (rate) sigma at the gap's end.
 """
 
 import numpy as np
+from numba import njit
 
 from .errors import StreamError
 from .online import SampleRefused
@@ -135,6 +136,26 @@ def _block(index, dtheta, dv, a, b, dt, fill):
     return out_th, out_dv, int(missing.size), weight
 
 
+@njit(cache=True)
+def _pushed_indices(t, t0, rate_hz, last):
+    """Grid indices m of pushed sample times ``t`` and the first refused sample: (m, i, why),
+    why 0 (none refused), 1 (off the grid, or not finite) or 2 (not after the sample before it, the first
+    one after grid index ``last``)."""
+    m = np.empty(t.size, np.int64)
+    previous = last
+    for i in range(t.size):
+        k = (t[i] - t0) * rate_hz
+        if not np.isfinite(k):
+            return m, i, 1
+        m[i] = np.rint(k)
+        if abs(k - m[i]) > GRID_TOLERANCE * max(abs(k), 1.0):
+            return m, i, 1
+        if m[i] <= previous:
+            return m, i, 2
+        previous = m[i]
+    return m, 0, 0
+
+
 class ImuBuffer:
     """IMU samples pushed as they arrive, taken out block by block on the grid of
     :class:`ImuTimeline`, with the same blocks and gap fills; it holds only the samples not
@@ -169,16 +190,13 @@ class ImuBuffer:
             If a time is not on the grid t0 + m dt (m >= 1) or not after the newest sample's.
         """
         t = np.atleast_1d(np.asarray(t, float))
-        k = (t - self.t0) * self._rate
-        m = np.rint(k).astype(np.int64)
-        off = np.abs(k - m) > GRID_TOLERANCE * np.maximum(np.abs(k), 1.0)
-        previous = np.concatenate(([self.last], m[:-1]))
-        late = m <= previous
-        if off.any() or late.any():
-            i = int(np.argmax(off | late))
-            why = (f"not a whole number (>= 1) of IMU periods {self.dt!r} s after t0 = {self.t0!r} s"
-                   if off[i] else f"not after the previous sample (grid index {int(previous[i])})")
-            raise SampleRefused("off_grid" if off[i] else "out_of_order", f"IMU sample ending at {float(t[i])!r} s: {why}")
+        m, i, why = _pushed_indices(t, self.t0, self._rate, self.last)
+        if why:
+            previous = int(m[i - 1]) if i else self.last
+            reason = (f"not a whole number (>= 1) of IMU periods {self.dt!r} s after t0 = {self.t0!r} s" if why == 1
+                      else f"not after the previous sample (grid index {previous})")
+            raise SampleRefused("off_grid" if why == 1 else "out_of_order",
+                                f"IMU sample ending at {float(t[i])!r} s: {reason}")
         self.index = np.concatenate([self.index, m])
         self.dtheta = np.concatenate([self.dtheta, np.reshape(dtheta, (-1, 3))])
         self.dv = np.concatenate([self.dv, np.reshape(dv, (-1, 3))])

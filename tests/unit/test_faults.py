@@ -9,6 +9,7 @@ from gravnav_fg.ekf.filter import EkfConfig, run_ekf
 from gravnav_fg.errors import ScenarioError, StreamError
 from gravnav_fg.faults import add_outliers, imu_gap_mask
 from gravnav_fg.imu_timeline import ImuBuffer, ImuTimeline
+from gravnav_fg.online import SampleRefused
 from gravnav_fg.scenario import OutlierFault, parse_scenario
 from gravnav_fg.simulation import build_field_and_map, simulate
 from gravnav_fg.stream import read_stream, write_stream
@@ -182,6 +183,13 @@ def test_pushed_samples_off_the_grid_or_out_of_order_are_refused():
         buf.push(0.2, np.zeros(3), np.zeros(3))
     with pytest.raises(ValueError, match=r"ending at 0\.305 s: not a whole number"):
         buf.push(0.305, np.zeros(3), np.zeros(3))
+    with pytest.raises(SampleRefused, match=r"ending at nan s: not a whole number") as err:
+        buf.push(np.nan, np.zeros(3), np.zeros(3))
+    assert err.value.reason == "off_grid"
+    # in a block, the first refused sample is named, with the grid index of the one before it
+    with pytest.raises(SampleRefused, match=r"ending at 0\.4 s: not after the previous sample \(grid index 4\)") as err:
+        buf.push(np.array([0.3, 0.4, 0.4]), np.zeros((3, 3)), np.zeros((3, 3)))
+    assert err.value.reason == "out_of_order" and buf.last == 2     # nothing of a refused block is kept
 
 
 def test_timeline_refuses_samples_off_the_grid():
