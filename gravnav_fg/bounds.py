@@ -234,32 +234,59 @@ def _smoother_gains(rec):
 
 def smoothing_covariances(rec, lag_epochs=None):
     """Smoothing bound (``lag_epochs`` None: all data) or fixed-lag bound (data up to epoch
-    k + ``lag_epochs``) at every epoch, (K, n, n)."""
+    k + ``lag_epochs``) at every epoch, (K, n, n).
+
+    The smoothing bound is the Rauch-Tung-Striebel recursion P(m|N) = P+(m) + C(m) (P(m+1|N) -
+    P-(m+1)) C(m)^T (:func:`_smoother_gains`). Run from the end e instead of N, the same
+    recursion gives P(k|e); the difference of the two obeys P(m|e) - P(m|N) = C(m) (P(m+1|e) -
+    P(m+1|N)) C(m)^T, so with e = k + L
+
+        P(k|k+L) = P(k|N) + W(k) (P+(k+L) - P(k+L|N)) W(k)^T,  W(k) = C(k) C(k+1) ... C(k+L-1).
+
+    The window products W come from the products within blocks of L epochs (suffix products of
+    one block times prefix products of the next), a few matrix products per epoch whatever L.
+    """
     gains = _smoother_gains(rec)
     n_epochs = len(rec.t)
-
-    def step(m, ps_next):
-        c = gains[m]
-        d = ps_next - rec.p_prior[m + 1]
-        return rec.p_post[m] + c @ d @ np.swapaxes(c, -1, -2)
-
+    smooth = np.empty_like(rec.p_post)
+    smooth[-1] = rec.p_post[-1]
+    for m in range(n_epochs - 2, -1, -1):
+        smooth[m] = rec.p_post[m] + gains[m] @ (smooth[m + 1] - rec.p_prior[m + 1]) @ gains[m].T
     if lag_epochs is None:
-        out = np.empty_like(rec.p_post)
-        out[-1] = rec.p_post[-1]
-        for m in range(n_epochs - 2, -1, -1):
-            out[m] = step(m, out[m + 1])
-        return out
-    lag_epochs = int(lag_epochs)
-    if lag_epochs < 0:
+        return smooth
+    lag = int(lag_epochs)
+    if lag < 0:
         raise ValueError(f"lag_epochs must be >= 0, got {lag_epochs}")
-    k = np.arange(n_epochs)
-    end = np.minimum(k + lag_epochs, n_epochs - 1)
-    ps = rec.p_post[end].copy()
-    for back in range(lag_epochs, 0, -1):      # every window moves one epoch back at a time
-        m = k + back - 1                       # the epoch each window's pass reaches now
-        active = m < end                       # windows cut by the run's end started lower
-        ps[active] = step(m[active], ps[active])
-    return ps
+    if lag == 0:
+        return rec.p_post.copy()
+    out = smooth.copy()
+    n_windows = n_epochs - lag       # windows k .. k + lag inside the run; the later ones end at N: P(k|N)
+    if n_windows <= 0:
+        return out
+    window = _window_products(gains, lag, n_windows)
+    diff = rec.p_post[lag:] - smooth[lag:]
+    out[:n_windows] += window @ diff @ np.swapaxes(window, 1, 2)
+    return out
+
+
+def _window_products(gains, lag, n_windows):
+    """W(k) = C(k) C(k+1) ... C(k+lag-1) for k < n_windows (lag >= 1), (n_windows, n, n)."""
+    n_gains = len(gains)
+    suffix, prefix = gains.copy(), gains.copy()
+    starts = np.arange(0, n_gains, lag)
+    for offset in range(lag - 2, -1, -1):          # suffix[m] = C(m) ... C(end of m's block)
+        m = starts + offset
+        m = m[(m + 1 < n_gains) & ((m + 1) % lag != 0)]
+        suffix[m] = gains[m] @ suffix[m + 1]
+    for offset in range(1, lag):                   # prefix[m] = C(start of m's block) ... C(m)
+        m = starts + offset
+        m = m[m < n_gains]
+        prefix[m] = prefix[m - 1] @ gains[m]
+    k = np.arange(n_windows)
+    window = suffix[k].copy()
+    split = k % lag != 0                           # the window reaches into the next block
+    window[split] = window[split] @ prefix[k[split] + lag - 1]
+    return window
 
 
 def _series(rec, cov):

@@ -45,6 +45,24 @@ def test_fixed_lag_bound_tends_to_the_smoothing_bound(paper_stream):
     np.testing.assert_allclose(smoothing_covariances(rec, len(rec.t)), smooth, rtol=1e-12, atol=0)
 
 
+@pytest.mark.parametrize("lag", [1, 7, 60])
+def test_fixed_lag_bound_is_the_pass_started_at_the_window_end(paper_stream, lag):
+    """The closed form (window products of the gains) against its definition: for each epoch
+    k, the Rauch-Tung-Striebel pass from P+(k + L) back to k, with the gains
+    P+(m) F(m)^T P-(m+1)^-1 computed here (the last windows, cut by the run's end, are the
+    smoothing bound's)."""
+    rec = filtering_recursion(*paper_stream)
+    bound = smoothing_covariances(rec, lag)
+    n_epochs = len(rec.t)
+    for k in list(range(0, n_epochs, 97)) + [n_epochs - lag - 1, n_epochs - 2, n_epochs - 1]:
+        end = min(k + lag, n_epochs - 1)
+        ps = rec.p_post[end]
+        for m in range(end - 1, k - 1, -1):
+            gain = rec.p_post[m] @ rec.phi[m].T @ np.linalg.inv(rec.p_prior[m + 1])
+            ps = rec.p_post[m] + gain @ (ps - rec.p_prior[m + 1]) @ gain.T
+        np.testing.assert_allclose(bound[k], ps, rtol=0, atol=1e-9 * np.abs(ps).max())
+
+
 def test_a_stream_without_truth_is_refused(paper_stream):
     from dataclasses import replace
 
