@@ -19,7 +19,8 @@ smoothing bound (all data) is the Rauch-Tung-Striebel pass over the same quantit
 
     C(k) = P+(k) F(k)^T P-(k+1)^-1,   Ps(k) = P+(k) + C(k) (Ps(k+1) - P-(k+1)) C(k)^T,
 
-and the fixed-lag bound for a lag L (data up to t + L) the same pass started at P+(k + L).
+and the fixed-lag bound for a lag L (data up to t + L) the same pass started at P+(k + L),
+computed in closed form from the smoothing bound (:func:`smoothing_covariances`).
 
 The bound is conditional on the true trajectory (the gradient at the true position, as
 MagNav.jl's ``crlb`` evaluates its bound "about the true trajectory"); no gating, one update
