@@ -277,7 +277,7 @@ def _window_products(gains, lag, n_windows):
     starts = np.arange(0, n_gains, lag)
     for offset in range(lag - 2, -1, -1):          # suffix[m] = C(m) ... C(end of m's block)
         m = starts + offset
-        m = m[(m + 1 < n_gains) & ((m + 1) % lag != 0)]
+        m = m[m + 1 < n_gains]
         suffix[m] = gains[m] @ suffix[m + 1]
     for offset in range(1, lag):                   # prefix[m] = C(start of m's block) ... C(m)
         m = starts + offset

@@ -139,8 +139,8 @@ def _block(index, dtheta, dv, a, b, dt, fill):
 @njit(cache=True)
 def _pushed_indices(t, t0, rate_hz, last):
     """Grid indices m of pushed sample times ``t`` and the first refused sample: (m, i, why),
-    why 0 (none refused), 1 (off the grid, or not finite) or 2 (not after the sample before it, the first
-    one after grid index ``last``)."""
+    why 0 (none refused), 1 (off the grid, or not finite) or 2 (not after the sample before
+    it; the first must come after grid index ``last``)."""
     m = np.empty(t.size, np.int64)
     previous = last
     for i in range(t.size):
