@@ -172,20 +172,24 @@ def ecef_to_geodetic(x, y, z):
 
 
 @njit(cache=True)
+def ecef_to_geodetic_single(x, y, z):
+    """:func:`ecef_to_geodetic` of one point (numba kernel): (lat, lon, h)."""
+    p = np.hypot(x, y)
+    phi = np.arctan2(z, p * (1.0 - E2))
+    for _ in range(10):
+        r_n = A / np.sqrt(1.0 - E2 * np.sin(phi) ** 2)
+        height = p * np.cos(phi) + z * np.sin(phi) - A * A / r_n
+        phi = np.arctan2(z, p * (1.0 - E2 * r_n / (r_n + height)))
+    r_n = A / np.sqrt(1.0 - E2 * np.sin(phi) ** 2)
+    return phi, np.arctan2(y, x), p * np.cos(phi) + z * np.sin(phi) - A * A / r_n
+
+
+@njit(cache=True)
 def _ecef_to_geodetic_flat(x, y, z):
     n = x.size
     lat, lon, h = np.empty(n), np.empty(n), np.empty(n)
     for i in range(n):
-        p = np.hypot(x[i], y[i])
-        phi = np.arctan2(z[i], p * (1.0 - E2))
-        for _ in range(10):
-            r_n = A / np.sqrt(1.0 - E2 * np.sin(phi) ** 2)
-            height = p * np.cos(phi) + z[i] * np.sin(phi) - A * A / r_n
-            phi = np.arctan2(z[i], p * (1.0 - E2 * r_n / (r_n + height)))
-        r_n = A / np.sqrt(1.0 - E2 * np.sin(phi) ** 2)
-        lat[i] = phi
-        lon[i] = np.arctan2(y[i], x[i])
-        h[i] = p * np.cos(phi) + z[i] * np.sin(phi) - A * A / r_n
+        lat[i], lon[i], h[i] = ecef_to_geodetic_single(x[i], y[i], z[i])
     return lat, lon, h
 
 
@@ -199,14 +203,22 @@ def enu_to_ecef_matrix(lat, lon):
 
 
 @njit(cache=True)
+def enu_to_ecef_single(lat, lon):
+    """:func:`enu_to_ecef_matrix` at one point (numba kernel): C_n^e, (3, 3)."""
+    sl, cl = np.sin(lat), np.cos(lat)
+    so, co = np.sin(lon), np.cos(lon)
+    c_ne = np.empty((3, 3))
+    c_ne[0, 0], c_ne[0, 1], c_ne[0, 2] = -so, -sl * co, cl * co
+    c_ne[1, 0], c_ne[1, 1], c_ne[1, 2] = co, -sl * so, cl * so
+    c_ne[2, 0], c_ne[2, 1], c_ne[2, 2] = 0.0, cl, sl
+    return c_ne
+
+
+@njit(cache=True)
 def _enu_to_ecef_flat(lat, lon):
     out = np.empty((lat.size, 3, 3))
     for i in range(lat.size):
-        sl, cl = np.sin(lat[i]), np.cos(lat[i])
-        so, co = np.sin(lon[i]), np.cos(lon[i])
-        out[i, 0, 0], out[i, 0, 1], out[i, 0, 2] = -so, -sl * co, cl * co
-        out[i, 1, 0], out[i, 1, 1], out[i, 1, 2] = co, -sl * so, cl * so
-        out[i, 2, 0], out[i, 2, 1], out[i, 2, 2] = 0.0, cl, sl
+        out[i] = enu_to_ecef_single(lat[i], lon[i])
     return out
 
 
@@ -233,11 +245,21 @@ def gravitation_ecef(lat, lon, h):
     navigation frame is ECEF and Earth rate is given as ``omegaCoriolis``
     (:mod:`gravnav_fg.graph.preintegration`).
     """
-    up = enu_to_ecef_matrix(lat, lon)[..., :, 2]
-    gravity = -np.asarray(normal_gravity(lat, h))[..., None] * up
-    x, y, _ = geodetic_to_ecef(lat, lon, h)
-    centrifugal = OMEGA_IE**2 * np.stack([x, y, np.zeros_like(np.asarray(x, float))], -1)
-    return gravity - centrifugal
+    lat, lon, h = np.broadcast_arrays(np.asarray(lat, float), np.asarray(lon, float), np.asarray(h, float))
+    return _gravitation_flat(lat.ravel(), lon.ravel(), h.ravel()).reshape(lat.shape + (3,))
+
+
+@njit(cache=True)
+def _gravitation_flat(lat, lon, h):
+    out = np.empty((lat.size, 3))
+    for i in range(lat.size):
+        up = enu_to_ecef_single(lat[i], lon[i])[:, 2]
+        gamma = normal_gravity(lat[i], h[i])
+        x, y, _ = geodetic_to_ecef(lat[i], lon[i], h[i])
+        out[i, 0] = -gamma * up[0] - OMEGA_IE**2 * x
+        out[i, 1] = -gamma * up[1] - OMEGA_IE**2 * y
+        out[i, 2] = -gamma * up[2]
+    return out
 
 
 # Rhumb lines on the ellipsoid (the trajectory generator's waypoint legs)

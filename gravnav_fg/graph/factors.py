@@ -17,22 +17,15 @@ a native ``gtsam.LinearContainerFactor`` linearized at given values, to be re-ma
 caller when the estimate moves.
 """
 
-from functools import lru_cache
-
 import gtsam
 import numpy as np
+from numba import njit
 
 from .. import earth, measurements
 from ..attitude import quat_from_dcm
 
 def geodetic_jacobian(pose, v_e):
     """Navigation quantities of a keyframe and their Jacobian with respect to its tangent.
-
-    Memoized on the exact state, for 32768 states (about 30 MB): the factors of one keyframe
-    are linearized at the same values one after another, and the batch's Gauss-Newton
-    evaluates a whole run's factors at the same values up to three times (error after a step,
-    linearization and error at the next iteration: 20 % less time on a 90-min run); the
-    returned arrays are the memo's own, read-only.
 
     Parameters
     ----------
@@ -54,43 +47,41 @@ def geodetic_jacobian(pose, v_e):
     d h / d r = e_U^T (Groves 2013, Eq. (2.119) inverted); v^n = C_e^n(phi, lambda) v^e adds
     the terms of the ENU axes turning with position: d e_N/d phi = -e_U,
     d e_N/d lambda = -sin(phi) e_E, d e_E/d lambda = sin(phi) e_N - cos(phi) e_U,
-    d e_U/d phi = e_N, d e_U/d lambda = cos(phi) e_E.
+    d e_U/d phi = e_N, d e_U/d lambda = cos(phi) e_E. A numba kernel (a few microseconds:
+    every measurement factor calls it at each linearization).
     """
-    q, jac = _geodetic_jacobian(tuple(pose.translation()), tuple(pose.rotation().matrix().ravel()),
-                                tuple(np.asarray(v_e, float)))
-    return q, jac
+    return _geodetic_jacobian(np.asarray(pose.translation(), float), np.asarray(pose.rotation().matrix(), float),
+                              np.asarray(v_e, float))
 
 
-#: Points kept by :func:`_geodetic_jacobian`'s cache: a keyframe's factors are evaluated at the
-#: same point a few times in a row (error, Jacobian, innovation); a larger cache only grows an
-#: online run's memory (~0.7 kB a point).
-GEODETIC_CACHE_SIZE = 1024
-
-
-@lru_cache(maxsize=GEODETIC_CACHE_SIZE)
+@njit(cache=True)
 def _geodetic_jacobian(r_e, rot, v_e):
-    rot = np.array(rot).reshape(3, 3)
-    v_e = np.array(v_e)
-    lat, lon, h = (float(x) for x in earth.ecef_to_geodetic(*r_e))
-    c_ne = earth.enu_to_ecef_matrix(lat, lon)
-    e_e, e_n, e_u = c_ne[:, 0], c_ne[:, 1], c_ne[:, 2]
-    v_enu = c_ne.T @ v_e
+    lat, lon, h = earth.ecef_to_geodetic_single(r_e[0], r_e[1], r_e[2])
+    c_ne = earth.enu_to_ecef_single(lat, lon)          # columns e_E, e_N, e_U
+    v_enu = np.zeros(3)
+    for j in range(3):
+        for i in range(3):
+            v_enu[j] += c_ne[i, j] * v_e[i]
     r_m, r_n = earth.radii(lat)
     sl, cl = np.sin(lat), np.cos(lat)
-    d_lat = e_n / (r_m + h)
-    d_lon = e_e / ((r_n + h) * cl)
-    jac_r = np.zeros((6, 3))
-    jac_r[0] = (sl * v_enu[1] - cl * v_enu[2]) * d_lon
-    jac_r[1] = -v_enu[2] * d_lat - sl * v_enu[0] * d_lon
-    jac_r[2] = v_enu[1] * d_lat + cl * v_enu[0] * d_lon
-    jac_r[3] = d_lat
-    jac_r[4] = d_lon
-    jac_r[5] = e_u
+    jac_r = np.empty((6, 3))
+    for i in range(3):
+        d_lat = c_ne[i, 1] / (r_m + h)
+        d_lon = c_ne[i, 0] / ((r_n + h) * cl)
+        jac_r[0, i] = (sl * v_enu[1] - cl * v_enu[2]) * d_lon
+        jac_r[1, i] = -v_enu[2] * d_lat - sl * v_enu[0] * d_lon
+        jac_r[2, i] = v_enu[1] * d_lat + cl * v_enu[0] * d_lon
+        jac_r[3, i] = d_lat
+        jac_r[4, i] = d_lon
+        jac_r[5, i] = c_ne[i, 2]
     jac = np.zeros((6, 9))
-    jac[:, 3:6] = jac_r @ rot
-    jac[:3, 6:9] = c_ne.T
-    q = np.array([*v_enu, lat, lon, h])
-    q.flags.writeable = jac.flags.writeable = False
+    for a in range(6):
+        for b in range(3):
+            jac[a, 3 + b] = jac_r[a, 0] * rot[0, b] + jac_r[a, 1] * rot[1, b] + jac_r[a, 2] * rot[2, b]
+    for a in range(3):
+        for b in range(3):
+            jac[a, 6 + b] = c_ne[b, a]
+    q = np.array([v_enu[0], v_enu[1], v_enu[2], lat, lon, h])
     return q, jac
 
 
