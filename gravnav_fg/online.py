@@ -29,19 +29,29 @@ class TimeOrder:
     def __init__(self):
         self.now = -np.inf
 
-    def check(self, t, what):
-        """Raise :class:`SampleRefused` if samples at times ``t`` (a scalar or an increasing
-        block, whose first time is its earliest) from sensor ``what`` come before the newest
-        sample."""
-        first = float(t) if np.ndim(t) == 0 else float(t[0])
+    @staticmethod
+    def _ends(t):
+        """(earliest, newest) time of a scalar or of an increasing block, as floats."""
+        if getattr(t, "ndim", 0) or isinstance(t, (list, tuple)):
+            return float(t[0]), float(t[-1])
+        return float(t), float(t)
+
+    def _refuse_before(self, first, what):
         if first < self.now:
             raise SampleRefused("out_of_order", f"{what} sample at {first!r} s is out of time order "
                              f"(a sample at {self.now!r} s came first)")
 
+    def check(self, t, what):
+        """Raise :class:`SampleRefused` if samples at times ``t`` (a scalar or an increasing
+        block, whose first time is its earliest) from sensor ``what`` come before the newest
+        sample."""
+        self._refuse_before(self._ends(t)[0], what)
+
     def arrive(self, t, what):
         """:meth:`check`, then make the newest of ``t`` (its last time) the newest sample's time."""
-        self.check(t, what)
-        self.now = float(t) if np.ndim(t) == 0 else float(t[-1])
+        first, newest = self._ends(t)
+        self._refuse_before(first, what)
+        self.now = newest
 
 
 def stream_samples(stream, single=False):
@@ -83,19 +93,19 @@ def _stream_blocks(stream, chunk=IMU_CHUNK):
         return KINDS[kind[i]], float(t[row[i]]), values[row[i]]
 
     for t, dtheta, dv in imu_chunks(stream, chunk):
-        lo = 0
         # a measurement comes after the IMU samples up to its time: those before this chunk's
         # last sample are placed here, the others once the next chunk is read
-        while e < len(order) and t_sorted[e] < t[-1]:
-            hi = int(np.searchsorted(t, t_sorted[e], side="right"))
+        end = int(np.searchsorted(t_sorted, t[-1], side="left"))
+        lo = 0
+        for hi, i in zip(np.searchsorted(t, t_sorted[e:end], side="right").tolist(), order[e:end].tolist()):
             if hi > lo:
                 yield "imu", t[lo:hi], dtheta[lo:hi], dv[lo:hi]
                 lo = hi
-            yield measurement(order[e])
-            e += 1
+            yield measurement(i)
+        e = end
         if lo < len(t):
             yield "imu", t[lo:], dtheta[lo:], dv[lo:]
-    for i in order[e:]:
+    for i in order[e:].tolist():
         yield measurement(i)
 
 

@@ -291,7 +291,7 @@ class Ekf:
 
     # ---------------------------------------------------------------- input
     def _grid(self, t):
-        return int(np.rint((t - self.t0) * self.rate))
+        return round((float(t) - self.t0) * self.rate)      # Python's round is np.rint's, half to even
 
     def push_imu(self, t, dtheta, dv):
         """IMU increments (rad, m/s, body frame) of the intervals ending at ``t`` (s; a scalar

@@ -246,8 +246,9 @@ class KeyframeAccumulator:
         return self.t0 + k * self.step / self.rate
 
     def _slot(self, t):
-        self.now = max(self.now, float(t))
-        k = int(np.rint(np.rint((t - self.t0) * self.rate) / self.step))
+        t = float(t)
+        self.now = max(self.now, t)
+        k = round(round((t - self.t0) * self.rate) / self.step)      # Python's round is np.rint's, half to even
         if k < len(self.data.t) or k < 0:
             return None             # before keyframe 0, or the keyframe is closed (a late reading)
         return self._open.setdefault(k, [np.zeros(2), 0, 0.0, 0, 0.0, 0])
