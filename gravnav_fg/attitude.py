@@ -77,7 +77,7 @@ def skew(v):
     """Cross-product matrix [v x] of vectors v (shape (..., 3))."""
     v = np.asarray(v, float)
     if v.ndim == 1:
-        return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+        return skew_single(v)
     zero = np.zeros(v.shape[:-1])
     return np.stack([np.stack([zero, -v[..., 2], v[..., 1]], -1),
                      np.stack([v[..., 2], zero, -v[..., 0]], -1),
@@ -99,6 +99,12 @@ def rotvec_to_dcm(rv):
 # The ``*_single`` kernels take quaternions and vectors as tuples or arrays and return tuples
 # (values on the stack, so the strapdown loops allocate nothing per sample); ``np.array`` of a
 # result is the array.
+
+@njit(cache=True)
+def skew_single(v):
+    """:func:`skew` of one vector (3,) (numba kernel)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
 
 @njit(cache=True)
 def cross_single(a, b):

@@ -233,9 +233,10 @@ def _smoother_gains(rec):
     return np.swapaxes(np.linalg.solve(rec.p_prior[1:], np.swapaxes(pf, 1, 2)), 1, 2)
 
 
-def smoothing_covariances(rec, lag_epochs=None):
+def smoothing_covariances(rec, lag_epochs=None, smoothed=None):
     """Smoothing bound (``lag_epochs`` None: all data) or fixed-lag bound (data up to epoch
-    k + ``lag_epochs``) at every epoch, (K, n, n).
+    k + ``lag_epochs``) at every epoch, (K, n, n); ``smoothed``: the smoothing bound of ``rec``
+    if already computed (the fixed-lag bound is built on it; not modified).
 
     The smoothing bound is the Rauch-Tung-Striebel recursion P(m|N) = P+(m) + C(m) (P(m+1|N) -
     P-(m+1)) C(m)^T (:func:`_smoother_gains`). Run from the end e instead of N, the same
@@ -247,19 +248,21 @@ def smoothing_covariances(rec, lag_epochs=None):
     The window products W come from the products within blocks of L epochs (suffix products of
     one block times prefix products of the next), a few matrix products per epoch whatever L.
     """
+    if lag_epochs is not None and int(lag_epochs) < 0:
+        raise ValueError(f"lag_epochs must be >= 0, got {lag_epochs}")
+    if lag_epochs is not None and int(lag_epochs) == 0:
+        return rec.p_post.copy()
     gains = _smoother_gains(rec)
     n_epochs = len(rec.t)
-    smooth = np.empty_like(rec.p_post)
-    smooth[-1] = rec.p_post[-1]
-    for m in range(n_epochs - 2, -1, -1):
-        smooth[m] = rec.p_post[m] + gains[m] @ (smooth[m + 1] - rec.p_prior[m + 1]) @ gains[m].T
+    smooth = smoothed
+    if smooth is None:
+        smooth = np.empty_like(rec.p_post)
+        smooth[-1] = rec.p_post[-1]
+        for m in range(n_epochs - 2, -1, -1):
+            smooth[m] = rec.p_post[m] + gains[m] @ (smooth[m + 1] - rec.p_prior[m + 1]) @ gains[m].T
     if lag_epochs is None:
         return smooth
     lag = int(lag_epochs)
-    if lag < 0:
-        raise ValueError(f"lag_epochs must be >= 0, got {lag_epochs}")
-    if lag == 0:
-        return rec.p_post.copy()
     out = smooth.copy()
     n_windows = n_epochs - lag       # windows k .. k + lag inside the run; the later ones end at N: P(k|N)
     if n_windows <= 0:
@@ -319,6 +322,7 @@ def posterior_bounds(stream, map_db, lag_s=60.0, expected=False, scenario=None):
     rec = filtering_recursion(stream, map_db, expected, scenario)
     interval = float(rec.t[1] - rec.t[0]) if len(rec.t) > 1 else 1.0
     lag_epochs = int(round(lag_s / interval))
+    smooth = smoothing_covariances(rec)
     return {"filter": _series(rec, rec.p_post),
-            "fixed-lag": _series(rec, smoothing_covariances(rec, lag_epochs)),
-            "smoother": _series(rec, smoothing_covariances(rec))}
+            "fixed-lag": _series(rec, smoothing_covariances(rec, lag_epochs, smoothed=smooth)),
+            "smoother": _series(rec, smooth)}

@@ -38,6 +38,7 @@ import numpy as np
 from numba import njit
 from scipy.linalg import expm
 
+from ..attitude import skew_single
 from ..earth import OMEGA_IE, radii
 
 N_STATES = 10
@@ -74,11 +75,6 @@ def system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s, accel_tau_s=None):
 
 
 @njit(cache=True)
-def _skew(v):
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-@njit(cache=True)
 def _system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s, accel_tau_s, accel_states):
     """:func:`system_matrices` (a numba kernel: the EKF and the bounds call it every epoch)."""
     v_e, v_n = v_enu[0], v_enu[1]
@@ -95,13 +91,13 @@ def _system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s, accel_tau_s, acce
 
     n, n_noises = (N_STATES_ACCEL, N_NOISES_ACCEL) if accel_states else (N_STATES, N_NOISES)
     a = np.zeros((n, n))
-    a[0:3, 0:3] = -_skew(w_ie + w_en)                               # PHI, PHI
+    a[0:3, 0:3] = -skew_single(w_ie + w_en)                         # PHI, PHI
     a[0:3, 3:5] = dwen_dv                                           # PHI, DV
     a[0:3, 5] = dwie_dlat + dwen_dlat
     a[0:3, 7:10] = -c_bn                                            # PHI, EPS
-    v_cross = _skew(v_enu)
-    a[3:5, 0:3] = _skew(f_enu)[:2]                                  # DV, PHI
-    a[3:5, 3:5] = -_skew(2.0 * w_ie + w_en)[:2, :2]
+    v_cross = skew_single(v_enu)
+    a[3:5, 0:3] = skew_single(f_enu)[:2]                            # DV, PHI
+    a[3:5, 3:5] = -skew_single(2.0 * w_ie + w_en)[:2, :2]
     # -(2 dw_ie + dw_en) x v = v x (2 dw_ie + dw_en)
     a[3:5, 3:5] += (v_cross @ dwen_dv)[:2]
     a[3:5, 5] = (v_cross @ (2.0 * dwie_dlat + dwen_dlat))[:2]

@@ -52,7 +52,9 @@ def test_fixed_lag_bound_is_the_pass_started_at_the_window_end(paper_stream, lag
     P+(m) F(m)^T P-(m+1)^-1 computed here (the last windows, cut by the run's end, are the
     smoothing bound's)."""
     rec = filtering_recursion(*paper_stream)
-    bound = smoothing_covariances(rec, lag)
+    smooth = smoothing_covariances(rec)
+    bound = smoothing_covariances(rec, lag, smoothed=smooth)
+    np.testing.assert_array_equal(smooth, smoothing_covariances(rec))        # built on, not modified
     n_epochs = len(rec.t)
     for k in list(range(0, n_epochs, 97)) + [n_epochs - lag - 1, n_epochs - 2, n_epochs - 1]:
         end = min(k + lag, n_epochs - 1)
