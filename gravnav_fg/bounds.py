@@ -36,6 +36,7 @@ variance 4 R, whose information adds up to the cubature mean.
 """
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -98,6 +99,14 @@ class BoundRecursion:
     phi: np.ndarray
     lat: np.ndarray
     h: np.ndarray
+
+    @cached_property
+    def gains(self):
+        """Smoother gains C(k) = P+(k) F(k)^T P-(k+1)^-1 for k = 0 .. K-2, (K-1, n, n)
+        (computed once, for every pass that needs them)."""
+        pf = np.einsum("kij,klj->kil", self.p_post[:-1], self.phi[:-1])          # P+ F^T
+        # C = pf P-^-1  <=>  P- C^T = pf^T (P- symmetric)
+        return np.swapaxes(np.linalg.solve(self.p_prior[1:], np.swapaxes(pf, 1, 2)), 1, 2)
 
 
 def _interval_specific_force(stream, t_epochs):
@@ -226,43 +235,34 @@ def filtering_recursion(stream, map_db, expected=False, scenario=None):
     return BoundRecursion(t=t, p_prior=p_prior, p_post=p_post, phi=phi_all, lat=lat, h=h)
 
 
-def _smoother_gains(rec):
-    """C(k) = P+(k) F(k)^T P-(k+1)^-1 for k = 0 .. K-2, (K-1, n, n)."""
-    pf = np.einsum("kij,klj->kil", rec.p_post[:-1], rec.phi[:-1])            # P+ F^T
-    # C = pf P-^-1  <=>  P- C^T = pf^T (P- symmetric)
-    return np.swapaxes(np.linalg.solve(rec.p_prior[1:], np.swapaxes(pf, 1, 2)), 1, 2)
-
-
 def smoothing_covariances(rec, lag_epochs=None, smoothed=None):
     """Smoothing bound (``lag_epochs`` None: all data) or fixed-lag bound (data up to epoch
     k + ``lag_epochs``) at every epoch, (K, n, n); ``smoothed``: the smoothing bound of ``rec``
     if already computed (the fixed-lag bound is built on it; not modified).
 
     The smoothing bound is the Rauch-Tung-Striebel recursion P(m|N) = P+(m) + C(m) (P(m+1|N) -
-    P-(m+1)) C(m)^T (:func:`_smoother_gains`). Run from the end e instead of N, the same
-    recursion gives P(k|e); the difference of the two obeys P(m|e) - P(m|N) = C(m) (P(m+1|e) -
-    P(m+1|N)) C(m)^T, so with e = k + L
+    P-(m+1)) C(m)^T (gains: :attr:`BoundRecursion.gains`). Run from the end e instead of N, the
+    same recursion gives P(k|e); the difference of the two obeys P(m|e) - P(m|N) = C(m)
+    (P(m+1|e) - P(m+1|N)) C(m)^T, so with e = k + L
 
         P(k|k+L) = P(k|N) + W(k) (P+(k+L) - P(k+L|N)) W(k)^T,  W(k) = C(k) C(k+1) ... C(k+L-1).
 
     The window products W come from the products within blocks of L epochs (suffix products of
     one block times prefix products of the next), a few matrix products per epoch whatever L.
     """
-    if lag_epochs is not None and int(lag_epochs) < 0:
+    lag = None if lag_epochs is None else int(lag_epochs)
+    if lag is not None and lag < 0:
         raise ValueError(f"lag_epochs must be >= 0, got {lag_epochs}")
-    if lag_epochs is not None and int(lag_epochs) == 0:
+    if lag == 0:
         return rec.p_post.copy()
-    gains = _smoother_gains(rec)
-    n_epochs = len(rec.t)
-    smooth = smoothed
+    gains, n_epochs, smooth = rec.gains, len(rec.t), smoothed
     if smooth is None:
         smooth = np.empty_like(rec.p_post)
         smooth[-1] = rec.p_post[-1]
         for m in range(n_epochs - 2, -1, -1):
             smooth[m] = rec.p_post[m] + gains[m] @ (smooth[m + 1] - rec.p_prior[m + 1]) @ gains[m].T
-    if lag_epochs is None:
+    if lag is None:
         return smooth
-    lag = int(lag_epochs)
     out = smooth.copy()
     n_windows = n_epochs - lag       # windows k .. k + lag inside the run; the later ones end at N: P(k|N)
     if n_windows <= 0:

@@ -31,10 +31,9 @@ def expected_order(stream):
 
 
 @pytest.mark.parametrize("chunk", [1, 7, 30, 1000])
-def test_samples_come_in_time_order_whatever_the_chunk(chunk, monkeypatch):
+def test_samples_come_in_time_order_whatever_the_chunk(chunk):
     stream = small_stream()
     values = {"log": stream.log_v, "gravity": stream.grav_g, "depth": stream.depth_h}
-    monkeypatch.setattr(online, "IMU_CHUNK", chunk)
     got = []
     for sample in online._stream_blocks(stream, chunk):
         if sample[0] == "imu":
