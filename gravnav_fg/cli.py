@@ -11,6 +11,7 @@ estimator on a feed of protocol lines) and ``replay`` (a stream file as that fee
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -226,7 +227,7 @@ def _cmd_import(args):
 
 
 def _cmd_live(args):
-    from .live import LiveRun, check_listening, parse_address, resume, serve
+    from .live import LiveRun, check_listening, parse_address, resume, run_identity, serve
     from .scenario import load_scenario
 
     address = parse_address(args.from_, "--from")
@@ -253,9 +254,11 @@ def _cmd_live(args):
         return LiveRun(args.estimator, scenario, map_db, out, args.flush_s, journal, present)
 
     if args.checkpoint:
-        run, files = resume(args.checkpoint, args.out, make_run)
+        run, files = resume(args.checkpoint, args.out, make_run, run_identity(args.estimator, scenario, map_db))
         if run.lines:
-            print(f"gravnav live: resumed from {args.checkpoint} after {run.lines} lines", file=sys.stderr)
+            print(f"gravnav live: resumed from {args.checkpoint} after {run.lines} lines"
+                  + (" (standard input cannot be asked to skip them: lines it repeats are refused as out of order)"
+                     if address is None else ""), file=sys.stderr)
     else:
         files = (open(args.out, "w"),)
         run = make_run(files[0])
@@ -289,7 +292,12 @@ def _cmd_replay(args):
     if args.speed < 0:
         raise InputError("--speed", args.speed, "must be >= 0 (0: as fast as possible)")
     stream = read_stream(args.stream)
-    sent = replay(stream, address, args.speed, out=sys.stdout.buffer)
+    try:
+        sent = replay(stream, address, args.speed, out=sys.stdout.buffer)
+    except BrokenPipeError:             # the reader of standard output stopped
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # nothing more to flush at exit
+        raise InputError("--to", "-", "standard output was closed before the stream was sent "
+                                      "(the receiver stopped)") from None
     if address is not None:
         print(f"replayed {args.stream}: {sent} lines", file=sys.stderr)
     return 0
@@ -438,7 +446,6 @@ def _interrupted(command):
     KeyboardInterrupt cannot unwind and the process would crash; every file is written
     atomically, so none is left half-written."""
     import multiprocessing
-    import os
 
     def handler(signum, frame):
         for child in multiprocessing.active_children():

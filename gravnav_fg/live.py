@@ -26,10 +26,12 @@ Nothing in a message is executed or unpickled. Floats written by :func:`format_l
 (:data:`CSV_COLUMNS`; flushed every ``flush_s``). Restart (:func:`resume`): every line received
 is journaled before it is used; a restarted run feeds the journal again (the estimators are
 deterministic), writes only the estimates the file lacks and tells the sender, on connecting,
-how many lines it already has (``resume N``), so that no epoch is lost or written twice.
+how many lines it already has (``resume N``), so that no epoch is lost or written twice. The
+checkpoint records what its run is (:func:`run_identity`); another run's restart is refused.
 """
 
 import collections
+import contextlib
 import math
 import time
 
@@ -117,17 +119,19 @@ def stream_lines(stream):
 def read_lines(binary_file):
     """Lines of a binary file object, each at most :data:`MAX_LINE_BYTES` + 1 bytes read at
     once: a longer line comes as one over-long marker line (refused as ``too_long``), its
-    rest skipped, so memory stays bounded whatever the sender does."""
-    while True:
-        line = binary_file.readline(MAX_LINE_BYTES + 1)
-        if not line:
-            return
-        if len(line) > MAX_LINE_BYTES and not line.endswith(b"\n"):
-            while True:                     # skip the rest of the over-long line
-                rest = binary_file.readline(MAX_LINE_BYTES + 1)
-                if not rest or rest.endswith(b"\n"):
-                    break
-        yield line
+    rest skipped, so memory stays bounded whatever the sender does. A connection the sender
+    resets ends the lines there, as the end of the file does."""
+    with contextlib.suppress(ConnectionError):
+        while True:
+            line = binary_file.readline(MAX_LINE_BYTES + 1)
+            if not line:
+                return
+            if len(line) > MAX_LINE_BYTES and not line.endswith(b"\n"):
+                while True:                     # skip the rest of the over-long line
+                    rest = binary_file.readline(MAX_LINE_BYTES + 1)
+                    if not rest or rest.endswith(b"\n"):
+                        break
+            yield line
 
 
 def make_online(name, nav_init, imu_rate_hz, log_model, map_db, scenario):
@@ -299,6 +303,12 @@ def parse_address(text, option):
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
+def _url(address):
+    """``tcp://HOST:PORT`` of a (host, port) address (IPv6 hosts bracketed)."""
+    host, port = address
+    return f"tcp://[{host}]:{port}" if ":" in host else f"tcp://{host}:{port}"
+
+
 def check_listening(address, allow_remote=False):
     """Refuse (InputError naming ``--from``) to listen on a host other than the loopback
     unless ``allow_remote``."""
@@ -318,10 +328,13 @@ def serve(run, address, allow_remote=False, status=None, status_s=1.0, on_listen
     Raises
     ------
     gravnav_fg.errors.InputError
-        For a host other than the loopback without ``allow_remote``.
+        For a host other than the loopback without ``allow_remote``, or an address that
+        cannot be listened on (e.g. a port in use).
     """
     import socket
     import sys
+
+    from .errors import InputError
 
     check_listening(address, allow_remote)
     shown = time.monotonic()
@@ -341,13 +354,18 @@ def serve(run, address, allow_remote=False, status=None, status_s=1.0, on_listen
         family = socket.AF_INET6 if ":" in address[0] else socket.AF_INET
         with socket.socket(family, socket.SOCK_STREAM) as server:
             server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            server.bind(address)
+            try:
+                server.bind(address)
+            except OSError as exc:
+                raise InputError("--from", _url(address), f"cannot listen there: {exc.strerror} (port 0 picks a "
+                                                         f"free one)") from None
             server.listen(1)
             if on_listening:
                 on_listening(server.getsockname()[:2])
             conn, _ = server.accept()
-            conn.sendall(f"resume {run.lines}\n".encode())       # lines already taken (a restart)
             with conn, conn.makefile("rb") as binary:
+                with contextlib.suppress(ConnectionError):   # a sender gone at once: read_lines ends
+                    conn.sendall(f"resume {run.lines}\n".encode())       # lines already taken (a restart)
                 consume(binary)
     solution = run.finish()
     if status:
@@ -359,9 +377,18 @@ def replay(stream, address, speed=0.0, connect_timeout_s=10.0, out=None):
     """Send a stream file as protocol lines (:func:`stream_lines`) to ``address`` ((host,
     port), connecting, retried until ``connect_timeout_s``; the lines the receiver says it
     already has, ``resume N``, are skipped) or to ``out`` (a binary file), paced at ``speed``
-    times real time (0: as fast as possible). Returns the lines sent."""
+    times real time (0: as fast as possible). Returns the lines sent.
+
+    Raises
+    ------
+    gravnav_fg.errors.InputError
+        When nothing listens at ``address`` within ``connect_timeout_s``, or the receiver
+        closes the connection before the stream is sent.
+    """
     import itertools
     import socket
+
+    from .errors import InputError
 
     def send_all(binary, skip=0):
         t_first, start, sent = None, time.monotonic(), 0
@@ -385,17 +412,26 @@ def replay(stream, address, speed=0.0, connect_timeout_s=10.0, out=None):
         try:
             conn = socket.create_connection(address, timeout=connect_timeout_s)
             break
-        except (ConnectionRefusedError, OSError):
+        except OSError as exc:
             if time.monotonic() > deadline:
-                raise
+                raise InputError("--to", _url(address), f"cannot connect within {connect_timeout_s:g} s: "
+                                                        f"{exc.strerror or exc} (is 'gravnav live' listening there?)"
+                                 ) from None
             time.sleep(0.05)
-    with conn, conn.makefile("rb") as reply, conn.makefile("wb", buffering=1 << 16) as binary:
-        greeting = reply.readline(64).split()
-        skip = int(greeting[1]) if len(greeting) == 2 and greeting[0] == b"resume" and greeting[1].isdigit() else 0
-        return send_all(binary, skip)
+    try:
+        with conn, conn.makefile("rb") as reply, conn.makefile("wb", buffering=1 << 16) as binary:
+            greeting = reply.readline(64).split()
+            skip = int(greeting[1]) if len(greeting) == 2 and greeting[0] == b"resume" and greeting[1].isdigit() else 0
+            return send_all(binary, skip)
+    except ConnectionError as exc:
+        raise InputError("--to", _url(address), f"the receiver closed the connection ({exc.strerror or exc}); "
+                                                "one run with --checkpoint resumes where it stopped when both "
+                                                "are started again") from None
 
 
 JOURNAL = "journal.lines"
+#: The checkpoint's record of what the run is (:func:`resume`).
+RUN_FILE = "run.json"
 
 
 def _complete_lines(path):
@@ -409,11 +445,40 @@ def _complete_lines(path):
     return data[:end].splitlines(keepends=True)
 
 
-def resume(checkpoint, out_path, make_run):
+def run_identity(estimator, scenario, map_db):
+    """What a checkpoint's journal can only be fed again into: the estimator, the scenario
+    file's SHA-256 (its sensors and ``[estimator.*]`` settings) and the map's identity."""
+    import hashlib
+
+    return {"estimator": estimator, "scenario_sha256": hashlib.sha256(scenario.text.encode()).hexdigest(),
+            "map_identity": map_db.identity}
+
+
+def _check_identity(run_path, identity):
+    """Refuse (InputError naming ``run_path`` and the first key that differs) a checkpoint
+    made by another run than ``identity``."""
+    import json
+
+    from .errors import InputError
+
+    try:
+        made = json.loads(run_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(run_path, "<file>", f"cannot be read ({exc}): this checkpoint is not a complete one of "
+                                             "gravnav live; give a new --checkpoint directory") from None
+    for key, value in identity.items():
+        if made.get(key) != value:
+            raise InputError(run_path, key, f"the checkpoint's run has {made.get(key)!r}, this one {value!r}: "
+                                            "restart with the same --estimator, --scenario and --map, or give a "
+                                            "new --checkpoint directory")
+
+
+def resume(checkpoint, out_path, make_run, identity):
     """Restart a live run from its checkpoint directory: the estimates file cut to its last
     complete line, every journaled line fed again into a fresh run (the estimator is
     deterministic, so it reaches the state it had; the estimates already in the file are
-    not written again), the journal kept open for the lines to come.
+    not written again, and all of them if the file is gone), the journal kept open for the
+    lines to come.
 
     Parameters
     ----------
@@ -423,27 +488,37 @@ def resume(checkpoint, out_path, make_run):
         The estimates file (CSV).
     make_run : callable
         ``make_run(out, journal, present) -> LiveRun``.
+    identity : dict
+        :func:`run_identity` of this run, written with a new checkpoint (:data:`RUN_FILE`);
+        a checkpoint of another run is refused.
 
     Returns
     -------
     run : LiveRun
     files : tuple
         The open (out, journal) files, for the caller to close.
+
+    Raises
+    ------
+    gravnav_fg.errors.InputError
+        For a checkpoint of another estimator, scenario or map.
     """
+    import json
+
+    from .report.html import write_text_atomic
+
     checkpoint.mkdir(parents=True, exist_ok=True)
-    journal_path = checkpoint / JOURNAL
-    if not journal_path.exists() or not out_path.exists():
+    journal_path, run_path = checkpoint / JOURNAL, checkpoint / RUN_FILE
+    if not journal_path.exists():       # a new checkpoint: what the run is, before any line
+        write_text_atomic(json.dumps(identity, indent=1, sort_keys=True) + "\n", run_path)
         out, journal = open(out_path, "w"), open(journal_path, "wb")
         return make_run(out, journal, None), (out, journal)
-    written = _complete_lines(out_path)
-    if not written:                     # killed before the header was out: start afresh
-        out, journal = open(out_path, "w"), open(journal_path, "wb")
-        return make_run(out, journal, None), (out, journal)
+    _check_identity(run_path, identity)
+    written = _complete_lines(out_path) if out_path.exists() else []
     present = collections.Counter(line.split(b",", 1)[0].decode() for line in written[1:])
-    lines = _complete_lines(journal_path)
-    out = open(out_path, "a")
-    run = make_run(out, None, present)
-    for line in lines:
+    out = open(out_path, "a" if written else "w")       # without its header: every estimate again
+    run = make_run(out, None, present if written else None)
+    for line in _complete_lines(journal_path):
         run.feed(line)
     run.journal = open(journal_path, "ab")
     return run, (out, run.journal)

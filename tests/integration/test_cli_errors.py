@@ -110,6 +110,19 @@ def test_bad_input_is_one_line_naming_the_culprit(files, name):
     assert ".tmp" not in err and "None" not in message[0] and "np.float64" not in message[0]
 
 
+
+def test_replay_into_a_closed_pipe_is_one_line_not_a_traceback(files):
+    """``gravnav replay --to -`` whose reader stops (a live estimator that failed, ``head``)."""
+    done = subprocess.Popen([str(GRAVNAV), "replay", "s.nc", "--to", "-"], cwd=files, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert done.stdout.read(100).startswith("init ")
+    done.stdout.close()
+    err = done.stderr.read()
+    assert done.wait(timeout=120) == 2, err
+    assert "Traceback" not in err and "Exception ignored" not in err
+    assert err.splitlines() == ["gravnav: error: --to: -: standard output was closed before the stream was sent "
+                                "(the receiver stopped)"]
+
 def test_corrupt_stream_study_writes_no_report(files):
     gravnav("compare", "corrupt.nc", "--estimators", "ekf", "--out", "st_corrupt2", "--workers", "1", cwd=files)
     assert not (files / "st_corrupt2" / "report.html").exists()

@@ -119,3 +119,131 @@ def test_addresses_are_checked_and_only_the_loopback_listens_by_default():
     run = LiveRun("ekf", None, None, io.StringIO())
     with pytest.raises(InputError, match=r"not the loopback interface; listening there takes --allow-remote"):
         serve(run, ("0.0.0.0", 0))
+
+
+def _reset(sock):
+    """Close ``sock`` with a reset (RST) rather than an orderly end of the connection."""
+    import socket
+    import struct
+
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    sock.close()
+
+
+def test_a_port_in_use_and_nobody_listening_are_named_errors_not_tracebacks(short_stream):
+    import socket
+
+    from gravnav_fg.errors import InputError
+
+    stream, _ = short_stream
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        with pytest.raises(InputError, match=rf"--from: tcp://127.0.0.1:{port}: cannot listen there"):
+            serve(LiveRun("ekf", None, None, io.StringIO()), ("127.0.0.1", port))
+    with pytest.raises(InputError, match=rf"--to: tcp://127.0.0.1:{port}: cannot connect within 0.2 s"):
+        replay(stream, ("127.0.0.1", port), connect_timeout_s=0.2)
+
+
+def test_a_sender_resetting_the_connection_ends_the_input_there(short_stream):
+    """The lines before the reset are taken and the run finishes on them (as at the end of a
+    file without ``end``), where a reset used to raise out of ``serve``."""
+    import socket
+
+    stream, map_db = short_stream
+    lines = list(stream_lines(stream))[:2000]
+    run, bound, result = LiveRun("ekf", estimator_scenario(stream), map_db, io.StringIO()), queue.Queue(), []
+    server = threading.Thread(target=lambda: result.append(serve(run, ("127.0.0.1", 0), on_listening=bound.put)))
+    server.start()
+    sender = socket.create_connection(bound.get(timeout=30))
+    assert sender.makefile("rb").readline() == b"resume 0\n"
+    sender.sendall(b"".join(lines))
+    for _ in range(600):                 # every line taken before the reset (it would drop unread ones)
+        if run.lines == len(lines):
+            break
+        server.join(timeout=0.1)
+    _reset(sender)
+    server.join(timeout=60)
+    assert not server.is_alive() and result and not run.ended
+    assert run.lines == len(lines)
+
+
+def test_a_receiver_closing_the_connection_is_a_named_error_of_replay(short_stream):
+    import socket
+
+    from gravnav_fg.errors import InputError
+
+    stream, _ = short_stream
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(1)
+        address = listener.getsockname()
+
+        def receive_a_little():
+            conn, _ = listener.accept()
+            conn.sendall(b"resume 0\n")
+            conn.recv(1000)
+            _reset(conn)
+
+        receiver = threading.Thread(target=receive_a_little)
+        receiver.start()
+        with pytest.raises(InputError, match=rf"--to: tcp://127.0.0.1:{address[1]}: the receiver closed the connection"):
+            replay(stream, address)
+        receiver.join(timeout=30)
+
+
+def _checkpointed_run(stream, map_db, tmp_path, estimator="ekf", lines=None):
+    """Feed ``lines`` (default the whole stream's) into a run restarted from ``tmp_path/ck``
+    (new or not) with estimates in ``tmp_path/live.csv``; returns the run."""
+    from gravnav_fg.live import resume, run_identity
+
+    scenario = estimator_scenario(stream)
+    run, files = resume(tmp_path / "ck", tmp_path / "live.csv",
+                        lambda out, journal, present: LiveRun(estimator, scenario, map_db, out, 1.0, journal, present),
+                        run_identity(estimator, scenario, map_db))
+    try:
+        for line in lines if lines is not None else stream_lines(stream):
+            if not run.feed(line):
+                break
+        if run.ended:
+            run.finish()
+    finally:
+        for f in files:
+            f.close()
+    return run
+
+
+def test_a_checkpoint_is_only_resumed_by_its_own_run_and_rebuilds_a_lost_estimates_file(short_stream, tmp_path):
+    """Stopped after 3000 lines and restarted, the estimates file is the uninterrupted run's;
+    deleted, it is written again whole from the journal; a restart with another estimator,
+    scenario or map is refused, naming the checkpoint's run file and the key."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from gravnav_fg.errors import InputError
+    from gravnav_fg.live import RUN_FILE, resume, run_identity
+
+    stream, map_db = short_stream
+    lines = list(stream_lines(stream))
+    whole = io.StringIO()
+    run = LiveRun("ekf", estimator_scenario(stream), map_db, whole)
+    for line in lines:
+        run.feed(line)
+    run.finish()
+    _checkpointed_run(stream, map_db, tmp_path, lines=lines[:3000])
+    assert not (tmp_path / "live.csv").read_text() == whole.getvalue()
+    resumed = _checkpointed_run(stream, map_db, tmp_path, lines=lines[3000:])
+    assert resumed.ended and (tmp_path / "live.csv").read_text() == whole.getvalue()
+    (tmp_path / "live.csv").unlink()
+    _checkpointed_run(stream, map_db, tmp_path, lines=[])
+    assert (tmp_path / "live.csv").read_text() == whole.getvalue()
+
+    scenario = estimator_scenario(stream)
+    others = {"estimator": run_identity("ekf-full", scenario, map_db),
+              "scenario_sha256": run_identity("ekf", replace(scenario, text=scenario.text + "\n"), map_db),
+              "map_identity": run_identity("ekf", scenario, SimpleNamespace(identity="another map"))}
+    for key, identity in others.items():
+        with pytest.raises(InputError, match=rf"{RUN_FILE}: {key}: the checkpoint's run has"):
+            resume(tmp_path / "ck", tmp_path / "live.csv", None, identity)
+    assert (tmp_path / "live.csv").read_text() == whole.getvalue()       # refused before anything was opened
