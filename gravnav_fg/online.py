@@ -8,6 +8,8 @@ through ``push_imu(t, dtheta, dv)``, ``push_log(t, v)``, ``push_gravity(t, g)`` 
 are loops over it (:func:`run_pushed`), so file and push give the same solution.
 """
 
+import math
+
 import numpy as np
 
 #: Push order of the measurement kinds at equal times (after the IMU).
@@ -15,12 +17,32 @@ KINDS = ("log", "gravity", "depth")
 
 
 class SampleRefused(ValueError):
-    """A pushed sample the estimator cannot take; ``reason`` is ``"out_of_order"`` or
-    ``"off_grid"`` (an IMU time not on the grid t0 + m / rate)."""
+    """A pushed sample the estimator cannot take; ``reason`` is ``"out_of_order"``,
+    ``"off_grid"`` (an IMU time not on the grid t0 + m / rate) or ``"not_finite"`` (a time or
+    value that is NaN or infinite)."""
 
     def __init__(self, reason, message):
         super().__init__(message)
         self.reason = reason
+
+
+def refuse_non_finite(what, t, *values):
+    """Raise :class:`SampleRefused` (``"not_finite"``) if the time or a value of a sample from
+    sensor ``what`` (or of a block of IMU samples: (N,) times, (N, 3) values) is NaN or
+    infinite. The estimators check before taking anything, so a refused sample or block leaves
+    them as they were (a NaN time would also disable the time-order check)."""
+    total = 0.0
+    for x in (t, *values):
+        total += x if isinstance(x, float) else np.add.reduce(np.asarray(x, float), None)   # NaN or inf with one
+    if math.isfinite(total):
+        return
+    times = np.atleast_1d(np.asarray(t, float))
+    bad = np.zeros(times.size, bool)
+    for x in (t, *values):
+        bad |= ~np.isfinite(np.reshape(np.asarray(x, float), (times.size, -1))).all(axis=1)
+    if bad.any():                       # else the sum overflowed
+        raise SampleRefused("not_finite", f"{what} sample at {float(times[np.argmax(bad)])!r} s: a time or value "
+                                          "is not a finite number")
 
 
 class TimeOrder:

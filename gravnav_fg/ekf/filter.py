@@ -64,7 +64,7 @@ from ..sins import apply_correction, mechanize
 from ..solution import Innovations, Solution, Track
 from ..imu_timeline import ImuBuffer
 from ..metrics import chi2_quantile
-from ..online import TimeOrder, run_pushed
+from ..online import TimeOrder, refuse_non_finite, run_pushed
 from ..rows import RowTable
 from ..start import estimator_scenario, initial_sins_state
 from .error_model import DV, EPS, N_STATES, N_STATES_ACCEL, NABLA, PHI, POS, discretize, system_matrices
@@ -296,6 +296,7 @@ class Ekf:
     def push_imu(self, t, dtheta, dv):
         """IMU increments (rad, m/s, body frame) of the intervals ending at ``t`` (s; a scalar
         and (3,) vectors, or (N,) and (N, 3) for a block); times on the grid t0 + m / rate."""
+        refuse_non_finite("IMU", t, dtheta, dv)
         self.order.check(t, "IMU")
         self.imu.push(t, dtheta, dv)
         self.order.arrive(t, "IMU")
@@ -303,6 +304,7 @@ class Ekf:
 
     def push_log(self, t, v):
         """A log velocity (2,) m/s at ``t`` (paper Eqs. (6)-(8)), in the stream's ``log_model``."""
+        refuse_non_finite("log", t, v)
         self.order.arrive(t, "log")
         if self.config.use_log and self._grid(t) > 0:
             self.logs[self._grid(t)] = (float(t), np.asarray(v, float))
@@ -311,6 +313,7 @@ class Ekf:
     def push_gravity(self, t, g):
         """A gravimeter reading ``g`` (m/s^2) at ``t``; one every ``gravity_interval_s`` is used
         (:func:`gravnav_fg.measurements.gravity_sample_mask`)."""
+        refuse_non_finite("gravimeter", t, g)
         self.order.arrive(t, "gravimeter")
         interval = self.config.gravity_interval_s
         if interval > 0:
@@ -324,6 +327,7 @@ class Ekf:
 
     def push_depth(self, t, h):
         """A depth-sensor height ``h`` (m, up) at ``t``."""
+        refuse_non_finite("depth", t, h)
         self.order.arrive(t, "depth")
         self.depth_t.append(float(t))
         self.depth_h.append(float(h))

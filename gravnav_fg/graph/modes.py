@@ -67,7 +67,7 @@ import gtsam
 import numpy as np
 
 from .. import earth
-from ..online import TimeOrder, run_pushed
+from ..online import TimeOrder, refuse_non_finite, run_pushed
 from ..start import estimator_scenario
 from ..solution import Innovations, Solution
 from . import factors
@@ -936,6 +936,7 @@ class OnlineSmoother:
 
     def push_imu(self, t, dtheta, dv):
         """IMU increments ending at ``t`` (a scalar and (3,) vectors, or a block (N,), (N, 3))."""
+        refuse_non_finite("IMU", t, dtheta, dv)
         self.order.check(t, "IMU")
         self.builder.imu_buffer.push(t, dtheta, dv)
         self.order.arrive(t, "IMU")
@@ -944,18 +945,21 @@ class OnlineSmoother:
 
     def push_log(self, t, v):
         """A log velocity (2,) m/s at ``t``."""
+        refuse_non_finite("log", t, v)
         self.order.arrive(t, "log")
         self.builder.accumulator.add_log(t, v)
         self._advance()
 
     def push_gravity(self, t, g):
         """A gravimeter reading (m/s^2) at ``t``."""
+        refuse_non_finite("gravimeter", t, g)
         self.order.arrive(t, "gravimeter")
         self.builder.accumulator.add_gravity(t, g)
         self._advance()
 
     def push_depth(self, t, h):
         """A depth-sensor height (m, up) at ``t``."""
+        refuse_non_finite("depth", t, h)
         self.order.arrive(t, "depth")
         self.builder.accumulator.add_depth(t, h)
         self._advance()

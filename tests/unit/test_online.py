@@ -64,3 +64,55 @@ def test_time_order_refuses_a_sample_before_the_newest():
     assert refused.value.reason == "out_of_order" and order.now == 0.3
     order.arrive(np.float64(0.5), "depth")
     assert order.now == 0.5
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    from _paper import paper_scenario
+    from gravnav_fg.simulation import simulate
+
+    return simulate(paper_scenario(120.0), seed=5)
+
+
+def _non_finite_variants(sample):
+    """Copies of a pushed sample with its time or one of its values NaN or infinite."""
+    kind, t, *values = sample
+    if kind == "imu":
+        dtheta = np.array(values[0], float)
+        dtheta[len(dtheta) // 2, 1] = np.nan
+        times = np.array(t, float)
+        times[-1] = np.inf
+        return [(kind, t, dtheta, values[1]), (kind, times, *values)]
+    bad_value = np.full(np.shape(values[0]), np.inf) if np.ndim(values[0]) else np.nan
+    return [(kind, t, bad_value), (kind, np.nan, *values)]
+
+
+@pytest.mark.parametrize("name", ["ekf", "fixed-lag"])
+def test_non_finite_samples_are_refused_by_name_and_leave_the_estimator_as_it_was(paper_run, name):
+    """Every sample of a 2-min paper stream is preceded by copies of it with a NaN or
+    infinite time or value (an IMU block with one NaN increment, or a time at infinity): each
+    is refused (``not_finite``, naming the sensor) and the solution is still the file
+    runner's, to the last bit. A NaN used to reach the filter's linear algebra (or GTSAM) and
+    end the run, and a NaN time disabled the time-order check."""
+    from gravnav_fg.estimators import run_estimator
+    from gravnav_fg.live import make_online
+    from gravnav_fg.start import estimator_scenario
+
+    stream, map_db = paper_run
+    want = run_estimator(name, stream, map_db)
+    estimator = make_online(name, stream.nav_init, stream.imu_rate_hz, stream.log_model, map_db,
+                            estimator_scenario(stream))
+    refused = {}
+    for sample in stream_samples(stream):
+        for bad in _non_finite_variants(sample):
+            with pytest.raises(SampleRefused, match="a time or value is not a finite number") as err:
+                online.push(estimator, bad)
+            assert err.value.reason == "not_finite"
+            assert str(err.value).startswith({"imu": "IMU", "gravity": "gravimeter"}.get(sample[0], sample[0]))
+            refused[sample[0]] = refused.get(sample[0], 0) + 1
+        online.push(estimator, sample)
+    got = estimator.finish()
+    assert set(refused) == {"imu", *KINDS}
+    for key, track in want.tracks.items():
+        for field in ("t", "lat", "lon", "h", "v_enu", "pos_cov_m2"):
+            np.testing.assert_array_equal(getattr(got.tracks[key], field), getattr(track, field), err_msg=field)
