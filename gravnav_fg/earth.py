@@ -286,6 +286,13 @@ def wrap_pi(angle):
     return np.mod(angle + np.pi, 2.0 * np.pi) - np.pi
 
 
+def lon_difference(lon, lon_ref):
+    """lon - lon_ref (rad) modulo 2 pi, in [-pi, pi] (exactly the difference where it already is
+    there), so that longitudes either side of the antimeridian, wrapped or not, compare."""
+    d_lon = np.asarray(lon, float) - lon_ref
+    return np.where(np.abs(d_lon) > np.pi, wrap_pi(d_lon), d_lon)[()]
+
+
 _GL16 = np.polynomial.legendre.leggauss(16)
 
 

@@ -95,7 +95,7 @@ def plot_solution(solution, directory, stream=None, map_db=None, track=None):
     Returns the list of files written."""
     from pathlib import Path
 
-    from .gravity.plots import plot_map
+    from .gravity.plots import plot_map, track_lon_on_map
     from .report.figures import plot_errors
 
     directory = Path(directory)
@@ -108,7 +108,8 @@ def plot_solution(solution, directory, stream=None, map_db=None, track=None):
         tracks = {label: (chosen.lat, chosen.lon)}
         if stream is not None and stream.truth is not None:
             tracks = {"true": (stream.truth.lat, stream.truth.lon), **tracks}
-        lat, lon = (np.rad2deg(np.concatenate([t[i] for t in tracks.values()])) for i in (0, 1))
+        lat = np.rad2deg(np.concatenate([t[0] for t in tracks.values()]))
+        lon = np.rad2deg(track_lon_on_map(map_db, np.concatenate([t[1] for t in tracks.values()])))
         pad = max(0.05, 0.15 * max(np.ptp(lat), np.ptp(lon)))  # deg around the tracks
         written.append(plot_map(map_db, tracks=tracks, path=directory / "track.png", show_cells=True,
                                 extent=(lat.min() - pad, lat.max() + pad, lon.min() - pad, lon.max() + pad),

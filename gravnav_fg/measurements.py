@@ -247,8 +247,7 @@ def position_fix_residual(lat, lon, h, fix):
     """Position residual z = r_computed - r_fix in East and North metres, (2,); its Jacobian
     with respect to (lat, lon) is ``[[0, (R_N + h) cos(lat)], [R_M + h, 0]]``
     (:func:`position_jacobian_m`)."""
-    d_lon = (lon - fix.lon + np.pi) % (2.0 * np.pi) - np.pi
-    return position_jacobian_m(lat, h) @ np.array([lat - fix.lat, d_lon])
+    return position_jacobian_m(lat, h) @ np.array([lat - fix.lat, earth.lon_difference(lon, fix.lon)])
 
 
 def position_jacobian_m(lat, h):

@@ -65,9 +65,12 @@ def match_times(t_ref, t, tol=1e-6):
 
 
 def position_error_m(lat, lon, lat_ref, lon_ref, h_ref):
-    """East, North position error (m) of (lat, lon) relative to a reference, (K, 2)."""
+    """East, North position error (m) of (lat, lon) relative to a reference, (K, 2); the
+    longitude difference taken modulo 2 pi (a track across the antimeridian, wrapped to
+    [-pi, pi) or not)."""
     r_m, r_n = earth.radii(lat_ref)
-    return np.stack([(lon - lon_ref) * (r_n + h_ref) * np.cos(lat_ref), (lat - lat_ref) * (r_m + h_ref)], -1)
+    return np.stack([earth.lon_difference(lon, lon_ref) * (r_n + h_ref) * np.cos(lat_ref),
+                     (lat - lat_ref) * (r_m + h_ref)], -1)
 
 
 @dataclass(frozen=True)

@@ -171,9 +171,10 @@ class NodeLattice:
         return float(r_m), float(r_n * np.cos(self.lat0_rad))
 
     def coordinates(self, lat_rad, lon_rad):
-        """Lattice coordinates (x east, y north), in node spacings."""
+        """Lattice coordinates (x east, y north), in node spacings (the longitude difference
+        modulo 2 pi, as across the antimeridian)."""
         north, east = self.metres_per_rad
-        x = (np.asarray(lon_rad, float) - self.lon0_rad) * east / self.spacing_m
+        x = earth.lon_difference(lon_rad, self.lon0_rad) * east / self.spacing_m
         y = (np.asarray(lat_rad, float) - self.lat0_rad) * north / self.spacing_m
         return x, y
 

@@ -5,14 +5,17 @@ GMT: two coordinate variables (``lon``/``lat``, ``x``/``y`` or ``longitude``/``l
 one 2-D data variable (usually ``z``) with a ``units`` attribute. :func:`read_grid` reads those
 (netCDF-4/HDF5 through h5netcdf, netCDF-3 classic through scipy) and plain ASCII tables, and
 normalizes them to a :class:`~gravnav_fg.gravity.mapdb.MapDatabase` in mGal with ascending
-axes and longitudes in [-180, 180]. What it does with each oddity:
+axes and longitudes in [-180, 180] (above 180 only east of the antimeridian in a grid that
+crosses it). What it does with each oddity:
 
 - units: ``mGal`` kept; ``m/s^2`` (x 1e5) and ``um/s^2`` or gravity units ``gu`` (x 0.1)
   converted; missing or unknown units refused unless ``units=`` is given (it overrides the file);
 - dimension order [lon, lat] (or [x, y]): transposed;
 - descending axes: flipped;
 - longitudes above 180 (0..360 grids): mapped to -180..180 and re-sorted (a duplicated
-  meridian, 0 and 360, keeps its first column); a grid crossing the antimeridian is refused;
+  meridian, 0 and 360, keeps its first column), except in a grid across the antimeridian
+  (e.g. 179..181), which keeps its longitudes above 180 (lookups take a query longitude
+  modulo 360 into the grid's range);
 - irregular axes, NaN/fill holes (the count is reported: fill or crop the grid first, e.g. with
   ``gmt grdfill``), empty grids, the old GMT 1-D format, corrupted or unreadable files: refused.
 
@@ -249,7 +252,8 @@ def _check_plausible(values, source, variable, metadata):
 
 
 def _normalized(lat, lon, values, source, variable, metadata, full_plane_half_width):
-    """Ascending axes, longitudes in [-180, 180), no holes; then the MapDatabase."""
+    """Ascending axes, longitudes in [-180, 180] (or across the antimeridian), no holes; then
+    the MapDatabase."""
     lat = np.asarray(lat, dtype=np.float64)
     lon = np.asarray(lon, dtype=np.float64)
     if values.size == 0 or lat.size == 0 or lon.size == 0:
@@ -264,19 +268,15 @@ def _normalized(lat, lon, values, source, variable, metadata, full_plane_half_wi
     _check_plausible(values, source, variable, metadata)
     if lat.size > 1 and lat[0] > lat[-1]:
         lat, values = lat[::-1], values[::-1, :]
-    if np.any(lon > 180.0):
-        original = lon
-        lon = np.where(lon > 180.0, lon - 360.0, lon)
-        order = np.argsort(lon, kind="stable")
-        lon, values = lon[order], values[:, order]
-        keep = np.concatenate(([True], np.diff(lon) > 0))
-        lon, values = lon[keep], values[:, keep]
-        step = np.median(np.diff(lon)) if lon.size > 1 else 0.0
-        if np.any(original <= 180.0) and lon.size > 1 and np.max(np.diff(lon)) > 1.5 * step:
-            raise MapError(source, "lon", f"grid spans {original.min()}..{original.max()} deg, "
-                                          "crossing the antimeridian: not supported")
-    elif lon.size > 1 and lon[0] > lon[-1]:
+    if lon.size > 1 and lon[0] > lon[-1]:
         lon, values = lon[::-1], values[:, ::-1]
+    if np.any(lon > 180.0):
+        wrapped = np.where(lon > 180.0, lon - 360.0, lon)
+        order = np.argsort(wrapped, kind="stable")
+        keep = np.concatenate(([True], np.diff(wrapped[order]) > 0))
+        step = np.median(np.diff(lon)) if lon.size > 1 else 0.0
+        if lon.size < 2 or np.max(np.diff(wrapped[order][keep])) <= 1.5 * step:   # not across the antimeridian
+            lon, values = wrapped[order][keep], values[:, order[keep]]
     return MapDatabase(lat, lon, np.ascontiguousarray(values), metadata,
                        full_plane_half_width=full_plane_half_width, source=source)
 

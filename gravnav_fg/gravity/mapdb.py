@@ -42,8 +42,10 @@ lies in [m, n-1-m] on both axes (with a 1e-9 grid-step tolerance), where the mar
 0 for a bilinear lookup and 1 for a bicubic lookup (its 4x4 node stencil must be complete),
 plus w for gradients (w = 1 for nine-point, ``full_plane_half_width`` for full-plane), because a
 gradient node needs its complete fitting window; the spline gradient has the bicubic lookup's
-margin (1). Query longitudes outside [-180, 180] deg are
-wrapped into [-180, 180) (map longitudes are in [-180, 180], see :mod:`gravnav_fg.gravity.io`).
+margin (1). A query longitude is taken modulo 360 deg into the grid's [lon0, lon0 + 360), so
+that a grid across the antimeridian (longitudes above 180 east of it, see
+:mod:`gravnav_fg.gravity.io`) and tracks whose longitude is wrapped to [-180, 180) or not
+meet.
 """
 
 import hashlib
@@ -86,10 +88,11 @@ def _locate(q, q0, dq, n, margin):
 
 
 @njit(cache=True)
-def _wrap_lon_deg(lon_deg):
-    """Longitudes outside [-180, 180] deg wrapped into [-180, 180)."""
-    if lon_deg > 180.0 or lon_deg < -180.0:
-        return lon_deg - 360.0 * np.floor((lon_deg + 180.0) / 360.0)
+def _wrap_lon_deg(lon_deg, lon0):
+    """The longitude lon_deg + k 360 deg (k whole) in [lon0, lon0 + 360): that of a grid whose
+    first node is at lon0 (unchanged when already there)."""
+    if lon_deg < lon0 or lon_deg >= lon0 + 360.0:
+        return lon_deg - 360.0 * np.floor((lon_deg - lon0) / 360.0)
     return lon_deg
 
 
@@ -113,7 +116,7 @@ def _bspline_slopes(s):
 def _spline_gradient_point(coeffs, pad, lat0, dlat, nlat, lon0, dlon, nlon, lat_deg, lon_deg):
     """(d/dlat, d/dlon) per degree of the bicubic B-spline at one point (NaN outside)."""
     i, t = _locate(lat_deg, lat0, dlat, nlat, 1)
-    j, u = _locate(_wrap_lon_deg(lon_deg), lon0, dlon, nlon, 1)
+    j, u = _locate(_wrap_lon_deg(lon_deg, lon0), lon0, dlon, nlon, 1)
     if i < 0 or j < 0:
         return np.nan, np.nan
     wt, wu = _bspline_weights(t), _bspline_weights(u)
@@ -142,7 +145,7 @@ def _interp_point(grid, pad, cubic, lat0, dlat, nlat, lon0, dlon, nlon, lat_deg,
     """Interpolate one point; ``grid`` is node values (bilinear) or padded B-spline coefficients."""
     margin = 1 if cubic else 0
     i, t = _locate(lat_deg, lat0, dlat, nlat, margin)
-    j, u = _locate(_wrap_lon_deg(lon_deg), lon0, dlon, nlon, margin)
+    j, u = _locate(_wrap_lon_deg(lon_deg, lon0), lon0, dlon, nlon, margin)
     if i < 0 or j < 0:
         return np.nan
     if not cubic:
@@ -171,7 +174,7 @@ def _interp_many(grid, pad, cubic, lat0, dlat, nlat, lon0, dlon, nlon, lat_deg, 
 def _contains_many(lat0, dlat, nlat, lon0, dlon, nlon, margin, lat_deg, lon_deg, out):
     for k in range(lat_deg.size):
         out[k] = (_locate(lat_deg[k], lat0, dlat, nlat, margin)[0] >= 0
-                  and _locate(_wrap_lon_deg(lon_deg[k]), lon0, dlon, nlon, margin)[0] >= 0)
+                  and _locate(_wrap_lon_deg(lon_deg[k], lon0), lon0, dlon, nlon, margin)[0] >= 0)
 
 
 def regular_axis(axis, source="<memory>", key="axis"):

@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
+from gravnav_fg import earth  # noqa: E402
 from gravnav_fg.gravity.suitability import METRICS, suitability_maps  # noqa: E402
 
 #: Above this many cells per axis in view the cell grid is not drawn (it would be solid).
@@ -24,9 +25,16 @@ def _cell_edges(centres):
     return np.concatenate(([centres[0] - 0.5 * step], centres + 0.5 * step))
 
 
-def _draw_tracks(ax, tracks):
+def track_lon_on_map(map_db, lon_rad):
+    """Longitudes (rad) of a track on the map's side of the antimeridian: within 180 deg of the
+    map's first node (a track wrapped to [-180, 180) drawn on a map across 180 E)."""
+    lon0 = np.deg2rad(map_db.lon_deg[0])
+    return lon0 + earth.lon_difference(lon_rad, lon0)
+
+
+def _draw_tracks(ax, tracks, map_db):
     for label, (lat_rad, lon_rad) in (tracks or {}).items():
-        lat, lon = np.rad2deg(np.asarray(lat_rad)), np.rad2deg(np.asarray(lon_rad))
+        lat, lon = np.rad2deg(np.asarray(lat_rad)), np.rad2deg(track_lon_on_map(map_db, lon_rad))
         line, = ax.plot(lon, lat, lw=1.4, label=label)
         ax.plot(lon[:1], lat[:1], "o", color=line.get_color(), ms=4)
     if tracks:
@@ -85,7 +93,7 @@ def plot_map(map_db, tracks=None, path="map.png", show_cells=False, extent=None,
         if max(n_lat, n_lon) <= MAX_CELL_LINES:
             ax.hlines(e_lat, e_lon[0], e_lon[-1], colors="0.3", linewidths=0.3, alpha=0.5)
             ax.vlines(e_lon, e_lat[0], e_lat[-1], colors="0.3", linewidths=0.3, alpha=0.5)
-    _draw_tracks(ax, tracks)
+    _draw_tracks(ax, tracks, map_db)
     _set_geo_axes(ax, lat, extent)
     ax.set_title(title or f"gravity anomaly map {map_db.identity} "
                           f"({map_db.resolution_deg[0]:g} deg cells)", fontsize=10)
@@ -128,7 +136,7 @@ def plot_suitability(map_db, path="suitability.png", window=5, tracks=None, metr
                              cmap="viridis" if higher_better else "viridis_r")
         fig.colorbar(mesh, ax=ax, shrink=0.85)
         ax.set_title(f"{label} ({'higher' if higher_better else 'lower'} = better)", fontsize=9)
-        _draw_tracks(ax, tracks)
+        _draw_tracks(ax, tracks, map_db)
         _set_geo_axes(ax, map_db.lat_deg, None)
     for ax in axes.ravel()[len(metrics):]:
         ax.set_visible(False)

@@ -44,7 +44,7 @@ def write_metrics_files(out, agg, made_by=None):
 def study_figures(agg, directory, first_run=None):
     """Write the study's PNG figures; returns a list of (path, caption). ``first_run()``
     returns run 0's (stream, map database), for the map figure."""
-    from ..gravity.plots import plot_map
+    from ..gravity.plots import plot_map, track_lon_on_map
     from . import figures
 
     directory = Path(directory)
@@ -70,7 +70,7 @@ def study_figures(agg, directory, first_run=None):
         tracks = {"true": (stream.truth.lat, stream.truth.lon)} if stream.truth is not None else {}
         tracks.update((n, series[n]["track"]) for n in names)
         ref = tracks.get("true") or next(iter(tracks.values()))
-        lat, lon = np.rad2deg(ref[0]), np.rad2deg(ref[1])
+        lat, lon = np.rad2deg(ref[0]), np.rad2deg(track_lon_on_map(map_db, ref[1]))
         pad = max(0.05, 0.15 * max(np.ptp(lat), np.ptp(lon)))
         extent = (lat.min() - pad, lat.max() + pad, lon.min() - pad, lon.max() + pad)
         path = plot_map(map_db, tracks=tracks, path=directory / "map_tracks.png", extent=extent, show_cells=True,

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from gravnav_fg.earth import MGAL
 from gravnav_fg.errors import MapError
 from gravnav_fg.gravity.io import read_grid, write_grid
 from gravnav_fg.gravity.mapdb import MapDatabase
@@ -102,10 +103,16 @@ def test_0_360_longitudes(tmp_path):
     db = read_grid(gmt_file(tmp_path, "global.nc", lat=LAT[:3], lon=lon, values=values))
     np.testing.assert_allclose(db.lon_deg, np.arange(-150.0, 180.0 + 1e-9, 30.0))
     np.testing.assert_array_equal(db.values_mgal[0], [7, 8, 9, 10, 11, 0, 1, 2, 3, 4, 5, 6])
-    # across the antimeridian: refused
-    with pytest.raises(MapError, match=r"cross\.nc: lon: .*antimeridian"):
-        read_grid(gmt_file(tmp_path, "cross.nc", lon=np.arange(178.0, 182.01, 0.5),
-                           values=VALUES[:, :9]))
+    # across the antimeridian: kept as stored (178..182), and looked up at either longitude
+    lon = np.arange(178.0, 182.01, 0.5)
+    db = read_grid(gmt_file(tmp_path, "cross.nc", lon=lon, values=VALUES[:, :9]))
+    np.testing.assert_array_equal(db.lon_deg, lon)
+    np.testing.assert_array_equal(db.values_mgal, VALUES[:, :9])
+    lat = np.deg2rad(LAT[1])
+    (east, inside_e), (west, inside_w) = db.anomaly(lat, np.deg2rad(180.75)), db.anomaly(lat, np.deg2rad(-179.25))
+    assert inside_e and inside_w and east == west
+    assert east == pytest.approx(0.5 * (VALUES[1, 5] + VALUES[1, 6]) * MGAL, rel=1e-12)
+    assert not db.anomaly(lat, np.deg2rad(-177.0))[1] and not db.anomaly(lat, np.deg2rad(177.0))[1]  # beyond
 
 
 def test_corrupted_truncated_and_empty_files(tmp_path):

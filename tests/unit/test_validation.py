@@ -223,10 +223,9 @@ def test_descending_and_0_360_grids_are_normalized_not_refused(tmp_path):
                                   values=np.tile(np.arange(36.0), (LAT.size, 1))))
     assert wrapped.lon_deg[0] == -170.0 and wrapped.lon_deg[-1] == 180.0  # 190..350 E -> -170..-10
     assert wrapped.values_mgal[0, 0] == 19.0 and wrapped.values_mgal[0, -1] == 18.0
-    with pytest.raises(MapError) as err:                         # 170..190 E crosses the antimeridian
-        read_grid(grid_file(tmp_path / "cross.nc", lon=np.arange(170.0, 190.0001, 0.5),
-                            values=np.zeros((LAT.size, 41))))
-    assert err.value.key == "lon" and "antimeridian" in str(err.value)
+    cross = read_grid(grid_file(tmp_path / "cross.nc", lon=np.arange(170.0, 190.0001, 0.5),   # across 180 E
+                                values=np.tile(np.arange(41.0), (LAT.size, 1))))
+    assert cross.lon_deg[0] == 170.0 and cross.lon_deg[-1] == 190.0 and cross.values_mgal[0, -1] == 40.0
 
 
 def test_empty_and_corrupt_grid_files(tmp_path, capsys):
