@@ -141,3 +141,10 @@ def test_rhumb_line_along_a_parallel_and_a_meridian():
     assert abs(bearing) < 1e-15 and abs(length - arc) < 1e-3
     q = np.linspace(-2.0, 2.0, 9)
     np.testing.assert_allclose(earth.isometric_latitude(earth.latitude_from_isometric(q)), q, atol=1e-14)
+
+
+def test_longitude_differences_are_taken_across_the_antimeridian():
+    d = earth.lon_difference(np.deg2rad([-179.99, 179.99, 10.0, 540.0]), np.deg2rad([179.99, -179.99, 10.0 - 1e-9, 0.0]))
+    np.testing.assert_allclose(np.rad2deg(d), [0.02, -0.02, 1e-9, -180.0], rtol=0, atol=1e-9)
+    lon, ref = 0.123456789, 0.1                     # where the difference is already in [-pi, pi]: exactly it
+    assert earth.lon_difference(lon, ref) == lon - ref and np.ndim(earth.lon_difference(lon, ref)) == 0
