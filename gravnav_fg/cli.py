@@ -193,7 +193,9 @@ def _cmd_compare(args):
         raise InputError("gravnav compare", "inputs", "give one scenario TOML or stream files (.nc), not both")
     if not streams and len(inputs) != 1:
         raise InputError("gravnav compare", "inputs", "give exactly one scenario TOML file")
-    duration = args.duration or (QUICK_DURATION_S if args.quick else None)
+    if args.duration is not None:
+        check_positive_seconds(args.duration, "--duration")
+    duration = args.duration if args.duration is not None else QUICK_DURATION_S if args.quick else None
     study = run_study(args.out, args.estimators, scenario=None if streams else inputs[0], runs=args.runs,
                       seed=args.seed, streams=streams, map_path=args.map, lag_s=args.lag, duration_s=duration,
                       reference=not args.no_reference, executor=args.executor, workers=args.workers,

@@ -73,6 +73,8 @@ BAD_INPUTS = {
     "dask without scheduler": (["compare", "short.toml", "--runs", "1", "--out", "st", "--executor", "dask"],
                                "--scheduler"),
     "negative workers": (["compare", "short.toml", "--runs", "1", "--out", "st", "--workers", "-1"], "--workers"),
+    "study of no duration": (["compare", "short.toml", "--runs", "1", "--out", "st", "--duration", "0"],
+                             "--duration: 0.0: must be a positive number of seconds"),
     "compare out is a file": (["compare", "short.toml", "--out", "s.nc"], "s.nc: --out: exists and is not a directory"),
     "run into missing directory": (["run", "s.nc", "--estimator", "ekf", "--out", "nodir/x.nc"], "nodir/x.nc: --out"),
     "simulate into missing directory": (["simulate", "short.toml", "--seed", "1", "--out", "nodir/x.nc"],
