@@ -234,6 +234,8 @@ def _cmd_live(args):
 
     address = parse_address(args.from_, "--from")
     check_listening(address, args.allow_remote)
+    check_positive_seconds(args.flush_s, "--flush-s", zero=True)
+    check_positive_seconds(args.status_s, "--status-s")
     check_output_file(args.out)
     if args.solution:
         check_output_file(args.solution, "--solution")

@@ -1,6 +1,7 @@
 """Error types for user input (each message names the file, the key or variable and the value),
 and the checks of output paths that the commands run before doing any work."""
 
+import math
 from pathlib import Path
 
 
@@ -66,8 +67,9 @@ def check_output_directory(path, option="--out"):
     return path
 
 
-def check_positive_seconds(value, option):
-    """``value`` if it is a positive number of seconds, else InputError naming ``option``."""
-    if not value > 0:
-        raise InputError(option, value, "must be a positive number of seconds")
+def check_positive_seconds(value, option, zero=False):
+    """``value`` if it is a positive (``zero``: or zero) finite number of seconds, else
+    InputError naming ``option``."""
+    if not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+        raise InputError(option, value, f"must be a {'non-negative' if zero else 'positive'} finite number of seconds")
     return value
