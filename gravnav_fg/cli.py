@@ -293,7 +293,7 @@ def _cmd_replay(args):
     from .stream import read_stream
 
     address = parse_address(args.to, "--to")
-    if args.speed < 0:
+    if not args.speed >= 0:         # NaN too
         raise InputError("--speed", args.speed, "must be >= 0 (0: as fast as possible)")
     stream = read_stream(args.stream)
     try:
