@@ -31,9 +31,14 @@ def refuse_non_finite(what, t, *values):
     sensor ``what`` (or of a block of IMU samples: (N,) times, (N, 3) values) is NaN or
     infinite. The estimators check before taking anything, so a refused sample or block leaves
     them as they were (a NaN time would also disable the time-order check)."""
-    total = 0.0
+    total = 0.0                         # NaN or infinite when one of the numbers is
     for x in (t, *values):
-        total += x if isinstance(x, float) else np.add.reduce(np.asarray(x, float), None)   # NaN or inf with one
+        if isinstance(x, float):
+            total += x
+        elif isinstance(x, np.ndarray) and x.ndim == 1 and x.size <= 8:   # one sample's vector: Python's sum
+            total += sum(x.tolist())
+        else:
+            total += np.add.reduce(np.asarray(x, float), None)
     if math.isfinite(total):
         return
     times = np.atleast_1d(np.asarray(t, float))
