@@ -10,6 +10,7 @@ estimator on a feed of protocol lines) and ``replay`` (a stream file as that fee
 """
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -448,10 +449,17 @@ def _interrupted(command):
     exit with status 130 at once. Exiting from the handler itself (not by raising
     KeyboardInterrupt) is safe wherever the signal lands, also inside numba's compiler, where a
     KeyboardInterrupt cannot unwind and the process would crash; every file is written
-    atomically, so none is left half-written."""
+    atomically, so none is left half-written. The study's fork server goes first: one caught
+    while this process was asking it for a worker would print a traceback of the half-sent
+    request as it ends."""
     import multiprocessing
+    from multiprocessing import forkserver
 
     def handler(signum, frame):
+        server = getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None)  # CPython's own
+        if server:
+            with contextlib.suppress(OSError):
+                os.kill(server, signal.SIGKILL)
         for child in multiprocessing.active_children():
             child.kill()
         sys.stdout.flush()
