@@ -17,6 +17,11 @@ ESTIMATORS = (REFERENCE, *AIDED)
 STARTS_FROM = {"batch": "fixed-lag", "pmf-ekf": "pmf", "pmf-isam2": "pmf", "pmf-fixed-lag": "pmf"}
 
 
+def handover_target(name):
+    """The estimator the point-mass handover ``name`` (``pmf-<target>``) hands over to, else None."""
+    return name[len("pmf-"):] if name.startswith("pmf-") else None
+
+
 def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None, start=None):
     """Run estimator ``name`` (one of :data:`ESTIMATORS`) on a stream with a map database.
 
@@ -57,9 +62,9 @@ def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None,
     elif name == "pmf":
         from .pmf import run_pmf
         solution = run_pmf(stream, map_db, progress=progress, scenario=scenario)
-    elif name.startswith("pmf-"):
+    elif handover_target(name):
         from .pmf import run_handover
-        solution = run_handover(name[len("pmf-"):], stream, map_db, progress=progress, scenario=scenario, pmf=start)
+        solution = run_handover(handover_target(name), stream, map_db, progress=progress, scenario=scenario, pmf=start)
     else:
         from .graph.modes import run_graph
         solution = run_graph(name, stream, map_db, scenario, lag_s=lag_s, progress=progress, batch_start=start)

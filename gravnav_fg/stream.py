@@ -13,6 +13,9 @@ Generic pieces reused by the estimators' solution files:
 - :func:`write_dataset_atomic` writes to a temporary file in the target's directory, fsyncs
   it and renames it over the target, so a crash or SIGKILL leaves the old file or the new
   one, never a partial file at the target path.
+- :func:`load_netcdf` reads such a file whole with h5py (xarray's ``h5netcdf`` backend looks up
+  every variable's dimensions one by one: 0.13 s of metadata for a 20-variable result file,
+  where this takes 0.02 s; a 20-run study's report reads 260 of them).
 - :func:`read_dataset` opens and validates a file. Every refusal is a
   :class:`gravnav_fg.errors.StreamError` naming the file and the variable. Convention: the
   time vector of dimension ``D`` is the 1-D variable ``D_t`` (s), and that of a dimension
@@ -232,18 +235,19 @@ def write_dataset_atomic(ds, path, compress=False):
     _fsync_directory(path.parent)
 
 
-def check_variables(ds, path, required):
-    """Refuse a dataset lacking a required variable or having it with other dimensions.
+def check_variables(found, path, required):
+    """Refuse a file lacking a required variable or having it with other dimensions.
 
-    ``required`` maps variable name -> tuple of dimension names.
+    ``found`` and ``required`` map variable name -> tuple of dimension names (those of a file,
+    :func:`load_netcdf`, and those it must have).
     """
     for name, dims in required.items():
-        if name not in ds.variables:
+        if name not in found:
             raise StreamError(path, name,
                               f"required variable is missing (expected dimensions {tuple(dims)})")
-        if tuple(ds[name].dims) != tuple(dims):
+        if tuple(found[name]) != tuple(dims):
             raise StreamError(path, name,
-                              f"has dimensions {tuple(ds[name].dims)}, expected {tuple(dims)}")
+                              f"has dimensions {tuple(found[name])}, expected {tuple(dims)}")
 
 
 def _time_vectors(ds):
@@ -300,6 +304,67 @@ def _check_values(ds, path, nan_allowed=None):
         _refuse_not_increasing(path, name, ds[name].values)
 
 
+#: HDF5 attributes that are the netCDF-4 data model's bookkeeping (dimension scales), not the file's.
+_NETCDF4_BOOKKEEPING = frozenset({"CLASS", "NAME", "DIMENSION_LIST", "REFERENCE_LIST", "_Netcdf4Dimid",
+                                  "_Netcdf4Coordinates", "_nc3_strict", "_NCProperties"})
+#: The ``NAME`` of a dimension scale that is a dimension only, no coordinate variable.
+_DIMENSION_ONLY = b"This is a netCDF dimension but not a netCDF variable"
+#: Prefix netCDF-4 gives a variable named like a dimension it is not the coordinate of.
+_NON_COORD = "_nc4_non_coord_"
+
+
+def _attribute_value(value):
+    """An HDF5 attribute as netCDF-4 readers give it: text as str, a one-element array as its element."""
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray) and value.shape == (1,):
+        return value[0]
+    return value
+
+
+def _attributes(obj):
+    attrs = obj.attrs
+    return {key: _attribute_value(attrs[key]) for key in attrs.keys() if key not in _NETCDF4_BOOKKEEPING}
+
+
+def load_netcdf(path, skip=()):
+    """The variables of a flat NetCDF4/HDF5 file (no groups, as :func:`write_dataset_atomic`
+    writes them), read whole with h5py.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    skip : sequence of str
+        Variables not read (their dimensions are still returned).
+
+    Returns
+    -------
+    (xarray.Dataset, dict)
+        The others with their attributes and the file's, undecoded (as
+        ``xarray.open_dataset(path, engine="h5netcdf", decode_cf=False).load()``;
+        ``xarray.decode_cf`` decodes them), and every variable's dimension names.
+    """
+    variables, dims = {}, {}
+    with h5py.File(path, "r") as f:
+        for key, item in f.items():
+            if not isinstance(item, h5py.Dataset):
+                raise ValueError(f"{key!r} is a group; only flat files are read")
+            keys = set(item.attrs.keys())
+            if "CLASS" in keys and item.attrs["NAME"].startswith(_DIMENSION_ONLY):
+                continue
+            name = key.removeprefix(_NON_COORD)
+            if "CLASS" in keys:                   # a coordinate variable: its own dimension
+                dims[name] = (name,)
+            else:
+                dims[name] = tuple(h5py.h5r.get_name(refs[0], f.id).decode().lstrip("/").removeprefix(_NON_COORD)
+                                   for refs in item.attrs["DIMENSION_LIST"]) if "DIMENSION_LIST" in keys else ()
+            if name not in skip:
+                data = item.asstr()[()] if h5py.check_string_dtype(item.dtype) else item[()]
+                variables[name] = xr.Variable(dims[name], np.asarray(data, object) if isinstance(data, str) else data,
+                                              _attributes(item))
+        return xr.Dataset(variables, attrs=_attributes(f)), dims
+
+
 def read_dataset(path, required, kind="stream", nan_allowed=None, unloaded=()):
     """Open and validate a NetCDF4/HDF5 file written by :func:`write_dataset_atomic`.
 
@@ -341,20 +406,13 @@ def read_dataset(path, required, kind="stream", nan_allowed=None, unloaded=()):
                                            f"or corrupt?): {type(exc).__name__}: {exc}")
 
     try:
-        with h5py.File(path, "r") as f:
-            dict(f.attrs)  # h5netcdf's constructor leaks errors on unreadable root attributes
-        opened = xr.open_dataset(path, engine="h5netcdf", decode_cf=False)
+        ds, dims = load_netcdf(path, skip=unloaded)
     except Exception as exc:  # noqa: BLE001 -- whatever the parser hits, the file is at fault
         raise unreadable(exc) from None
-    with opened:
-        found = opened.attrs.get("gravnav_kind")
-        if found != kind:
-            raise StreamError(path, "gravnav_kind", f"attribute is {found!r}, expected {kind!r}")
-        check_variables(opened, path, required)
-        try:
-            ds = opened.drop_vars(list(unloaded), errors="ignore").load()
-        except Exception as exc:  # noqa: BLE001
-            raise unreadable(exc) from None
+    found = ds.attrs.get("gravnav_kind")
+    if found != kind:
+        raise StreamError(path, "gravnav_kind", f"attribute is {found!r}, expected {kind!r}")
+    check_variables(dims, path, required)
     _check_values(ds, path, nan_allowed)
     return ds
 
@@ -602,7 +660,7 @@ def _truth_samples(ds, path):
     if not any(name in ds.variables for name in TRUTH_VARIABLES):
         return None
     names = {**TRUTH_VARIABLES, **{name: dims for name, dims in TRUTH_BIAS_VARIABLES.items() if name in ds.variables}}
-    check_variables(ds, path, names)
+    check_variables({name: var.dims for name, var in ds.variables.items()}, path, names)
     return TruthSamples(**{name[len("truth_"):]: _numbers(ds, path, name) for name in names})
 
 

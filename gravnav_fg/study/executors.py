@@ -26,10 +26,11 @@ def _worker_ignores_sigint():
 
 #: The modules every study task needs, imported once into the fork server that starts the
 #: workers (each worker is then a fresh fork of it, not a new interpreter importing them again:
-#: about 1.2 s less per task). GTSAM (the smoothers', 43 MB) and the point-mass filter's SciPy
-#: modules are not among them, so that an EKF's worker does not carry them.
+#: about 1.2 s less per task), and numba made ready there (:mod:`.numba_ready`: 0.3 s less per
+#: task). GTSAM (the smoothers', 43 MB) and the point-mass filter's SciPy modules are not among
+#: them, so that an EKF's worker does not carry them.
 WORKER_PRELOAD = ("gravnav_fg.study.tasks", "gravnav_fg.estimators", "gravnav_fg.ekf.filter", "gravnav_fg.simulation",
-                  "gravnav_fg.gravity.io")
+                  "gravnav_fg.gravity.io", "gravnav_fg.study.numba_ready")
 
 
 def _worker_context():

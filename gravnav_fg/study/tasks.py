@@ -3,10 +3,11 @@ its bounds; each writes its file atomically and returns a summary dict.
 
 Cost: each local task runs in a new worker process, forked from a server that has the common
 modules imported (:data:`.executors.WORKER_PRELOAD`), so every estimator starts from the same
-state (stream read without its truth, map loaded), first on the stream's first :data:`WARMUP_S` seconds,
-unmeasured (numba compiles or loads its kernels then; the time is recorded as ``warmup_s``),
-then on the whole stream, measured. Peak memory: the worker resets the kernel's resident-set
-high-water mark (``/proc/self/clear_refs``, Linux) before the measured run and reads ``VmHWM``
+state (stream read without its truth, map loaded), first on the stream's first :data:`WARMUP_S`
+seconds, unmeasured (numba compiles or loads its kernels then; the time is recorded as
+``warmup_s``; a point-mass handover given its filter's solution warms up as its target,
+:func:`warmup_estimator`), then on the whole stream, measured. Peak memory: the worker resets
+the kernel's resident-set high-water mark (``/proc/self/clear_refs``, Linux) before the measured run and reads ``VmHWM``
 after it, which counts C++ (GTSAM) allocations too; ``peak_increase_mb`` subtracts the
 resident set at the start. Where that is unavailable, ``resource.getrusage`` ``ru_maxrss``
 (the process's lifetime peak) is reported; ``memory_method`` says which. Tasks sharing one
@@ -27,13 +28,14 @@ import xarray as xr
 
 from .. import metrics
 from ..cf import with_cf_attributes
-from ..estimators import STARTS_FROM, run_estimator
+from ..estimators import STARTS_FROM, handover_target, run_estimator
 from ..evaluate import solution_metrics
 from ..provenance import portable_path
 from ..scenario import parse_scenario
 from ..solution import write_solution
 from ..start import estimator_scenario
-from ..stream import read_stream, read_truth, stream_hash, stream_head, write_dataset_atomic, write_stream
+from ..stream import (load_netcdf, read_stream, read_truth, stream_hash, stream_head, write_dataset_atomic,
+                      write_stream)
 from .spec import BOUND, result_path, run_seed, solution_path, stream_path
 
 #: Seconds of the stream every estimator first runs on, unmeasured, so that compiling its
@@ -185,6 +187,14 @@ def _start(spec, run, estimator, sha256):
     return solution if solution.stream_hash == sha256 else None
 
 
+def warmup_estimator(estimator, start):
+    """The estimator whose kernels the warm-up of ``estimator`` loads: itself, or, for a
+    point-mass handover given its point-mass filter solution (``start``), the estimator it hands
+    over to. The measured run then does not run the point-mass filter: warming that up too
+    (its SciPy modules and kernels, about 1 s and 45 MB) would only load what the run never uses."""
+    return (handover_target(estimator) if start is not None else None) or estimator
+
+
 def estimate_task(spec, run, estimator, stream_file, sha256):
     """Run ``estimator`` on run ``run``'s saved stream; write its solution and result files.
 
@@ -199,11 +209,12 @@ def estimate_task(spec, run, estimator, stream_file, sha256):
     if stream_hash(stream_file) != sha256:
         raise RuntimeError(f"{stream_file}: content changed during the study (SHA-256 mismatch)")
     map_db = _map_for(spec, stream)
+    start = _start(spec, run, estimator, sha256)
     started = time.perf_counter()
     config = spec.estimator_tables
-    run_estimator(estimator, stream_head(stream, WARMUP_S), map_db, lag_s=spec.lag_s, config=config)
+    run_estimator(warmup_estimator(estimator, start), stream_head(stream, WARMUP_S), map_db, lag_s=spec.lag_s,
+                  config=config)
     warmup_s = time.perf_counter() - started
-    start = _start(spec, run, estimator, sha256)
     solution, cost = measured(lambda: run_estimator(estimator, stream, map_db, lag_s=spec.lag_s, config=config,
                                                     start=start))
     cost["warmup_s"] = warmup_s
@@ -252,6 +263,5 @@ def bound_task(spec, run, stream_file, sha256):
 
 def read_result(path):
     """(summary dict, xarray Dataset) of a result file."""
-    with xr.open_dataset(path, engine="h5netcdf") as ds:
-        ds = ds.load()
+    ds = xr.decode_cf(load_netcdf(path)[0])
     return json.loads(ds.attrs["summary_json"]), ds

@@ -187,6 +187,18 @@ def test_a_study_worker_loads_no_heavy_scipy_module():
     assert done.stdout.split() == [], f"a study worker's imports load {done.stdout.strip()}"
 
 
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc (Linux)")
+def test_making_numba_ready_in_the_fork_server_starts_no_thread():
+    """The fork server forks every worker: readying numba there must not start numba's thread
+    pool (a parallel kernel would), as forking a process with more threads is unsafe."""
+    code = (f"import importlib, os\nfor m in {WORKER_PRELOAD!r}:\n"
+            "    before = len(os.listdir('/proc/self/task'))\n    importlib.import_module(m)\n"
+            "print(m, before, len(os.listdir('/proc/self/task')))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    name, before, after = done.stdout.split()
+    assert name == "gravnav_fg.study.numba_ready" and after == before
+
+
 def test_each_estimator_starts_from_the_runs_solution_it_needs(study):
     """The driver runs each run's batch after its fixed-lag smoother and its ``pmf-ekf`` after
     its point-mass filter (although the study lists them first), and each starts from that
@@ -227,6 +239,27 @@ def test_the_warm_up_runs_first_on_the_head_of_the_stream(study, monkeypatch, tm
     assert summary["wall_s"] > 0 and summary["warmup_s"] > 0
     ran = next(s for s in study.summaries if s["run"] == 0 and s["estimator"] == "ekf")
     assert np.isfinite(summary["pos_rms_m"]) and summary["pos_rms_m"] == ran["pos_rms_m"]
+
+
+def test_a_handover_given_its_point_mass_solution_warms_up_as_its_target(study, monkeypatch, tmp_path):
+    """The measured run does not run the point-mass filter: the warm-up loads the target's kernels."""
+    from gravnav_fg.study import tasks
+
+    seen = []
+
+    def fake_run_estimator(name, stream, map_db, lag_s, config, start=None):
+        seen.append((name, start is not None))
+        return real(name, stream, map_db, lag_s=lag_s, config=config, start=start)
+
+    real = tasks.run_estimator
+    monkeypatch.setattr(tasks, "run_estimator", fake_run_estimator)
+    monkeypatch.setattr(tasks, "result_path", lambda spec, run, name, sha: tmp_path / f"{name}_result.nc")
+    solution = tasks.solution_path
+    monkeypatch.setattr(tasks, "solution_path", lambda spec, run, name: solution(spec, run, name) if name == "pmf"
+                        else tmp_path / f"{name}.nc")
+    path = stream_path(study.spec, 0)
+    tasks.estimate_task(study.spec, 0, "pmf-ekf", str(path), stream_hash(path))
+    assert seen == [("ekf", False), ("pmf-ekf", True)]
 
 
 def test_study_position_rms_matches_an_independent_computation(study):

@@ -162,6 +162,27 @@ def test_hash_is_deterministic_and_sees_one_changed_value(tmp_path):
 
 # ---------------------------------------------------------------- refusals
 
+def test_load_netcdf_reads_what_xarray_reads(good, tmp_path):
+    """Against xarray's h5netcdf backend: a stream (string and scalar variables, the IMU
+    skipped) and a dataset with a coordinate, a dimension without one, a variable named like a
+    dimension it does not index, and scalar, array and text attributes."""
+    other = xr.Dataset({"a": (("t", "k"), np.arange(6.0).reshape(3, 2), {"units": "m", "scale": 2.5}),
+                        "k": (("n",), np.array([4.0, 5.0])), "s": ((), "text"), "i": (("t",), np.arange(3))},
+                       coords={"t": ("t", [0.0, 1.0, 2.0], {"long_name": "time"})},
+                       attrs={"flags": np.array([1, 2, 3]), "count": 7, "note": "x"})
+    other_path = tmp_path / "other.nc"
+    other.to_netcdf(other_path, engine="h5netcdf")
+    for path, skip in ((good[1], st.IMU_VARIABLES), (other_path, ())):
+        loaded, dims = st.load_netcdf(path, skip=skip)
+        with xr.open_dataset(path, engine="h5netcdf", decode_cf=False) as ds:
+            assert dims == {name: var.dims for name, var in ds.variables.items()}
+            assert loaded.identical(ds.drop_vars(list(skip)).load())
+    with h5py.File(tmp_path / "grouped.nc", "w") as f:
+        f.create_group("g")
+    with pytest.raises(ValueError, match="'g' is a group"):
+        st.load_netcdf(tmp_path / "grouped.nc")
+
+
 def test_missing_file(tmp_path):
     with pytest.raises(StreamError, match="nothere.nc"):
         st.read_stream(tmp_path / "nothere.nc")
