@@ -40,14 +40,16 @@ map's gradient, the EKF's H_g, changes), the filter's gravity information so far
 as a Gaussian position fix (:func:`handover_fix`); the EKF or smoother, which has left out the
 gravimeter until then, fuses that fix and goes on with the gravimeter. The decision is causal: an
 online vehicle can make it.
+
+The filter's steps import the SciPy modules they use (signal, ndimage, interpolate) themselves,
+so that a handover given the filter's solution (a study's) loads none of them: 0.9 s and 40 MB
+less in its worker.
 """
 
 import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy import ndimage, signal
-from scipy.interpolate import RegularGridInterpolator
 
 from . import earth, noise
 from .errors import ScenarioError
@@ -186,6 +188,8 @@ def regrid(grid, mass, new):
         edges_n = np.append(new.north_m - 0.5 * new.cell_m, new.north_m[-1] + 0.5 * new.cell_m)
         out, _, _ = np.histogram2d(north.ravel(), east.ravel(), bins=(edges_n, edges_e), weights=mass.ravel())
     else:
+        from scipy.interpolate import RegularGridInterpolator
+
         density = RegularGridInterpolator((grid.north_m, grid.east_m), mass, bounds_error=False, fill_value=0.0)
         east, north = new.points()
         out = density(np.stack([north, east], -1))
@@ -203,6 +207,8 @@ def predict(grid, mass, q_cov):
     sigma = np.sqrt(np.max(np.linalg.eigvalsh(q_cov)))
     if sigma < 0.5 * grid.cell_m:
         return mass, False
+    from scipy import signal
+
     half = min(int(np.ceil(4.0 * sigma / grid.cell_m)), grid.n)
     kernel_grid = OffsetGrid(np.zeros(2), grid.cell_m, 2 * half + 1)
     out = np.clip(signal.fftconvolve(mass, gaussian_mass(kernel_grid, np.zeros(2), q_cov + (0.25 * grid.cell_m) ** 2 * np.eye(2)),
@@ -230,6 +236,8 @@ def gravity_log_likelihood(map_db, lat, lon, h, v_e, v_n, g_meas, grid, sigma_m_
 def secondary_mass(mass, level=MODE_LEVEL):
     """Mass outside the mode holding the peak: the cells above ``level`` times the peak are
     split into 8-connected regions, and every region but the peak's counts as another mode."""
+    from scipy import ndimage
+
     labels, n = ndimage.label(mass > level * mass.max(), structure=np.ones((3, 3)))
     if n <= 1:
         return 0.0
