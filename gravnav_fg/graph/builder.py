@@ -136,6 +136,14 @@ class GraphConfig:
     ``innovations``: the online modes record gravity and log innovations
     (:class:`.modes.InnovationRecorder`).
 
+    ``fixed_lag_block_s``: the fixed-lag smoother marginalizes the keyframes older than the lag
+    in blocks of this length (rounded to whole keyframes), so its window holds between
+    ``lag_s`` and ``lag_s`` plus one block: one marginalization a block instead of one a
+    keyframe (:class:`.modes._FixedLag`; 28 % less wall time at 1-s keyframes). Without
+    relinearization the estimates do not depend on it (marginalizing linear factors is exact;
+    ``tests/unit/test_graph_modes.py``); the recorded lag stays ``lag_s``. With a map-error
+    field the smoother marginalizes one keyframe at a time (see :class:`.modes._FixedLag`).
+
     ``fixed_lag_rebase_s``: the fixed-lag smoother is rebuilt from its own factors this often,
     which keeps its memory flat over long runs (:meth:`.modes._FixedLag.rebase`).
 
@@ -173,6 +181,7 @@ class GraphConfig:
     batch_relative_decrease: float = field(default=1e-6, metadata={"min": 0.0, "exclusive": True})
     covariance_stride: int = field(default=10, metadata={"min": 1})
     innovations: bool = True
+    fixed_lag_block_s: float = field(default=10.0, metadata={"min": 0.0, "exclusive": True})
     fixed_lag_rebase_s: float = field(default=3600.0, metadata={"min": 0.0, "exclusive": True})
     map_error_state: bool = True
 

@@ -606,25 +606,47 @@ class _FixedLag:
     """GTSAM's IncrementalFixedLagSmoother as an online solver of :class:`_OnlineLoop`."""
 
     def __init__(self, builder):
-        self.lag_s, self.t, self.keys = builder.config.lag_s, builder.kf.t, builder.state_keys
-        self.dt_kf_s = builder.config.dt_kf_s
-        self.rebase_kf = max(1, int(round(builder.config.fixed_lag_rebase_s / builder.config.dt_kf_s)))
-        self.params = isam2_params(builder.config)
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, self.params)
+        cfg = builder.config
+        self.t, self.keys, self.dt_kf_s = builder.kf.t, builder.state_keys, cfg.dt_kf_s
+        # With a map-error field, one keyframe at a time: marginalizing several keyframes and
+        # their lattice nodes in one GTSAM update moved error-free 5-min solutions by 3-18 mm
+        # (0.9 mm one at a time; GTSAM's fixed-lag marginalization is known to be fragile
+        # where the keys are not leaves of the Bayes tree, borglab/gtsam#1638).
+        block_s = cfg.dt_kf_s if builder.growing_field is not None else cfg.fixed_lag_block_s
+        self.block_kf = max(1, int(round(block_s / cfg.dt_kf_s)))
+        self.lag_blocks = int(np.ceil(cfg.lag_s / (self.block_kf * cfg.dt_kf_s) - 1e-9))
+        self.rebase_kf = max(1, int(round(cfg.fixed_lag_rebase_s / cfg.dt_kf_s)))
+        self.params = isam2_params(cfg)
+        self.smoother = self._fresh()
         self.first = 0            # first keyframe held by the present smoother
+
+    def _fresh(self):
+        """An empty smoother whose lag is ``lag_blocks`` blocks (the timestamps' unit)."""
+        return gtsam.IncrementalFixedLagSmoother(float(self.lag_blocks), self.params)
+
+    def block(self, t):
+        """The block of keyframe time ``t`` (s): the timestamp GTSAM gets for keys stamped at
+        ``t``. Keyframes in blocks of ``block_kf``: GTSAM marginalizes the keys whose block is
+        more than ``lag_blocks`` before the newest one's, a whole block at a time (the window
+        keeps at least ``lag_s``: ``lag_blocks`` = ceil(lag_s / block length))."""
+        return float(int(round((t - self.t[0]) / self.dt_kf_s)) // self.block_kf)
 
     def update(self, graph, values, k, stamps=None, remove=()):
         """Add ``graph`` and ``values``, keyframe k's (None when they add no keyframe), with the
-        timestamps ``stamps`` of other keys (the field's nodes), removing the factor slots
+        times ``stamps`` (s) of other keys (the field's nodes), removing the factor slots
         ``remove``; returns the new factors' slots."""
         times = {} if k is None else dict.fromkeys(self.keys(k), self.t[k])
-        self.smoother.update(graph, values, {**times, **(stamps or {})}, list(remove))
+        times.update(stamps or {})
+        self.smoother.update(graph, values, {key: self.block(t) for key, t in times.items()}, list(remove))
         return self.smoother.getISAM2Result().getNewFactorsIndices()
 
     def horizon(self, t):
-        """Keys last stamped before this (at keyframe time ``t``) are marginalized now or at
-        the next keyframe: GTSAM marginalizes those stamped before ``t - lag_s``."""
-        return t - self.lag_s + self.dt_kf_s
+        """Keys last stamped before this time (at keyframe time ``t``) are marginalized now or
+        at the next keyframe: those whose block is before the next keyframe's less
+        ``lag_blocks``, i.e. stamped before that block's first keyframe (half a keyframe
+        earlier, clear of rounding)."""
+        first_kf = (self.block(t + self.dt_kf_s) - self.lag_blocks) * self.block_kf
+        return self.t[0] + (first_kf - 0.5) * self.dt_kf_s
 
     def rebase_if_due(self, k):
         """Every ``fixed_lag_rebase_s``: :meth:`rebase`, returning its slot mapping; else None."""
@@ -644,7 +666,7 @@ class _FixedLag:
             if factor is not None:
                 graph.add(factor)
                 kept.append(i)
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, self.params)
+        self.smoother = self._fresh()
         self.smoother.update(graph, old.getLinearizationPoint(), old.timestamps())
         return dict(zip(kept, self.smoother.getISAM2Result().getNewFactorsIndices()))
 
@@ -658,7 +680,7 @@ class _FixedLag:
         return self.smoother.calculateEstimateVector(key)
 
     def restart(self, k):
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag_s, self.params)
+        self.smoother = self._fresh()
         self.first = k
 
 

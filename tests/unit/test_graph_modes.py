@@ -360,6 +360,27 @@ def test_fixed_lag_rebase_keeps_the_solution(overrides, tolerance_m):
     assert runs[0].meta["graph_variables"] == runs[1].meta["graph_variables"]
 
 
+def test_fixed_lag_marginalizing_in_blocks_keeps_the_solution():
+    """Marginalizing the keyframes older than the lag 10 s at a time instead of one by one
+    (``fixed_lag_block_s``) changes the window (55-s lag: 61 keyframes held at the end against
+    56) but, without relinearization, not the estimates or their covariances (noisy 5-min
+    stream with map-error states; measured equal to 1e-7 m)."""
+    from _paper import paper_scenario
+
+    scenario = paper_scenario(300.0)
+    stream, map_db = simulate(scenario, seed=4)
+    runs = [modes.run(stream, map_db, graph_config_from_scenario(scenario, lag_s=55.0, fixed_lag_block_s=s),
+                      mode="fixed-lag") for s in (1.0, 10.0)]
+    assert runs[0].meta["graph_variables"] < runs[1].meta["graph_variables"]
+    for name in ("causal", "lagged"):
+        a, b = runs[0].tracks[name], runs[1].tracks[name]
+        np.testing.assert_array_equal(a.t, b.t)
+        assert (np.hypot(a.lat - b.lat, (a.lon - b.lon) * np.cos(a.lat)) * 6.4e6).max() < 1e-4, name
+        np.testing.assert_allclose(a.v_enu, b.v_enu, atol=1e-7)
+        np.testing.assert_allclose(a.pos_cov_m2, b.pos_cov_m2, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(a.att_cov_rad2, b.att_cov_rad2, rtol=1e-6, atol=1e-18)
+
+
 @pytest.mark.parametrize("scenario_file", ["paper-as-printed.toml", "paper-nav-grade.toml"])
 def test_batch_converges_from_either_start(scenario_file):
     """The batch's Gauss-Newton iterations stop on their criterion (a step changing the
