@@ -139,7 +139,7 @@ class GraphConfig:
     ``fixed_lag_block_s``: the fixed-lag smoother marginalizes the keyframes older than the lag
     in blocks of this length (rounded to whole keyframes), so its window holds between
     ``lag_s`` and ``lag_s`` plus one block: one marginalization a block instead of one a
-    keyframe (:class:`.modes._FixedLag`; 28 % less wall time at 1-s keyframes). Without
+    keyframe (:class:`.modes._FixedLag`; a 300-min run at 1-s keyframes 30 % faster). Without
     relinearization the estimates do not depend on it (marginalizing linear factors is exact;
     ``tests/unit/test_graph_modes.py``); the recorded lag stays ``lag_s``. With a map-error
     field the smoother marginalizes one keyframe at a time (see :class:`.modes._FixedLag`).
