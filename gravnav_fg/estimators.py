@@ -62,9 +62,9 @@ def run_estimator(name, stream, map_db, lag_s=None, progress=False, config=None,
     elif name == "pmf":
         from .pmf import run_pmf
         solution = run_pmf(stream, map_db, progress=progress, scenario=scenario)
-    elif handover_target(name):
+    elif target := handover_target(name):
         from .pmf import run_handover
-        solution = run_handover(handover_target(name), stream, map_db, progress=progress, scenario=scenario, pmf=start)
+        solution = run_handover(target, stream, map_db, progress=progress, scenario=scenario, pmf=start)
     else:
         from .graph.modes import run_graph
         solution = run_graph(name, stream, map_db, scenario, lag_s=lag_s, progress=progress, batch_start=start)

@@ -635,9 +635,10 @@ class _FixedLag:
         """Add ``graph`` and ``values``, keyframe k's (None when they add no keyframe), with the
         times ``stamps`` (s) of other keys (the field's nodes), removing the factor slots
         ``remove``; returns the new factors' slots."""
-        times = {} if k is None else dict.fromkeys(self.keys(k), self.t[k])
-        times.update(stamps or {})
-        self.smoother.update(graph, values, {key: self.block(t) for key, t in times.items()}, list(remove))
+        blocks = {key: self.block(t) for key, t in (stamps or {}).items()}
+        if k is not None:
+            blocks.update(dict.fromkeys(self.keys(k), self.block(self.t[k])))
+        self.smoother.update(graph, values, blocks, list(remove))
         return self.smoother.getISAM2Result().getNewFactorsIndices()
 
     def horizon(self, t):
