@@ -41,11 +41,12 @@ def argument_parser(doc, quick_help, seed=None):
     return parser
 
 
-def add_study_options(parser, name, runs, estimators=None, lag=False, out=None, out_quick=None):
+def add_study_options(parser, name, runs, estimators=None, lag=False, out=None, out_quick=None, config=False):
     """The options of a Monte Carlo study script: ``--runs`` (default ``runs``), ``--workers``,
     ``--study-dir`` (default ``<tmp>/gravnav_<name>``), and where given ``--estimators``
-    (default ``estimators``), ``--lag`` (s) and ``--out`` (default ``out``, with ``--quick``
-    ``out_quick``; the parsed ``out`` is resolved to one of them when not given)."""
+    (default ``estimators``), ``--lag`` (s), ``--config`` (an estimator configuration file for
+    every run, as ``gravnav compare --config``) and ``--out`` (default ``out``, with
+    ``--quick`` ``out_quick``; the parsed ``out`` is resolved to one of them when not given)."""
     parser.add_argument("--runs", type=int, default=runs)
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     parser.add_argument("--study-dir", type=Path, default=Path(tempfile.gettempdir()) / f"gravnav_{name}",
@@ -54,6 +55,10 @@ def add_study_options(parser, name, runs, estimators=None, lag=False, out=None, 
         parser.add_argument("--estimators", default=estimators)
     if lag:
         parser.add_argument("--lag", type=float, default=60.0, help="fixed-lag window (s)")
+    if config:
+        parser.add_argument("--config", type=Path, help="estimator configuration: a TOML file of [estimator.*] "
+                                                        "tables laid over the scenario's, for every run and bound "
+                                                        "(e.g. [estimator.graph] dt_kf_s = 5.0)")
     if out is not None:
         parser.add_argument("--out", type=Path, help=f"report directory (default {out.relative_to(ROOT)}, "
                                                      f"with --quick {out_quick.relative_to(ROOT)})")
@@ -83,14 +88,15 @@ def study_script(args, scenario, quick_runs=3, quick_duration_s=QUICK_DURATION_S
     ``full`` (``args.runs`` runs of ``scenario``, seed ``args.seed``; with ``--quick``
     ``quick_runs`` of ``quick_duration_s``), publish its report to ``args.out`` and print its
     tables. ``options`` go to :func:`gravnav_fg.study.run_study` (``estimators`` defaults
-    to ``args.estimators``, ``lag_s`` to ``args.lag`` where the script has them).
+    to ``args.estimators``, ``lag_s`` to ``args.lag``, ``config`` to ``args.config`` where the
+    script has them).
 
     Returns (study, ok, complete) as :func:`gravnav_fg.report.console.print_study`; print
     :func:`report_line` last.
     """
     runs = quick_runs if args.quick else args.runs
     study_dir = args.study_dir / ("quick" if args.quick else "full")
-    for option, name in (("estimators", "estimators"), ("lag_s", "lag")):
+    for option, name in (("estimators", "estimators"), ("lag_s", "lag"), ("config", "config")):
         if hasattr(args, name):
             options.setdefault(option, getattr(args, name))
     study = run_study(study_dir, scenario=scenario, runs=runs, seed=args.seed,

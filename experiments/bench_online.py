@@ -18,17 +18,22 @@ latency, and its memory over a long run fed sample block by sample block.
    fixedlag_24h_peak_rss_mb`` (the process's lifetime peak resident set; with ``--quick`` the
    figure holds the 3-h value) and ``fixedlag_24h_realtime_ratio``.
 3. Simulates the paper scenario for 300 min (``--quick``: 30 min; ``--worker-minutes`` sets it)
-   into a stream file and a map file and, as a study worker does, reads both in a fresh process
-   and runs one estimator (each of :data:`WORKER_ESTIMATORS` in turn):
-   ``figure: study_worker_peak_rss_mb``, the largest lifetime peak resident set of those
-   processes (each one's is printed, with the resident set after the imports alone), and
-   ``figure: streaming_worker_peak_rss_mb``, the largest of the estimators whose memory does
-   not grow with the run (all but ``isam2`` and ``batch``, which hold the whole run's graph).
+   into a stream file and a map file and runs each of :data:`WORKER_ESTIMATORS` on it as a
+   study does (:func:`gravnav_fg.study.run_study` on that stream: each estimator a task in a
+   new worker process forked from the study's server, the batch from the fixed-lag solution):
+   ``figure: study_worker_peak_rss_mb``, the largest peak resident set of those workers over
+   their measured runs (as the study records it, ``peak_rss_mb``; each one's is printed with
+   its resident set at the start), and ``figure: streaming_worker_peak_rss_mb``, the largest of
+   the estimators whose memory does not grow with the run (all but ``isam2`` and ``batch``,
+   which hold the whole run's graph). A worker shares the pages of the modules its server
+   imported, so one estimator run in a fresh interpreter (``gravnav run``, part 2) peaks
+   higher, by the imports' private copies.
 4. Runs the headline study (``experiments/ekf_vs_smoother.py``'s: every aided estimator, the
    free-inertial reference and the bounds) over ``--study-runs`` runs (default 20; ``--quick``:
    2 runs of 10 min) of 300 min on all cores, from simulation to report: ``figure:
    study_wall_s`` (with fewer than 20 runs, the measured wall time scaled to 20 runs, said so),
-   and each estimator's mean task wall time per run (where the time goes).
+   and each estimator's mean task wall time per run (where the time goes) and the largest peak
+   resident set of its workers.
 
 ``--keyframe-s`` runs the smoothers of parts 2-4 with that keyframe interval
 (``[estimator.graph] dt_kf_s``; default the package's, 1 s; the live part keeps the default):
@@ -76,12 +81,12 @@ def live_figures(stream, map_db):
     return duration / wall, 1e3 * float(np.percentile(run.latency_s, 99)), equal
 
 
-#: The estimators of the worker-memory measurement (a study's).
-WORKER_ESTIMATORS = ("free-inertial", "ekf", "ekf-full", "pmf-ekf", "fixed-lag", "isam2", "batch")
+#: The estimators of the worker-memory measurement (with the free-inertial reference every study has).
+WORKER_ESTIMATORS = ("ekf", "ekf-full", "pmf-ekf", "fixed-lag", "isam2", "batch")
 #: Those that keep the whole run's factor graph (their memory grows with it).
 WHOLE_RUN = ("isam2", "batch")
-#: A study worker: read the stream (not its truth, as a study task's estimator run) and the map,
-#: run one estimator (the smoothers' keyframe interval the fourth argument, if not empty), print
+#: One estimator run in a fresh process, as ``gravnav run``: read the stream (not its truth) and
+#: the map, run one estimator (the smoothers' keyframe interval the fourth argument, if not empty), print
 #: the resident set after the imports, the process's peak and the run's wall time (s).
 WORKER = """
 import sys, time
@@ -135,22 +140,22 @@ STUDY_RUNS = 20
 
 
 def study_figures(runs, minutes, seed, directory, keyframe_s=None):
-    """(wall time s of the headline study, {estimator: mean task wall s per run}); the
-    smoothers' keyframes every ``keyframe_s`` (default the package's)."""
+    """(wall time s of the headline study, {estimator: (mean task wall s per run, largest
+    worker peak RSS MB)}); the smoothers' keyframes every ``keyframe_s`` (default the package's)."""
     from gravnav_fg.study import run_study
 
-    config = None
-    if keyframe_s is not None:
-        config = Path(directory) / "keyframes.toml"
-        config.write_text(f"[estimator.graph]\ndt_kf_s = {keyframe_s!r}\n")
     started = time.perf_counter()
     study = run_study(Path(directory) / "study", estimators=AIDED, scenario=PAPER_SCENARIO, runs=runs, seed=seed,
-                      duration_s=minutes * 60.0, config=config)
+                      duration_s=minutes * 60.0, config=keyframes_config(keyframe_s, directory))
     wall = time.perf_counter() - started
     if study.failures:
         print(f"study failures: {study.failures}")
         return np.nan, {}
-    return wall, {name: agg["wall_s"] for name, agg in study.aggregate.items()}
+    peaks = {}
+    for summary in study.summaries:
+        if "peak_rss_mb" in summary:
+            peaks[summary["estimator"]] = max(peaks.get(summary["estimator"], 0.0), summary["peak_rss_mb"])
+    return wall, {name: (agg["wall_s"], peaks.get(name, np.nan)) for name, agg in study.aggregate.items()}
 
 
 def main(argv=None):
@@ -203,19 +208,37 @@ def long_part(args):
 
 
 def workers_part(args):
+    from gravnav_fg.study import run_study
+
     minutes = args.worker_minutes or (30.0 if args.quick else 300.0)
-    peaks = {}
     with tempfile.TemporaryDirectory() as directory:
-        files = simulated_files(minutes * 60.0, args.seed, directory)
-        for name in WORKER_ESTIMATORS:
-            libs, peaks[name], _ = worker(*files, name, args.keyframe_s)
-            print(f"study worker, {name}: peak RSS {peaks[name]:.0f} MB (after the imports {libs:.0f} MB)")
+        stream, map_path = simulated_files(minutes * 60.0, args.seed, directory)
+        study = run_study(Path(directory) / "study", estimators=WORKER_ESTIMATORS,
+                          streams=[stream], map_path=map_path, bounds=False, progress=False,
+                          config=keyframes_config(args.keyframe_s, directory))
+    if study.failures:
+        print(f"study failures: {study.failures}")
+        return False
+    peaks = {s["estimator"]: s["peak_rss_mb"] for s in study.summaries}
+    for s in study.summaries:
+        print(f"study worker, {s['estimator']}: peak RSS {s['peak_rss_mb']:.0f} MB (at its start "
+              f"{s['rss_start_mb']:.0f} MB; {s['memory_method']})")
     ok = print_figure("study_worker_peak_rss_mb", max(peaks.values()), "MB")
     ok &= print_figure("streaming_worker_peak_rss_mb", max(v for k, v in peaks.items() if k not in WHOLE_RUN), "MB")
     if minutes != 300.0:
         print(f"(worker streams of {minutes:g} min; the figures are for 300 min by name)")
     keyframes_said(args)
     return ok
+
+
+def keyframes_config(keyframe_s, directory):
+    """A configuration file giving the smoothers' keyframe interval ``keyframe_s`` (in
+    ``directory``), or None for the package's default."""
+    if keyframe_s is None:
+        return None
+    config = Path(directory) / "keyframes.toml"
+    config.write_text(f"[estimator.graph]\ndt_kf_s = {keyframe_s!r}\n")
+    return config
 
 
 def keyframes_said(args):
@@ -229,8 +252,8 @@ def study_part(args):
     minutes = 10.0 if args.quick else 300.0
     with tempfile.TemporaryDirectory() as directory:
         wall, per_run = study_figures(runs, minutes, args.seed, directory, args.keyframe_s)
-    for name, seconds in per_run.items():
-        print(f"study task wall, {name}: {seconds:.1f} s per run")
+    for name, (seconds, peak) in per_run.items():
+        print(f"study task wall, {name}: {seconds:.1f} s per run; its workers' peak RSS up to {peak:.0f} MB")
     ok = print_figure("study_wall_s", wall * STUDY_RUNS / runs, "s")
     keyframes_said(args)
     if runs != STUDY_RUNS or minutes != 300.0:

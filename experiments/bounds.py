@@ -40,7 +40,8 @@ OUT_QUICK = RESULTS / "quick" / "bounds"
 
 def main(argv=None):
     parser = argument_parser(__doc__, "3 runs of 10 min", seed=2026)
-    add_study_options(parser, "bounds", runs=10, estimators=",".join(AIDED), lag=True, out=OUT, out_quick=OUT_QUICK)
+    add_study_options(parser, "bounds", runs=10, estimators=",".join(AIDED), lag=True, out=OUT, out_quick=OUT_QUICK,
+                      config=True)
     args = parse(parser, argv, OUT, OUT_QUICK)
     study, ok, complete = study_script(args, PAPER_SCENARIO)
     runs = study.spec.n_runs

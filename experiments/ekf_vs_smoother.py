@@ -41,7 +41,7 @@ OUT_QUICK = RESULTS / "ekf_vs_smoother_quick"
 def main(argv=None):
     parser = argument_parser(__doc__, "3 runs of 10 min", seed=2026)
     add_study_options(parser, "ekf_vs_smoother", runs=20, estimators=",".join(AIDED), lag=True, out=OUT,
-                      out_quick=OUT_QUICK)
+                      out_quick=OUT_QUICK, config=True)
     args = parse(parser, argv, OUT, OUT_QUICK)
     study, ok, complete = study_script(args, PAPER_SCENARIO)
     for name, agg in complete.items():

@@ -326,13 +326,9 @@ def _zeros(*keys):
 def freeze(factor, values):
     """A native ``gtsam.LinearContainerFactor`` equal to ``factor`` linearized at ``values``.
 
-    ``factor`` is one of this module's factors (keys: a Pose3, then vectors). Its error at
-    other values is that of the linearization, evaluated through the keys' local coordinates;
-    re-make it when the estimate moves far from ``values``.
+    ``values`` may hold other keys too: the linearization reads the factor's own, and the
+    container keeps only those as its linearization point. Its error at other values is that
+    of the linearization, evaluated through the keys' local coordinates; re-make it when the
+    estimate moves far from ``values``.
     """
-    pose_key, *vector_keys = factor.keys()
-    point = gtsam.Values()
-    point.insert(pose_key, values.atPose3(pose_key))
-    for key in vector_keys:
-        point.insert(key, values.atVector(key))
-    return gtsam.LinearContainerFactor(factor.linearize(point), point)
+    return gtsam.LinearContainerFactor(factor.linearize(values), values)

@@ -185,6 +185,11 @@ def test_custom_factor_whitening_and_freeze():
     moved.insert(V0, vel + np.array([0.2, -0.1, 0.0]))
     assert frozen.error(moved) == pytest.approx(fac.error(moved), rel=1e-3)
     assert abs(frozen.error(moved) - fac.error(values)) > 1e-3 * fac.error(values)
+    # frozen at values holding other keys too: the same factor (its point holds its own keys only)
+    more = gtsam.Values(values)
+    more.insert(gtsam.symbol("b", 0), gtsam.imuBias.ConstantBias())
+    more.insert(gtsam.symbol("m", 0), np.ones(1))
+    assert factors.freeze(fac, more).serialize() == frozen.serialize()
 
 
 def test_a_custom_factor_kept_evaluation_follows_the_values():
