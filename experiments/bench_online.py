@@ -18,16 +18,18 @@ latency, and its memory over a long run fed sample block by sample block.
    fixedlag_24h_peak_rss_mb`` (the process's lifetime peak resident set; with ``--quick`` the
    figure holds the 3-h value) and ``fixedlag_24h_realtime_ratio``.
 3. Simulates the paper scenario for 300 min (``--quick``: 30 min; ``--worker-minutes`` sets it)
-   into a stream file and a map file and runs each of :data:`WORKER_ESTIMATORS` on it as a
-   study does (:func:`gravnav_fg.study.run_study` on that stream: each estimator a task in a
-   new worker process forked from the study's server, the batch from the fixed-lag solution):
-   ``figure: study_worker_peak_rss_mb``, the largest peak resident set of those workers over
-   their measured runs (as the study records it, ``peak_rss_mb``; each one's is printed with
-   its resident set at the start), and ``figure: streaming_worker_peak_rss_mb``, the largest of
-   the estimators whose memory does not grow with the run (all but ``isam2`` and ``batch``,
-   which hold the whole run's graph). A worker shares the pages of the modules its server
-   imported, so one estimator run in a fresh interpreter (``gravnav run``, part 2) peaks
-   higher, by the imports' private copies.
+   into a stream file and a map file and runs each of :data:`WORKER_ESTIMATORS` and the
+   free-inertial reference on it as a study does (:func:`gravnav_fg.study.run_study` on that
+   stream: each estimator a task in a new worker process forked from the study's server, the
+   batch from the fixed-lag solution; ``pmf-ekf`` runs its own point-mass filter, which a study
+   with ``pmf`` gives it): ``figure: study_worker_peak_rss_mb``, the largest peak resident set
+   of those workers over their measured runs (as the study records it, ``peak_rss_mb``: from
+   after the task's warm-up to the run's end; each one's is printed with its resident set at
+   its start), and ``figure: streaming_worker_peak_rss_mb``, the largest of the estimators
+   whose memory does not grow with the run (all but ``isam2`` and ``batch``, which hold the
+   whole run's graph). A fresh interpreter running one estimator (part 2) reads higher: its
+   lifetime peak counts its own imports and every library page they touched, where a forked
+   worker's resident set counts only what it touches after the fork.
 4. Runs the headline study (``experiments/ekf_vs_smoother.py``'s: every aided estimator, the
    free-inertial reference and the bounds) over ``--study-runs`` runs (default 20; ``--quick``:
    2 runs of 10 min) of 300 min on all cores, from simulation to report: ``figure:
@@ -151,11 +153,7 @@ def study_figures(runs, minutes, seed, directory, keyframe_s=None):
     if study.failures:
         print(f"study failures: {study.failures}")
         return np.nan, {}
-    peaks = {}
-    for summary in study.summaries:
-        if "peak_rss_mb" in summary:
-            peaks[summary["estimator"]] = max(peaks.get(summary["estimator"], 0.0), summary["peak_rss_mb"])
-    return wall, {name: (agg["wall_s"], peaks.get(name, np.nan)) for name, agg in study.aggregate.items()}
+    return wall, {name: (agg["wall_s"], agg["peak_rss_mb"]) for name, agg in study.aggregate.items()}
 
 
 def main(argv=None):
@@ -198,8 +196,9 @@ def long_part(args):
     long_s = 3600.0 * (args.hours if args.hours is not None else 3.0 if args.quick else 24.0)
     with tempfile.TemporaryDirectory() as directory:
         files = simulated_files(long_s, args.seed, directory, truth=False)
-        _, rss, wall = worker(*files, "fixed-lag", args.keyframe_s)
+        libs, rss, wall = worker(*files, "fixed-lag", args.keyframe_s)
     ok = print_figure("fixedlag_24h_peak_rss_mb", rss, "MB")
+    print(f"(the process's resident set after its imports, before any data: {libs:.0f} MB)")
     ok &= print_figure("fixedlag_24h_realtime_ratio", long_s / wall, "x")
     if long_s != 24 * 3600.0:
         print(f"(the long run is {long_s / 3600:g} h; the '24h' figures hold its values)")

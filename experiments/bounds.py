@@ -14,6 +14,7 @@ Usage::
 
     python experiments/bounds.py              # 10 runs x 300 min, every estimator
     python experiments/bounds.py --quick      # 3 runs x 10 min
+    python experiments/bounds.py --config my.toml --out my_report   # [estimator.*] tables over every run's
 
 Writes the study report to ``experiments/results/bounds/`` (``--quick``:
 ``experiments/results/quick/bounds/``) and prints ``figure: bound_filter_pos_rms_m``,
@@ -32,6 +33,7 @@ from _common import (PAPER_SCENARIO, RESULTS, add_study_options, argument_parser
 from gravnav_fg.bounds import KINDS, posterior_bounds
 from gravnav_fg.estimators import AIDED
 from gravnav_fg.report.console import print_bounds
+from gravnav_fg.start import estimator_scenario
 from gravnav_fg.study import study_stream
 
 OUT = RESULTS / "bounds"
@@ -47,7 +49,9 @@ def main(argv=None):
     runs = study.spec.n_runs
     ok = ok and set(study.bounds) == set(KINDS) and all(b["runs"] >= runs for b in study.bounds.values())
     ok &= print_bounds(study)
-    expected = posterior_bounds(*study_stream(study.spec, 0), args.lag, expected=True)["filter"].pos_rms_m
+    stream, map_db = study_stream(study.spec, 0)
+    expected = posterior_bounds(stream, map_db, args.lag, expected=True,
+                                scenario=estimator_scenario(stream, study.spec.estimator_tables))["filter"].pos_rms_m
     conditional = study.bounds["filter"]["per_run"][0] if "filter" in study.bounds else float("nan")
     ok &= print_figure("bound_filter_expected_pos_rms_m", expected, "m")
     ok &= print_figure("bound_expected_vs_conditional_pct", 100.0 * (expected / conditional - 1.0), "%")

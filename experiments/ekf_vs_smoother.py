@@ -17,6 +17,7 @@ Usage::
 
     python experiments/ekf_vs_smoother.py                 # 20 runs, 300 min, all estimators
     python experiments/ekf_vs_smoother.py --quick         # 3 runs of 10 min
+    python experiments/ekf_vs_smoother.py --config k5.toml --out k5_report   # e.g. [estimator.graph] dt_kf_s = 5.0
 
 Prints per estimator ``figure: <estimator>_pos_rms_m``, velocity and attitude RMS, the NEES
 fractions of each state group (biases where the estimator has them) and the cost, and the paired tests' p-values

@@ -61,3 +61,20 @@ def test_a_study_out_of_time_starts_no_task_and_exits_non_zero(tmp_path):
     assert done.returncode == 1, done.stdout + done.stderr
     assert "6 tasks not started" in done.stderr and "no run could be measured" in done.stderr
     assert not list((tmp_path / "study").glob("capture_*.json"))
+
+
+def test_a_study_script_lays_its_config_over_every_run(tmp_path):
+    """``--config`` reaches every run of a study script's study: with 5-s keyframes in the file,
+    each fixed-lag solution says it ran on them (the default is 1 s)."""
+    from gravnav_fg.solution import read_solution
+
+    config = tmp_path / "keyframes.toml"
+    config.write_text("[estimator.graph]\ndt_kf_s = 5.0\n")
+    done = subprocess.run([sys.executable, str(ROOT / "experiments" / "ekf_vs_smoother.py"), "--quick", "--estimators",
+                           "fixed-lag", "--config", str(config), "--study-dir", str(tmp_path / "study"), "--out",
+                           str(tmp_path / "report")], cwd=tmp_path, capture_output=True, text=True, timeout=900,
+                          env=dict(os.environ, MPLBACKEND="Agg", TMPDIR=str(tmp_path)))
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    solutions = sorted((tmp_path / "study").rglob("solutions/*_fixed-lag.nc"))
+    assert len(solutions) == 3
+    assert all(read_solution(path).meta["dt_kf_s"] == 5.0 for path in solutions)
