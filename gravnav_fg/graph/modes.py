@@ -8,9 +8,9 @@ works on a whole stream). Tracks in the solution:
 - ``isam2``: ``causal`` (the estimate of each keyframe right after its own update, i.e.
   filtered) and ``smoothed`` (the whole trajectory at the end, refined by one Gauss-Newton
   step with every factor re-linearized there; primary).
-- ``fixed-lag``: ``causal`` and ``lagged`` (each keyframe's estimate ``lag_s`` after it,
-  from the window's oldest ``fixed_lag_block_s``; primary). The last keyframes of the run are reported with the
-  lag they reached.
+- ``fixed-lag``: ``causal`` and ``lagged`` (each keyframe's estimate ``lag_s`` after it, while
+  it is still in the window, which marginalizes in blocks of ``fixed_lag_block_s``; primary).
+  The last keyframes of the run are reported with the lag they reached.
 - ``batch``: ``smoothed`` from Gauss-Newton with step control over the whole run (QR),
   initialized from the fixed-lag solution (default), dead reckoning or the point-mass
   filter's start track (:func:`gravnav_fg.pmf.start_track`); every iteration
@@ -688,8 +688,9 @@ class _FixedLag:
 class _FixedLagRun:
     """GTSAM's IncrementalFixedLagSmoother, one update per keyframe; each keyframe's estimate
     is recorded right after its update (``causal``) and ``lag_s`` after it (``lagged``;
-    :class:`_FixedLag` marginalizes it up to a block later); ``recorder``: the class collecting each track (e.g. one that keeps nothing,
-    to measure the smoother's own memory; experiments/long_run_memory.py)."""
+    :class:`_FixedLag` marginalizes it up to a block later); ``recorder``: the class collecting
+    each track (e.g. one that keeps nothing, to measure the smoother's own memory;
+    experiments/long_run_memory.py)."""
 
     def __init__(self, builder, progress=None, recorder=TrackRecorder):
         cfg = builder.config
