@@ -251,6 +251,9 @@ def position_fix_residual(lat, lon, h, fix):
 
 
 def position_jacobian_m(lat, h):
-    """Map (dlat, dlon) in rad to (East, North) metres: rows E, N (Groves 2013, Eq. (2.119))."""
+    """Map (dlat, dlon) in rad to (East, North) metres: rows E, N (Groves 2013, Eq. (2.119)); a
+    (2, 2) matrix, or (..., 2, 2) for arrays of latitudes and heights."""
     r_m, r_n = earth.radii(lat)
-    return np.array([[0.0, (r_n + h) * np.cos(lat)], [r_m + h, 0.0]])
+    east, north = (r_n + h) * np.cos(lat), r_m + h
+    jac = np.array([[0.0 * east, east], [north, 0.0 * north]])
+    return jac if jac.ndim == 2 else np.moveaxis(jac, (0, 1), (-2, -1))

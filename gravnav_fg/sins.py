@@ -131,11 +131,13 @@ class SinsHistory(NavStates):
     index: np.ndarray
 
 
-# Layout of the packed state vector handed to the kernel.
-_Q, _V, _LAT, _LON, _H, _BG, _BA, _PA, _PU, _T = (
+#: Layout of the packed state vector (:func:`pack_state`) the kernels work on: the fields of
+#: :class:`SinsState` in their order (quaternion, velocity, lat, lon, h, gyro and accelerometer
+#: compensation, previous increments, t).
+X_Q, X_V, X_LAT, X_LON, X_H, X_BG, X_BA, X_PA, X_PU, X_T = (
     slice(0, 4), slice(4, 7), 7, 8, 9, slice(10, 13), slice(13, 16), slice(16, 19),
     slice(19, 22), 22)
-_NX = 23
+N_X = 23
 
 
 # 3-vectors and quaternions inside the kernel are tuples (stack values, no allocation per sample).
@@ -234,26 +236,35 @@ def _mechanize_kernel(x0, dtheta, dv, heights, dt, record_every):
     return x, rec
 
 
-def _pack(state):
-    x = np.empty(_NX)
-    x[_Q] = state.q_bn
-    x[_V] = state.v_enu
-    x[_LAT] = state.lat
-    x[_LON] = state.lon
-    x[_H] = state.h
-    x[_BG] = state.gyro_bias_rad_s
-    x[_BA] = state.accel_bias_m_s2
-    x[_PA] = state.prev_dtheta
-    x[_PU] = state.prev_dv
-    x[_T] = state.t
+def pack_state(state):
+    """A :class:`SinsState` as the packed vector (N_X,) of the kernels (layout ``X_*``)."""
+    x = np.empty(N_X)
+    x[X_Q] = state.q_bn
+    x[X_V] = state.v_enu
+    x[X_LAT] = state.lat
+    x[X_LON] = state.lon
+    x[X_H] = state.h
+    x[X_BG] = state.gyro_bias_rad_s
+    x[X_BA] = state.accel_bias_m_s2
+    x[X_PA] = state.prev_dtheta
+    x[X_PU] = state.prev_dv
+    x[X_T] = state.t
     return x
 
 
-def _unpack(x):
-    return SinsState(q_bn=x[_Q].copy(), v_enu=x[_V].copy(), lat=float(x[_LAT]),
-                     lon=float(x[_LON]), h=float(x[_H]), gyro_bias_rad_s=x[_BG].copy(),
-                     accel_bias_m_s2=x[_BA].copy(), prev_dtheta=x[_PA].copy(),
-                     prev_dv=x[_PU].copy(), t=float(x[_T]))
+def unpack_state(x):
+    """The :class:`SinsState` of a packed vector (:func:`pack_state`)."""
+    return SinsState(q_bn=x[X_Q].copy(), v_enu=x[X_V].copy(), lat=float(x[X_LAT]),
+                     lon=float(x[X_LON]), h=float(x[X_H]), gyro_bias_rad_s=x[X_BG].copy(),
+                     accel_bias_m_s2=x[X_BA].copy(), prev_dtheta=x[X_PA].copy(),
+                     prev_dv=x[X_PU].copy(), t=float(x[X_T]))
+
+
+@njit(cache=True)
+def mechanize_packed(x, dtheta, dv, heights, dt):
+    """:func:`mechanize` of a packed state (:func:`pack_state`), without recording or input
+    checks (a numba kernel, for the estimators' epoch kernels): the packed state at the end."""
+    return _mechanize_kernel(x, dtheta, dv, heights, dt, 0)[0]
 
 
 def mechanize(state, dtheta, dv, heights, dt, record_every=0):
@@ -298,13 +309,13 @@ def mechanize(state, dtheta, dv, heights, dt, record_every=0):
     record_every = int(record_every)
     if record_every < 0:
         raise ValueError(f"record_every must be >= 0; got {record_every}")
-    x, rec = _mechanize_kernel(_pack(state), dtheta, dv, heights, float(dt), record_every)
+    x, rec = _mechanize_kernel(pack_state(state), dtheta, dv, heights, float(dt), record_every)
     history = None
     if record_every > 0:
         history = SinsHistory(index=rec[:, 0].astype(np.int64), t=rec[:, 1], lat=rec[:, 2],
                               lon=rec[:, 3], h=rec[:, 4], v_enu=rec[:, 5:8],
                               q_bn=rec[:, 8:12])
-    return _unpack(x), history
+    return unpack_state(x), history
 
 
 def apply_correction(state, phi_enu, dv_enu, dlat, dlon, dgyro_bias=None, daccel_bias=None):
@@ -344,20 +355,24 @@ def apply_correction(state, phi_enu, dv_enu, dlat, dlon, dgyro_bias=None, daccel
     if phi.shape != (3,) or dvel.shape not in ((2,), (3,)):
         raise ValueError(f"phi_enu must have shape (3,) and dv_enu (2,) or (3,); got "
                          f"{phi.shape} and {dvel.shape}")
-    q = np.array(quat_multiply_single(quat_from_rotvec_single(phi), np.asarray(state.q_bn, float)))
-    v = state.v_enu.astype(float)
-    v[:dvel.size] -= dvel
-    bias = state.gyro_bias_rad_s.astype(float)
-    if dgyro_bias is not None:
-        bias = bias + np.asarray(dgyro_bias, float).reshape(3)
-    accel_bias = state.accel_bias_m_s2.astype(float)
-    if daccel_bias is not None:
-        accel_bias = accel_bias + np.asarray(daccel_bias, float).reshape(3)
-    return SinsState(q_bn=q / np.linalg.norm(q), v_enu=v, lat=state.lat - float(dlat),
-                     lon=state.lon - float(dlon), h=state.h, gyro_bias_rad_s=bias,
-                     accel_bias_m_s2=accel_bias,
-                     prev_dtheta=state.prev_dtheta.copy(), prev_dv=state.prev_dv.copy(),
-                     t=state.t)
+    dgyro = np.zeros(3) if dgyro_bias is None else np.asarray(dgyro_bias, float).reshape(3)
+    daccel = np.zeros(3) if daccel_bias is None else np.asarray(daccel_bias, float).reshape(3)
+    return unpack_state(correct_packed(pack_state(state), phi, dvel, float(dlat), float(dlon), dgyro, daccel))
+
+
+@njit(cache=True)
+def correct_packed(x, phi_enu, dv_enu, dlat, dlon, dgyro_bias, daccel_bias):
+    """:func:`apply_correction` of a packed state (:func:`pack_state`; a numba kernel, for the
+    EKF's update kernel): a new packed state. ``dv_enu`` has 2 or 3 entries; the bias
+    corrections are (3,) each (zeros for none)."""
+    x = x.copy()
+    x[X_Q] = quat_normalize_single(quat_multiply_single(quat_from_rotvec_single(phi_enu), x[X_Q]))
+    x[X_V.start:X_V.start + dv_enu.shape[0]] -= dv_enu
+    x[X_LAT] -= dlat
+    x[X_LON] -= dlon
+    x[X_BG] += dgyro_bias
+    x[X_BA] += daccel_bias
+    return x
 
 
 def platform_error(q_computed, q_true):

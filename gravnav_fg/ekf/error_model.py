@@ -69,14 +69,15 @@ def system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s, accel_tau_s=None):
         Correlation time of the accelerometer-bias states, s (``numpy.inf``: random walk);
         ``None`` (default) leaves them out, the paper's model.
     """
-    return _system_matrices(float(lat), float(h), np.asarray(v_enu, float), np.asarray(f_enu, float),
+    return system_matrices_kernel(float(lat), float(h), np.asarray(v_enu, float), np.asarray(f_enu, float),
                             np.ascontiguousarray(c_bn, float), float(markov_tau_s),
                             np.nan if accel_tau_s is None else float(accel_tau_s), accel_tau_s is not None)
 
 
 @njit(cache=True)
-def _system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s, accel_tau_s, accel_states):
-    """:func:`system_matrices` (a numba kernel: the EKF and the bounds call it every epoch)."""
+def system_matrices_kernel(lat, h, v_enu, f_enu, c_bn, markov_tau_s, accel_tau_s, accel_states):
+    """:func:`system_matrices` as a numba kernel (the EKF's epoch kernel and the bounds call it
+    every epoch): ``accel_tau_s`` NaN and ``accel_states`` False for the paper's model."""
     v_e, v_n = v_enu[0], v_enu[1]
     r_m, r_n = radii(lat)
     rm, rn = r_m + h, r_n + h
@@ -153,7 +154,9 @@ def _van_loan_split(e):
 
 
 @njit(cache=True)
-def _discretize_series(a, g, q_psd, dt, order):
+def discretize_series(a, g, q_psd, dt, order):
+    """:func:`discretize` with the Taylor series of ``order`` (a numba kernel, for the EKF's
+    epoch kernel)."""
     return _van_loan_split(_expm_series(_van_loan_matrix(a, g, q_psd, dt), order))
 
 
@@ -174,5 +177,5 @@ def discretize(a, g, q_psd, dt, order=None):
     """
     a, g, q_psd = (np.ascontiguousarray(x, float) for x in (a, g, q_psd))
     if order is not None:
-        return _discretize_series(a, g, q_psd, float(dt), int(order))
+        return discretize_series(a, g, q_psd, float(dt), int(order))
     return _van_loan_split(expm(_van_loan_matrix(a, g, q_psd, float(dt))))

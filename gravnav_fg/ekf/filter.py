@@ -47,6 +47,7 @@ Gauss-Markov process, so the SINS's gyro compensation decays by exp(-dt/tau) bet
 the residual gyro error then obeys the same Markov model the filter assumes.
 """
 
+import bisect
 import time
 from dataclasses import dataclass, field, replace
 
@@ -60,14 +61,16 @@ from ..measurements import (GRAVITY_INTERVAL_S, GravityModel, gravity_bin, gravi
                             log_residual_body, log_residual_enu, MapErrorModel, map_error_model_from_scenario,
                             position_fix_residual, position_jacobian_m)
 from ..schema import build_dataclass
-from ..sins import apply_correction, mechanize
+from ..sins import (N_X, X_BA, X_BG, X_H, X_LAT, X_LON, X_Q, X_V, correct_packed, mechanize_packed, pack_state,
+                    unpack_state)
 from ..solution import Innovations, Solution, Track
 from ..imu_timeline import ImuBuffer
 from ..metrics import chi2_quantile
 from ..online import TimeOrder, refuse_non_finite, run_pushed
 from ..rows import RowTable
 from ..start import estimator_scenario, initial_sins_state
-from .error_model import DV, EPS, N_STATES, N_STATES_ACCEL, NABLA, PHI, POS, discretize, system_matrices
+from .error_model import (DV, EPS, N_STATES, N_STATES_ACCEL, NABLA, PHI, POS, discretize_series,
+                          system_matrices_kernel)
 
 
 #: Floors of the measurement sigmas, so that a noise-free sensor spec keeps S invertible.
@@ -186,32 +189,64 @@ def initial_covariance(uncertainty, lat, h, markov_sigma_rad_s, accel_bias_sigma
 
 
 @njit(cache=True)
-def _joseph_update(p, h_mat, r_mat, z, gate):
-    """The numbers of :func:`_gated_update` (a numba kernel): (posterior P, S, passed the
-    gate, error-state estimate dx)."""
+def _propagate(x, dtheta, dv, heights, dt, q_psd, markov_tau_s, accel_tau_s, accel_states, order):
+    """The SINS and error-model half of an epoch (a numba kernel): mechanize the packed state
+    ``x`` (:func:`gravnav_fg.sins.pack_state`) over the increments, decay its gyro Markov
+    compensation, and discretize Eq. (1) at the new state over the interval (the mean specific
+    force of the interval, in ENU at the new attitude). Returns (x, Phi, Q_d)."""
+    x = mechanize_packed(x, dtheta, dv, heights, dt)
+    interval = dtheta.shape[0] * dt
+    x[X_BG] *= np.exp(-interval * (1.0 / markov_tau_s))
+    c_bn = dcm_from_quat_single(x[X_Q])
+    f_body = np.zeros(3)
+    for i in range(dv.shape[0]):
+        f_body += dv[i]
+    a, g = system_matrices_kernel(x[X_LAT], x[X_H], x[X_V], c_bn @ (f_body / interval), c_bn, markov_tau_s,
+                                  accel_tau_s, accel_states)
+    phi, q_d = discretize_series(a, g, q_psd, interval, order)
+    return x, phi, q_d
+
+
+@njit(cache=True)
+def _update_kernel(x, p, h_mat, r_mat, z, gate, accel_states):
+    """Chi-square-gated Joseph-form update with closed-loop feedback into the packed SINS state
+    ``x`` and error-state reset (a numba kernel). Returns (x, posterior P, S, passed the gate
+    (z^T S^-1 z <= gate), error-state estimate dx); gated out, x and P are unchanged and dx is
+    zero. The attitude, velocity, position and gyro-bias entries of dx are fed back here, the
+    accelerometer-bias entries when ``accel_states``; a map-error entry is the caller's."""
     s = h_mat @ p @ h_mat.T + r_mat
     if z @ np.linalg.solve(s, z) > gate:
-        return p, s, False, np.zeros(p.shape[0])
+        return x, p, s, False, np.zeros(p.shape[0])
     k = np.linalg.solve(s, h_mat @ p).T
     i_kh = np.eye(p.shape[0]) - k @ h_mat
     p = i_kh @ p @ i_kh.T + k @ r_mat @ k.T
-    return 0.5 * (p + p.T), s, True, k @ z
+    dx = k @ z
+    daccel = np.zeros(3)
+    if accel_states:
+        daccel[:] = dx[NABLA]
+    dlat, dlon = dx[POS.start], dx[POS.start + 1]
+    return correct_packed(x, dx[PHI], dx[DV], dlat, dlon, dx[EPS], daccel), 0.5 * (p + p.T), s, True, dx
 
 
-def _gated_update(state, p, h_mat, r_mat, z, gate, accel_bias_states):
-    """Chi-square-gated Joseph-form update with closed-loop feedback and error-state reset.
+def _gated_update(x, p, h_mat, r_mat, z, gate, accel_bias_states):
+    """:func:`_update_kernel` with its arguments as its kernel takes them."""
+    return _update_kernel(x, p, h_mat, np.ascontiguousarray(r_mat, float), np.asarray(z, float), float(gate),
+                          accel_bias_states)
 
-    Returns the corrected SINS state, the posterior covariance, the innovation covariance S,
-    whether the measurement passed the gate (z^T S^-1 z <= gate) and the estimated error
-    state (zero when gated out; its map-error entry, if any, is the caller's to feed back;
-    the accelerometer-bias entries, where ``p`` has them, are fed back here).
-    """
-    p, s, accepted, dx = _joseph_update(p, h_mat, np.ascontiguousarray(r_mat, float), np.asarray(z, float),
-                                        float(gate))
-    if accepted:
-        state = apply_correction(state, dx[PHI], dx[DV], dx[5], dx[6], dgyro_bias=dx[EPS],
-                                 daccel_bias=dx[NABLA] if accel_bias_states else None)
-    return state, p, s, accepted, dx
+
+def _covariance_layout(n_states, accel_bias_states):
+    """What :class:`Ekf` records of its covariance P (n_states, n_states) at each epoch: (flat
+    indices into P, {block: (its span in the recorded row, its shape)}): the variances of every
+    state, then the attitude, velocity, position (lat, lon) and gyro-bias blocks (and the
+    accelerometer-bias block, with those states)."""
+    flat = np.arange(n_states * n_states).reshape(n_states, n_states)
+    blocks = {"variance": np.diagonal(flat), "att": flat[PHI, PHI], "vel": flat[DV, DV], "pos": flat[POS, POS],
+              "gyro_bias": flat[EPS, EPS], **({"accel_bias": flat[NABLA, NABLA]} if accel_bias_states else {})}
+    spans, start = {}, 0
+    for name, block in blocks.items():
+        spans[name] = (slice(start, start + block.size), block.shape)
+        start += block.size
+    return np.concatenate([block.ravel() for block in blocks.values()]), spans
 
 
 class Ekf:
@@ -275,16 +310,15 @@ class Ekf:
                          "log_updates": 0, "log_rejected": 0, "imu_gap_s": 0.0}
         if fix is not None:
             self.counters["position_fixes"] = 0
-        self.state = None             # the SINS state, from the first epoch on (it needs the height)
+        self.x = None                 # the packed SINS state, from the first epoch on (it needs the height)
         self.k = 0                    # IMU grid index of the state
         self.order = TimeOrder()
         self.imu = ImuBuffer(self.t0, self.rate)
         self.depth_t, self.depth_h = [], []     # depth samples not yet used up
         self.logs, self.gravs = {}, {}         # pending measurements by grid index: (t, value)
         self.grav_bin = None
-        self.rec = RowTable(t=(), lat=(), lon=(), h=(), v=(3,), q=(4,), sig=(self.n_states,), acov=(3, 3),
-                            vcov=(2, 2), pcov=(2, 2), bg=(3,), bgcov=(3, 3),
-                            **({"ba": (3,), "bacov": (3, 3)} if self.accel_bias_states else {}))
+        self.rec_cov = _covariance_layout(self.n_states, self.accel_bias_states)
+        self.rec = RowTable(t=(), x=(N_X,), cov=(self.rec_cov[0].size,))
         self.inn = {"gravity": ([], [], [], []), "log": ([], [], [], [])}
         self.latency = []
         self.started = time.perf_counter()
@@ -366,7 +400,7 @@ class Ekf:
     def _heights(self, a, b):
         times = self.t0 + np.arange(a, b + 1) * self.dt
         heights = np.interp(times, self.depth_t, self.depth_h)
-        keep = max(0, int(np.searchsorted(self.depth_t, times[-1], side="right")) - 1)
+        keep = max(0, bisect.bisect_right(self.depth_t, times[-1]) - 1)
         del self.depth_t[:keep], self.depth_h[:keep]
         return heights
 
@@ -377,25 +411,22 @@ class Ekf:
         tuning, n_nav, dt = self.tuning, self.n_nav, self.dt
         k_prev = self.k
         heights = self._heights(k_prev, k)
-        if self.state is None:
-            self.state = initial_sins_state(self.nav_init, heights[0])
+        if self.x is None:
+            self.x = pack_state(initial_sins_state(self.nav_init, heights[0]))
         dtheta, dv, n_missing, gap_weight = self.imu.take(k_prev, k)
         interval = (k - k_prev) * dt
-        f_body = dv.sum(axis=0) / interval
-        state, _ = mechanize(self.state, dtheta, dv, heights, dt)
-        state.gyro_bias_rad_s = state.gyro_bias_rad_s * np.exp(-interval * (1.0 / tuning.markov_tau_s))
-        c_bn = dcm_from_quat_single(state.q_bn)
-        a, g = system_matrices(state.lat, state.h, state.v_enu, c_bn @ f_body, c_bn, tuning.markov_tau_s,
-                               tuning.accel_tau_s)
         q_psd = tuning.q_psd
         if n_missing:
             self.counters["imu_gap_s"] += n_missing * dt
             q_psd = q_psd.copy()
             q_psd[0:3] += self.gap_rate_psd * gap_weight / interval
             q_psd[3:6] += self.gap_accel_psd * gap_weight / interval
-        phi, q_d = discretize(a, g, q_psd, interval, order=TAYLOR_ORDER)
+        x, phi, q_d = _propagate(self.x, np.ascontiguousarray(dtheta, float), np.ascontiguousarray(dv, float), heights,
+                                 dt, q_psd, tuning.markov_tau_s,
+                                 np.nan if tuning.accel_tau_s is None else tuning.accel_tau_s, self.accel_bias_states,
+                                 TAYLOR_ORDER)
         if self.map_error.enabled:
-            phi, q_d, phi_m = self.map_error.augment(phi, q_d, np.hypot(state.v_enu[0], state.v_enu[1]) * interval)
+            phi, q_d, phi_m = self.map_error.augment(phi, q_d, np.hypot(*x[X_V][:2]) * interval)
             self.m_hat *= phi_m
         p = phi @ self.p @ phi.T + q_d
         self.k = k
@@ -404,14 +435,13 @@ class Ekf:
             t_log, v_log = self.logs.pop(k)
             h_mat = np.zeros((2, self.n_states))
             if self.log_model == "enu":
-                z = log_residual_enu(state.v_enu, v_log)
+                z = log_residual_enu(x[X_V], v_log)
                 h_mat[:, DV] = np.eye(2)
             else:
-                z, jac_v, jac_phi = log_residual_body(state.q_bn, state.v_enu, v_log)
+                z, jac_v, jac_phi = log_residual_body(x[X_Q], x[X_V], v_log)
                 h_mat[:, DV] = jac_v[:, :2]
                 h_mat[:, PHI] = jac_phi
-            state, p, s, accepted, dx = _gated_update(state, p, h_mat, self.r_log, z, self.gate_2,
-                                                      self.accel_bias_states)
+            x, p, s, accepted, dx = _gated_update(x, p, h_mat, self.r_log, z, self.gate_2, self.accel_bias_states)
             if self.map_error.enabled:         # the log moves m through its correlation with position
                 self.m_hat += dx[n_nav]
             self.counters["log_updates" if accepted else "log_rejected"] += 1
@@ -420,17 +450,18 @@ class Ekf:
         fix = self.fix
         if fix is not None and self.counters["position_fixes"] == 0 and t_k >= fix.t_s - 0.5 * dt:
             h_mat = np.zeros((2, self.n_states))
-            h_mat[:, POS] = position_jacobian_m(state.lat, state.h)
-            z = position_fix_residual(state.lat, state.lon, state.h, fix)
-            state, p, _, _, dx = _gated_update(state, p, h_mat, fix.cov_en_m2, z, np.inf, self.accel_bias_states)
+            h_mat[:, POS] = position_jacobian_m(x[X_LAT], x[X_H])
+            z = position_fix_residual(x[X_LAT], x[X_LON], x[X_H], fix)
+            x, p, _, _, dx = _gated_update(x, p, h_mat, fix.cov_en_m2, z, np.inf, self.accel_bias_states)
             if self.map_error.enabled:
                 self.m_hat += dx[n_nav]
             self.counters["position_fixes"] += 1
         grav = self.gravs.pop(k, None)
         if grav is not None and (fix is None or grav[0] > fix.t_s + 0.5 * dt):
             t_grav, g_meas = grav
-            z, jac, inside = gravity_residual(self.map_db, state.lat, state.lon, state.h, state.v_enu[0],
-                                              state.v_enu[1], g_meas, self.gmodel)
+            v_e, v_n = x[X_V][:2]
+            z, jac, inside = gravity_residual(self.map_db, float(x[X_LAT]), float(x[X_LON]), float(x[X_H]), v_e, v_n,
+                                              g_meas, self.gmodel)
             if not inside:
                 self.counters["gravity_outside_map"] += 1
             else:
@@ -439,35 +470,39 @@ class Ekf:
                 if self.map_error.enabled:
                     h_mat[0, n_nav] = 1.0
                     z -= self.m_hat
-                state, p, s, accepted, dx = _gated_update(state, p, h_mat, self.r_grav, np.array([z]), self.gate_1,
-                                                          self.accel_bias_states)
+                x, p, s, accepted, dx = _gated_update(x, p, h_mat, self.r_grav, np.array([z]), self.gate_1,
+                                                      self.accel_bias_states)
                 if self.map_error.enabled:
                     self.m_hat += dx[n_nav]
                 self.counters["gravity_updates" if accepted else "gravity_rejected"] += 1
                 for lst, val in zip(self.inn["gravity"], (t_grav, z, s, accepted)):
                     lst.append(val)
-        self.state, self.p = state, p
+        self.x, self.p = x, p
         self.latency.append(time.perf_counter() - tick)
         if k % self.step == 0:
             self._record(t_k)
 
     def _record(self, t):
-        state, p = self.state, self.p
-        jpos = position_jacobian_m(state.lat, state.h)
-        accel = {"ba": state.accel_bias_m_s2, "bacov": p[NABLA, NABLA]} if self.accel_bias_states else {}
-        self.rec.append(t=t, lat=state.lat, lon=state.lon, h=state.h, v=state.v_enu, q=state.q_bn,
-                        sig=np.sqrt(np.diag(p)), acov=p[PHI, PHI], vcov=p[DV, DV], pcov=jpos @ p[POS, POS] @ jpos.T,
-                        bg=state.gyro_bias_rad_s, bgcov=p[EPS, EPS], **accel)
+        self.rec.append(t=t, x=self.x, cov=self.p.ravel()[self.rec_cov[0]])
+
+    @property
+    def state(self):
+        """The SINS state (:class:`gravnav_fg.sins.SinsState`) at the newest epoch; None before the first."""
+        return None if self.x is None else unpack_state(self.x)
 
     # ---------------------------------------------------------------- output
     def track(self, start=0):
         """The filtered track from propagation epoch ``start`` (0: all so far; -1: the newest)."""
         part = self.rec.columns(start)
-        return Track(t=part["t"], lat=part["lat"], lon=part["lon"], h=part["h"], v_enu=part["v"], q_bn=part["q"],
-                     att_cov_rad2=part["acov"], vel_cov_m2_s2=part["vcov"], pos_cov_m2=part["pcov"],
-                     gyro_bias_rad_s=part["bg"], gyro_bias_cov_rad2_s2=part["bgcov"],
-                     accel_bias_m_s2=part.get("ba"), accel_bias_cov_m2_s4=part.get("bacov"),
-                     extra={"sigma_state": part["sig"]})
+        x, cov = part["x"], part["cov"]
+        blocks = {name: cov[:, span].reshape(len(cov), *shape) for name, (span, shape) in self.rec_cov[1].items()}
+        jpos = position_jacobian_m(x[:, X_LAT], x[:, X_H])
+        return Track(t=part["t"], lat=x[:, X_LAT], lon=x[:, X_LON], h=x[:, X_H], v_enu=x[:, X_V], q_bn=x[:, X_Q],
+                     att_cov_rad2=blocks["att"], vel_cov_m2_s2=blocks["vel"],
+                     pos_cov_m2=jpos @ blocks["pos"] @ np.swapaxes(jpos, 1, 2),
+                     gyro_bias_rad_s=x[:, X_BG], gyro_bias_cov_rad2_s2=blocks["gyro_bias"],
+                     accel_bias_m_s2=x[:, X_BA] if self.accel_bias_states else None,
+                     accel_bias_cov_m2_s4=blocks.get("accel_bias"), extra={"sigma_state": np.sqrt(blocks["variance"])})
 
     def recorded(self):
         """{track name: epochs recorded so far} (the one track, ``filtered``)."""

@@ -18,7 +18,8 @@ MATCHING_BOUND = {"ekf": "filter", "ekf-map": "filter", "ekf-full": "filter", "f
 
 class RunAverage:
     """Sums of a per-epoch quantity over runs, on the first run's epochs (later runs are
-    matched by time within 1 us; non-finite values do not count)."""
+    matched by time within 1 us; non-finite values do not count). A run's epochs increase, so
+    each matches at most one of the first run's."""
 
     def __init__(self):
         self.t = None
@@ -33,8 +34,8 @@ class RunAverage:
         ok = np.abs(self.t[idx] - t) <= 1e-6
         v = values[ok]
         finite = np.isfinite(v)
-        np.add.at(self.total, idx[ok], np.where(finite, v, 0.0))
-        np.add.at(self.count, idx[ok], finite)
+        self.total[idx[ok]] += np.where(finite, v, 0.0)
+        self.count[idx[ok]] += finite
 
     def mean(self, runs):
         """(t, mean over runs) at the epochs where all ``runs`` runs contributed every component."""

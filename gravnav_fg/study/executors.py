@@ -24,13 +24,16 @@ def _worker_ignores_sigint():
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
-#: The modules every study task needs, imported once into the fork server that starts the
+#: The modules the study's tasks need, imported once into the fork server that starts the
 #: workers (each worker is then a fresh fork of it, not a new interpreter importing them again:
 #: about 1.2 s less per task), and numba made ready there (:mod:`.numba_ready`: 0.3 s less per
-#: task). GTSAM (the smoothers', 43 MB) and the point-mass filter's SciPy modules are not among
-#: them, so that an EKF's worker does not carry them.
+#: task). GTSAM and the smoothers' modules are among them: a smoother's worker then starts
+#: 0.2 s sooner and its peak is about 20 MB lower than when it imported them itself (300 min,
+#: 5-s keyframes: isam2 320 against 342 MB), while an EKF's worker carries about 15 MB of them.
+#: The point-mass filter's and the simulation's SciPy modules (scipy.signal with scipy.stats,
+#: about 1 s and 45 MB, in every worker) are not: only two tasks per run use them.
 WORKER_PRELOAD = ("gravnav_fg.study.tasks", "gravnav_fg.estimators", "gravnav_fg.ekf.filter", "gravnav_fg.simulation",
-                  "gravnav_fg.gravity.io", "gravnav_fg.study.numba_ready")
+                  "gravnav_fg.gravity.io", "gravnav_fg.graph.modes", "gravnav_fg.study.numba_ready")
 
 
 def _worker_context():

@@ -180,8 +180,8 @@ HEAVY_SCIPY = ("scipy.signal", "scipy.stats", "scipy.optimize")
 
 
 def test_a_study_worker_loads_no_heavy_scipy_module():
-    # and what a smoother's worker adds, and a handover's given the point-mass solution
-    modules = WORKER_PRELOAD + ("gravnav_fg.graph.modes", "gravnav_fg.pmf")
+    # and what a handover's worker adds, given the point-mass solution
+    modules = WORKER_PRELOAD + ("gravnav_fg.pmf",)
     code = (f"import importlib, sys\nfor m in {modules!r}: importlib.import_module(m)\n"
             f"print(' '.join(m for m in {HEAVY_SCIPY!r} if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

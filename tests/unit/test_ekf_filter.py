@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from gravnav_fg import metrics
-from gravnav_fg.ekf.filter import EkfConfig, _joseph_update, run_ekf
+from gravnav_fg.ekf.filter import EkfConfig, _update_kernel, run_ekf
 from gravnav_fg.estimators import run_estimator
 from gravnav_fg.simulation import build_field_and_map, simulate
+from gravnav_fg.sins import SinsState, correct_packed, pack_state
 from gravnav_fg.trajectory import generate_truth
 
 from _paper import paper_scenario as _scenario
@@ -16,22 +17,27 @@ from _paper import paper_scenario as _scenario
 @pytest.mark.parametrize("n_meas", [1, 2])
 def test_joseph_update_is_the_information_form_posterior_and_gates(n_meas):
     """P+ = (P^-1 + H^T R^-1 H)^-1 and dx = P+ H^T R^-1 z (the information form, an independent
-    derivation of the Kalman update); a z beyond the gate leaves P untouched."""
+    derivation of the Kalman update), dx fed back into the SINS state; a z beyond the gate
+    leaves P and the state untouched."""
     rng = np.random.default_rng(7)
     root = rng.normal(size=(13, 13))
     p = root @ root.T + 13 * np.eye(13)
     h = rng.normal(size=(n_meas, 13))
     r = np.diag(rng.uniform(0.5, 2.0, n_meas))
     z = rng.normal(size=n_meas)
-    post, s, accepted, dx = _joseph_update(p, h, r, z, 1e9)
+    x = pack_state(SinsState(q_bn=np.array([1.0, 0.0, 0.0, 0.0]), v_enu=np.array([3.0, 4.0, 0.1]), lat=0.5, lon=1.0,
+                             h=-10.0))
+    x_post, post, s, accepted, dx = _update_kernel(x, p, h, r, z, 1e9, True)
     info = np.linalg.inv(np.linalg.inv(p) + h.T @ np.linalg.inv(r) @ h)
     assert accepted
     np.testing.assert_allclose(s, h @ p @ h.T + r, rtol=1e-12)
     np.testing.assert_allclose(post, info, rtol=0, atol=1e-10 * np.abs(info).max())
     np.testing.assert_allclose(dx, info @ h.T @ np.linalg.solve(r, z), rtol=0, atol=1e-10 * np.abs(dx).max())
+    np.testing.assert_array_equal(x_post, correct_packed(x, dx[0:3], dx[3:5], dx[5], dx[6], dx[7:10], dx[10:13]))
     nis = float(z @ np.linalg.solve(s, z))
-    same, _, accepted, dx = _joseph_update(p, h, r, z, 0.999 * nis)
-    assert not accepted and np.array_equal(same, p) and not dx.any()
+    x_same, same, _, accepted, dx = _update_kernel(x, p, h, r, z, 0.999 * nis, True)
+    assert not accepted and np.array_equal(same, p) and np.array_equal(x_same, x) and not dx.any()
+
 
 @pytest.mark.parametrize("model", ["paper", "full"])
 def test_error_free_sensors_and_exact_map_stay_on_truth(model):
