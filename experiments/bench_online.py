@@ -37,6 +37,11 @@ latency, and its memory over a long run fed sample block by sample block.
    and each estimator's mean task wall time per run (where the time goes) and the largest peak
    resident set of its workers.
 
+Parts 3 and 4 first run a one-run, 3-min study, unmeasured, so that numba's kernels are in its
+cache (:func:`compile_kernels`): their figures are those of an installed package, not of a
+fresh checkout's first study, whose first tasks compile the kernels (an EKF's worker then
+takes about 30 s more and starts at about 390 MB).
+
 ``--keyframe-s`` runs the smoothers of parts 2-4 with that keyframe interval
 (``[estimator.graph] dt_kf_s``; default the package's, 1 s; the live part keeps the default):
 the smoothers' cost and the whole-run graphs' memory are per keyframe, and 5-s keyframes keep
@@ -45,6 +50,7 @@ the 1-s accuracy (``tests/unit/test_graph_modes.py``).
 ``--parts`` runs some of them (default all). Exits 1 when a figure could not be measured.
 """
 
+import functools
 import io
 import queue
 import sys
@@ -141,14 +147,29 @@ def worker(path, map_path, name, keyframe_s=None):
 STUDY_RUNS = 20
 
 
+@functools.cache
+def compile_kernels(seed):
+    """Have numba compile every kernel of a study into its cache (a one-run, 3-min study, once
+    per process), so that the measured study's and workers' figures are those of an installed
+    package: a fresh checkout's first study compiles them in its first tasks, where an EKF's
+    worker then takes about 30 s more and starts at about 390 MB instead of 170 MB."""
+    from gravnav_fg.study import run_study
+
+    with tempfile.TemporaryDirectory() as directory:
+        run_study(Path(directory) / "study", estimators=AIDED, scenario=PAPER_SCENARIO, runs=1, seed=seed,
+                  duration_s=180.0, progress=False)
+
+
 def study_figures(runs, minutes, seed, directory, keyframe_s=None):
     """(wall time s of the headline study, {estimator: (mean task wall s per run, largest
     worker peak RSS MB)}); the smoothers' keyframes every ``keyframe_s`` (default the package's)."""
     from gravnav_fg.study import run_study
 
+    config = keyframes_config(keyframe_s, directory)
+    compile_kernels(seed)
     started = time.perf_counter()
     study = run_study(Path(directory) / "study", estimators=AIDED, scenario=PAPER_SCENARIO, runs=runs, seed=seed,
-                      duration_s=minutes * 60.0, config=keyframes_config(keyframe_s, directory))
+                      duration_s=minutes * 60.0, config=config)
     wall = time.perf_counter() - started
     if study.failures:
         print(f"study failures: {study.failures}")
@@ -211,10 +232,11 @@ def workers_part(args):
 
     minutes = args.worker_minutes or (30.0 if args.quick else 300.0)
     with tempfile.TemporaryDirectory() as directory:
+        config = keyframes_config(args.keyframe_s, directory)
+        compile_kernels(args.seed)
         stream, map_path = simulated_files(minutes * 60.0, args.seed, directory)
         study = run_study(Path(directory) / "study", estimators=WORKER_ESTIMATORS,
-                          streams=[stream], map_path=map_path, bounds=False, progress=False,
-                          config=keyframes_config(args.keyframe_s, directory))
+                          streams=[stream], map_path=map_path, bounds=False, progress=False, config=config)
     if study.failures:
         print(f"study failures: {study.failures}")
         return False
