@@ -2,6 +2,7 @@
 
 import concurrent.futures as cf
 import json
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -67,6 +68,14 @@ def _prepare(spec):
         from ..gravity.io import write_grid
         write_grid(scenario_products(spec.scenario_text, spec.scenario_source)[2][1], out / "map.nc")
         write_text_atomic(key + "\n", stamp)
+
+
+def simulation_groups(runs, workers):
+    """The runs to simulate split into one task per worker (at most): consecutive runs, as even
+    as they go. A task's runs share the true trajectory and the map it makes (about half of a
+    run's simulation), and there is still one task for each worker to start with."""
+    n = min(len(runs), workers)
+    return [tuple(runs[i * len(runs) // n:(i + 1) * len(runs) // n]) for i in range(n)]
 
 
 def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(), map_path=None, lag_s=60.0,
@@ -152,12 +161,15 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
                 else:
                     submit(run, name, stream_file, sha)
 
+        unsimulated = []
         for run in range(spec.n_runs):
             path = stream_path(spec, run)
             if path.exists():
                 schedule(run, str(path), stream_hash(path))
             else:
-                pending[pool.submit(simulate_task, spec, run)] = ("simulate", run, None)
+                unsimulated.append(run)
+        for runs in simulation_groups(unsimulated, workers or os.cpu_count()):
+            pending[pool.submit(simulate_task, spec, runs)] = ("simulate", runs, None)
         try:
             while pending:
                 finished, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
@@ -170,12 +182,22 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
                     except InputError:
                         raise  # the user's input is at fault: every other task would fail alike
                     except Exception as exc:  # noqa: BLE001 -- one failed task must not end the study
-                        failures.append({"run": run, "estimator": name or "simulate",
-                                         "error": f"{type(exc).__name__}: {exc}"})
-                        bar.update(len(spec.estimators) + spec.bounds if kind == "simulate" else 1)
+                        error = f"{type(exc).__name__}: {exc}"
+                        if kind != "simulate":
+                            failures.append({"run": run, "estimator": name, "error": error})
+                            bar.update(1)
+                            continue
+                        for r in run:     # the task's runs saved before it failed go on
+                            path = stream_path(spec, r)
+                            if path.exists():
+                                schedule(r, str(path), stream_hash(path))
+                            else:
+                                failures.append({"run": r, "estimator": "simulate", "error": error})
+                                bar.update(len(spec.estimators) + spec.bounds)
                         continue
                     if kind == "simulate":
-                        schedule(run, value["stream"], value["sha256"])
+                        for made in value:
+                            schedule(made["run"], made["stream"], made["sha256"])
                     else:
                         executed.append((run, name))
                         done[(run, name)] = result_path(spec, run, name, value["stream_sha256"])

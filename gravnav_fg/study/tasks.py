@@ -1,5 +1,5 @@
-"""The work of one study task, run in a worker: simulate a run, run an estimator on it, compute
-its bounds; each writes its file atomically and returns a summary dict.
+"""The work of one study task, run in a worker: simulate runs, run an estimator on a run or
+compute a run's bounds; each writes its files atomically and returns what it made.
 
 Cost: each local task runs in a new worker process, forked from a server that has the common
 modules imported (:data:`.executors.WORKER_PRELOAD`), so every estimator starts from the same
@@ -83,17 +83,22 @@ def study_stream(spec, run):
     return stream, _map_for(spec, stream)
 
 
-def simulate_task(spec, run):
-    """Simulate run ``run`` and save its stream (unless already saved); returns its file and
+def simulate_task(spec, runs):
+    """Simulate the runs ``runs`` one after the other and save each one's stream as it is made
+    (unless already saved): the runs of a task share the true trajectory and the map, made once
+    (:func:`scenario_products`; 2-3 s of a 300-min run's 5 s). Returns, per run, its file and
     SHA-256."""
     from ..simulation import simulate
 
-    path = stream_path(spec, run)
-    if not path.exists():
-        scenario, truth, field_and_map = scenario_products(spec.scenario_text, spec.scenario_source)
-        stream, _ = simulate(scenario, run_seed(spec.seed, run), field_and_map=field_and_map, truth=truth)
-        write_stream(stream, path)
-    return {"run": run, "stream": str(path), "sha256": stream_hash(path)}
+    done = []
+    for run in runs:
+        path = stream_path(spec, run)
+        if not path.exists():
+            scenario, truth, field_and_map = scenario_products(spec.scenario_text, spec.scenario_source)
+            stream, _ = simulate(scenario, run_seed(spec.seed, run), field_and_map=field_and_map, truth=truth)
+            write_stream(stream, path)
+        done.append({"run": run, "stream": str(path), "sha256": stream_hash(path)})
+    return done
 
 
 def proc_status_mb(field):

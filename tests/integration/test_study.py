@@ -18,6 +18,7 @@ from gravnav_fg.estimators import REFERENCE
 from gravnav_fg.report.tables import EFFICIENCY_TITLE
 from gravnav_fg.study import BOUND, MATCHING_BOUND, find_pair, result_path, run_seed, run_study, stream_path
 from gravnav_fg.study.executors import WORKER_PRELOAD
+from gravnav_fg.study.run import simulation_groups
 from gravnav_fg.scenario import with_duration
 from gravnav_fg.scenario import parse_scenario
 from gravnav_fg.simulation import simulate
@@ -71,6 +72,22 @@ def test_estimators_of_a_run_read_byte_identical_streams(study):
     copy = Path(spec.out) / "again.nc"
     write_stream(again, copy)
     assert stream_hash(copy) == stream_hash(stream_path(spec, 1))
+
+
+def test_runs_simulated_in_one_task_are_each_the_run_simulated_alone(tmp_path):
+    """A study simulates its runs in one task per worker, consecutive runs together (they share
+    the true trajectory and the map, made once), each stream byte for byte its run's alone."""
+    assert simulation_groups([0, 1, 2, 3, 4], 2) == [(0, 1), (2, 3, 4)]
+    assert simulation_groups([7], 2) == [(7,)] and simulation_groups([], 2) == []
+    study = run_study(tmp_path / "study", "ekf", scenario=PAPER, runs=2, seed=3, duration_s=150.0, workers=1,
+                      bounds=False, reference=False, progress=False)
+    assert study.failures == [] and len(study.summaries) == 2
+    spec = study.spec
+    scenario = parse_scenario(spec.scenario_text, spec.scenario_source)
+    for run in range(2):
+        alone, _ = simulate(scenario, run_seed(spec.seed, run))
+        write_stream(alone, tmp_path / f"alone{run}.nc")
+        assert stream_hash(tmp_path / f"alone{run}.nc") == stream_hash(stream_path(spec, run))
 
 
 def test_study_report_files_hold_every_estimator(study):
