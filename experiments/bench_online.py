@@ -156,8 +156,10 @@ def compile_kernels(seed):
     from gravnav_fg.study import run_study
 
     with tempfile.TemporaryDirectory() as directory:
-        run_study(Path(directory) / "study", estimators=AIDED, scenario=PAPER_SCENARIO, runs=1, seed=seed,
-                  duration_s=180.0, progress=False)
+        study = run_study(Path(directory) / "study", estimators=AIDED, scenario=PAPER_SCENARIO, runs=1, seed=seed,
+                          duration_s=180.0, progress=False)
+    if study.failures:
+        raise RuntimeError(f"could not measure: the study that compiles the kernels failed: {study.failures}")
 
 
 def study_figures(runs, minutes, seed, directory, keyframe_s=None):

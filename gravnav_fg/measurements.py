@@ -255,5 +255,6 @@ def position_jacobian_m(lat, h):
     (2, 2) matrix, or (..., 2, 2) for arrays of latitudes and heights."""
     r_m, r_n = earth.radii(lat)
     east, north = (r_n + h) * np.cos(lat), r_m + h
-    jac = np.array([[0.0 * east, east], [north, 0.0 * north]])
+    zero = np.zeros_like(east)
+    jac = np.array([[zero, east], [north, zero]])
     return jac if jac.ndim == 2 else np.moveaxis(jac, (0, 1), (-2, -1))

@@ -70,8 +70,8 @@ def system_matrices(lat, h, v_enu, f_enu, c_bn, markov_tau_s, accel_tau_s=None):
         ``None`` (default) leaves them out, the paper's model.
     """
     return system_matrices_kernel(float(lat), float(h), np.asarray(v_enu, float), np.asarray(f_enu, float),
-                            np.ascontiguousarray(c_bn, float), float(markov_tau_s),
-                            np.nan if accel_tau_s is None else float(accel_tau_s), accel_tau_s is not None)
+                                  np.ascontiguousarray(c_bn, float), float(markov_tau_s),
+                                  np.nan if accel_tau_s is None else float(accel_tau_s), accel_tau_s is not None)
 
 
 @njit(cache=True)

@@ -61,7 +61,7 @@ from ..measurements import (GRAVITY_INTERVAL_S, GravityModel, gravity_bin, gravi
                             log_residual_body, log_residual_enu, MapErrorModel, map_error_model_from_scenario,
                             position_fix_residual, position_jacobian_m)
 from ..schema import build_dataclass
-from ..sins import (N_X, X_BA, X_BG, X_H, X_LAT, X_LON, X_Q, X_V, correct_packed, mechanize_packed, pack_state,
+from ..sins import (X_BA, X_BG, X_H, X_LAT, X_LON, X_PA, X_Q, X_V, correct_packed, mechanize_packed, pack_state,
                     unpack_state)
 from ..solution import Innovations, Solution, Track
 from ..imu_timeline import ImuBuffer
@@ -318,7 +318,7 @@ class Ekf:
         self.logs, self.gravs = {}, {}         # pending measurements by grid index: (t, value)
         self.grav_bin = None
         self.rec_cov = _covariance_layout(self.n_states, self.accel_bias_states)
-        self.rec = RowTable(t=(), x=(N_X,), cov=(self.rec_cov[0].size,))
+        self.rec = RowTable(t=(), x=(X_PA.start,), cov=(self.rec_cov[0].size,))   # x without its coning memory
         self.inn = {"gravity": ([], [], [], []), "log": ([], [], [], [])}
         self.latency = []
         self.started = time.perf_counter()
@@ -483,7 +483,7 @@ class Ekf:
             self._record(t_k)
 
     def _record(self, t):
-        self.rec.append(t=t, x=self.x, cov=self.p.ravel()[self.rec_cov[0]])
+        self.rec.append(t=t, x=self.x[:X_PA.start], cov=self.p.ravel()[self.rec_cov[0]])
 
     @property
     def state(self):

@@ -29,7 +29,7 @@ def _worker_ignores_sigint():
 #: about 1.2 s less per task), and numba made ready there (:mod:`.numba_ready`: 0.3 s less per
 #: task). GTSAM and the smoothers' modules are among them: a smoother's worker then starts
 #: 0.2 s sooner and its peak is about 20 MB lower than when it imported them itself (300 min,
-#: 5-s keyframes: isam2 320 against 342 MB), while an EKF's worker carries about 15 MB of them.
+#: 5-s keyframes: isam2 321 against 342 MB), while an EKF's worker carries about 15 MB of them.
 #: The point-mass filter's and the simulation's SciPy modules (scipy.signal with scipy.stats,
 #: about 1 s and 45 MB, in every worker) are not: only two tasks per run use them.
 WORKER_PRELOAD = ("gravnav_fg.study.tasks", "gravnav_fg.estimators", "gravnav_fg.ekf.filter", "gravnav_fg.simulation",
@@ -54,6 +54,7 @@ class _LocalExecutor(cf.ProcessPoolExecutor):
     def __init__(self, workers):
         super().__init__(max_workers=workers, mp_context=_worker_context(), initializer=_worker_ignores_sigint,
                          max_tasks_per_child=1)
+        self.workers = workers      # tasks run at once
 
     def submit(self, fn, *args, **kwargs):
         # Workers, and the pool's manager thread (which starts the later ones), inherit the
@@ -84,6 +85,7 @@ class _DaskExecutor:
 
         self.client = Client(scheduler)
         self.executor = self.client.get_executor(pure=False)
+        self.workers = max(1, sum(self.client.nthreads().values()))     # tasks run at once on the cluster
 
     def submit(self, fn, *args):
         return self.executor.submit(fn, *args)
@@ -115,7 +117,8 @@ def sigint_ignored():
 
 def make_executor(kind="local", workers=None, scheduler=None):
     """A context-managed executor: ``local`` process pool (``workers`` processes, default all
-    cores) or ``dask`` (client of the cluster at ``scheduler``). Both have ``stop(futures)``."""
+    cores) or ``dask`` (client of the cluster at ``scheduler``). Both have ``stop(futures)`` and
+    ``workers`` (the tasks they run at once)."""
     if kind == "local":
         if workers is not None and not (isinstance(workers, int) and workers >= 1):
             raise InputError("--workers", "workers", f"must be a positive integer, got {workers!r}")

@@ -2,7 +2,6 @@
 
 import concurrent.futures as cf
 import json
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -168,8 +167,8 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
                 schedule(run, str(path), stream_hash(path))
             else:
                 unsimulated.append(run)
-        for runs in simulation_groups(unsimulated, workers or os.cpu_count()):
-            pending[pool.submit(simulate_task, spec, runs)] = ("simulate", runs, None)
+        for group in simulation_groups(unsimulated, pool.workers):
+            pending[pool.submit(simulate_task, spec, group)] = ("simulate", group, None)
         try:
             while pending:
                 finished, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
@@ -187,17 +186,18 @@ def run_study(out, estimators=("ekf",), scenario=None, runs=1, seed=0, streams=(
                             failures.append({"run": run, "estimator": name, "error": error})
                             bar.update(1)
                             continue
-                        for r in run:     # the task's runs saved before it failed go on
+                        value = []        # its worker died: the runs it saved go on, the others failed
+                        for r in run:
                             path = stream_path(spec, r)
-                            if path.exists():
-                                schedule(r, str(path), stream_hash(path))
-                            else:
-                                failures.append({"run": r, "estimator": "simulate", "error": error})
-                                bar.update(len(spec.estimators) + spec.bounds)
-                        continue
+                            value.append({"run": r, "stream": str(path), "sha256": stream_hash(path)} if path.exists()
+                                         else {"run": r, "error": error})
                     if kind == "simulate":
                         for made in value:
-                            schedule(made["run"], made["stream"], made["sha256"])
+                            if "error" in made:
+                                failures.append({"run": made["run"], "estimator": "simulate", "error": made["error"]})
+                                bar.update(len(spec.estimators) + spec.bounds)
+                            else:
+                                schedule(made["run"], made["stream"], made["sha256"])
                     else:
                         executed.append((run, name))
                         done[(run, name)] = result_path(spec, run, name, value["stream_sha256"])

@@ -28,6 +28,7 @@ import xarray as xr
 
 from .. import metrics
 from ..cf import with_cf_attributes
+from ..errors import InputError
 from ..estimators import STARTS_FROM, handover_target, run_estimator
 from ..evaluate import solution_metrics
 from ..provenance import portable_path
@@ -87,17 +88,23 @@ def simulate_task(spec, runs):
     """Simulate the runs ``runs`` one after the other and save each one's stream as it is made
     (unless already saved): the runs of a task share the true trajectory and the map, made once
     (:func:`scenario_products`; 2-3 s of a 300-min run's 5 s). Returns, per run, its file and
-    SHA-256."""
+    SHA-256, or the error that stopped it (a failed run does not stop the next; a fault of the
+    user's input, :class:`gravnav_fg.errors.InputError`, stops the task)."""
     from ..simulation import simulate
 
     done = []
     for run in runs:
         path = stream_path(spec, run)
-        if not path.exists():
-            scenario, truth, field_and_map = scenario_products(spec.scenario_text, spec.scenario_source)
-            stream, _ = simulate(scenario, run_seed(spec.seed, run), field_and_map=field_and_map, truth=truth)
-            write_stream(stream, path)
-        done.append({"run": run, "stream": str(path), "sha256": stream_hash(path)})
+        try:
+            if not path.exists():
+                scenario, truth, field_and_map = scenario_products(spec.scenario_text, spec.scenario_source)
+                stream, _ = simulate(scenario, run_seed(spec.seed, run), field_and_map=field_and_map, truth=truth)
+                write_stream(stream, path)
+            done.append({"run": run, "stream": str(path), "sha256": stream_hash(path)})
+        except InputError:
+            raise
+        except Exception as exc:  # noqa: BLE001 -- one failed run must not stop the task's others
+            done.append({"run": run, "error": f"{type(exc).__name__}: {exc}"})
     return done
 
 

@@ -90,6 +90,28 @@ def test_runs_simulated_in_one_task_are_each_the_run_simulated_alone(tmp_path):
         assert stream_hash(tmp_path / f"alone{run}.nc") == stream_hash(stream_path(spec, run))
 
 
+def test_a_failed_run_does_not_stop_its_simulation_task(tmp_path, monkeypatch):
+    """A run whose simulation raises is reported with its error; the task's next run is still
+    simulated and saved."""
+    from gravnav_fg import simulation
+    from gravnav_fg.study import make_spec
+    from gravnav_fg.study.tasks import simulate_task
+
+    spec = make_spec(tmp_path / "study", "ekf", PAPER, runs=2, seed=3, duration_s=150.0, bounds=False)
+    stream_path(spec, 0).parent.mkdir(parents=True)
+    real = simulation.simulate
+
+    def failing_run_0(scenario, seed, **kwargs):
+        if seed == run_seed(3, 0):
+            raise RuntimeError("disk full")
+        return real(scenario, seed, **kwargs)
+
+    monkeypatch.setattr(simulation, "simulate", failing_run_0)
+    made = simulate_task(spec, (0, 1))
+    assert made[0] == {"run": 0, "error": "RuntimeError: disk full"} and not stream_path(spec, 0).exists()
+    assert made[1]["run"] == 1 and made[1]["sha256"] == stream_hash(stream_path(spec, 1))
+
+
 def test_study_report_files_hold_every_estimator(study):
     out = Path(study.spec.out)
     names = (REFERENCE,) + STUDY_ESTIMATORS
@@ -206,15 +228,17 @@ def test_a_study_worker_loads_no_heavy_scipy_module():
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc (Linux)")
-def test_making_numba_ready_in_the_fork_server_starts_no_thread():
-    """The fork server forks every worker: readying numba there must not start numba's thread
-    pool (a parallel kernel would), as forking a process with more threads is unsafe."""
+def test_the_fork_servers_preload_starts_no_thread_after_the_first_module():
+    """The fork server forks every worker, and forking a process with more threads is unsafe:
+    once the first module has loaded numpy (whose BLAS starts its own threads, made safe to fork
+    by the BLAS itself), no preloaded module may start one, GTSAM's included, and readying numba
+    must not start numba's thread pool (a parallel kernel would)."""
     code = (f"import importlib, os\nfor m in {WORKER_PRELOAD!r}:\n"
-            "    before = len(os.listdir('/proc/self/task'))\n    importlib.import_module(m)\n"
-            "print(m, before, len(os.listdir('/proc/self/task')))")
+            "    importlib.import_module(m)\n    print(m, len(os.listdir('/proc/self/task')))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    name, before, after = done.stdout.split()
-    assert name == "gravnav_fg.study.numba_ready" and after == before
+    threads = dict(line.split() for line in done.stdout.splitlines())
+    assert list(threads) == list(WORKER_PRELOAD)
+    assert set(threads.values()) == {threads[WORKER_PRELOAD[0]]}, threads
 
 
 def test_each_estimator_starts_from_the_runs_solution_it_needs(study):
