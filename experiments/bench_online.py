@@ -29,7 +29,7 @@ latency, and its memory over a long run fed sample block by sample block.
    whose memory does not grow with the run (all but ``isam2`` and ``batch``, which hold the
    whole run's graph). A fresh interpreter running one estimator (part 2) reads higher: its
    lifetime peak counts its own imports and every library page they touched, where a forked
-   worker's resident set counts only what it touches after the fork.
+   worker's peak is counted from after its task's warm-up.
 4. Runs the headline study (``experiments/ekf_vs_smoother.py``'s: every aided estimator, the
    free-inertial reference and the bounds) over ``--study-runs`` runs (default 20; ``--quick``:
    2 runs of 10 min) of 300 min on all cores, from simulation to report: ``figure:
