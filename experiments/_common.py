@@ -7,6 +7,7 @@ not the package is installed.
 """
 
 import argparse
+import functools
 import sys
 import tempfile
 import time
@@ -18,6 +19,7 @@ if str(ROOT) not in sys.path:
 
 from gravnav_fg.report.console import print_figure, print_study  # noqa: E402
 from gravnav_fg.report.study import publish_report  # noqa: E402
+from gravnav_fg.estimators import AIDED  # noqa: E402
 from gravnav_fg.study import QUICK_DURATION_S, run_study  # noqa: E402
 
 #: The shipped scenarios.
@@ -28,7 +30,20 @@ PAPER_SCENARIO = SCENARIOS / "paper-nav-grade.toml"
 RESULTS = ROOT / "experiments" / "results"
 
 __all__ = ["PAPER_SCENARIO", "RESULTS", "ROOT", "SCENARIOS", "add_study_options", "argument_parser", "best_time",
-           "parse", "print_figure", "report_line", "study_script"]
+           "compile_kernels", "parse", "print_figure", "report_line", "study_script"]
+
+
+@functools.cache
+def compile_kernels(seed):
+    """Have numba compile every kernel of a study into its cache (a one-run, 3-min study, once
+    per process), so that the measured study's and workers' figures are those of an installed
+    package: a fresh checkout's first study compiles them in its first tasks, where an EKF's
+    worker then takes about 30 s more and starts at about 390 MB instead of 170 MB."""
+    with tempfile.TemporaryDirectory() as directory:
+        study = run_study(Path(directory) / "study", estimators=AIDED, scenario=PAPER_SCENARIO, runs=1, seed=seed,
+                          duration_s=180.0, progress=False)
+    if study.failures:
+        raise RuntimeError(f"could not measure: the study that compiles the kernels failed: {study.failures}")
 
 
 def argument_parser(doc, quick_help, seed=None):

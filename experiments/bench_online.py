@@ -50,7 +50,6 @@ the 1-s accuracy (``tests/unit/test_graph_modes.py``).
 ``--parts`` runs some of them (default all). Exits 1 when a figure could not be measured.
 """
 
-import functools
 import io
 import queue
 import sys
@@ -60,7 +59,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import PAPER_SCENARIO, argument_parser, print_figure
+from _common import PAPER_SCENARIO, argument_parser, compile_kernels, print_figure
 
 from gravnav_fg.estimators import AIDED, run_estimator
 from gravnav_fg.live import LiveRun, replay, serve
@@ -145,21 +144,6 @@ def worker(path, map_path, name, keyframe_s=None):
 
 #: The runs the study figure is named for.
 STUDY_RUNS = 20
-
-
-@functools.cache
-def compile_kernels(seed):
-    """Have numba compile every kernel of a study into its cache (a one-run, 3-min study, once
-    per process), so that the measured study's and workers' figures are those of an installed
-    package: a fresh checkout's first study compiles them in its first tasks, where an EKF's
-    worker then takes about 30 s more and starts at about 390 MB instead of 170 MB."""
-    from gravnav_fg.study import run_study
-
-    with tempfile.TemporaryDirectory() as directory:
-        study = run_study(Path(directory) / "study", estimators=AIDED, scenario=PAPER_SCENARIO, runs=1, seed=seed,
-                          duration_s=180.0, progress=False)
-    if study.failures:
-        raise RuntimeError(f"could not measure: the study that compiles the kernels failed: {study.failures}")
 
 
 def study_figures(runs, minutes, seed, directory, keyframe_s=None):

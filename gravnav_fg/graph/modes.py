@@ -133,12 +133,11 @@ def _estimate(solver, k):
 
 def _record(recorder, solver, builder, k, state=None):
     """Add keyframe k's estimate to ``recorder`` (``state`` (pose, velocity, bias), default the
-    solver's estimate), with the solver's marginal covariances every ``covariance_stride``
-    keyframes and at the last keyframe."""
-    pose, vel, bias = state or _estimate(solver, k)
+    solver's, ``solver.estimate(k)``), with its marginal covariances (``solver.covariances``)
+    every ``covariance_stride`` keyframes and at the last keyframe."""
+    pose, vel, bias = state or solver.estimate(k)
     if k % builder.config.covariance_stride == 0 or builder.is_last(k):
-        recorder.add(builder.kf.t[k], pose, vel, bias, solver.marginalCovariance(X(k)),
-                     solver.marginalCovariance(V(k)), solver.marginalCovariance(B(k)))
+        recorder.add(builder.kf.t[k], pose, vel, bias, *solver.covariances([X(k), V(k), B(k)]))
     else:
         recorder.add(builder.kf.t[k], pose, vel, bias)
     return pose, vel, bias
@@ -389,7 +388,22 @@ def _run_online(run):
     return run.finish()
 
 
-class _Isam2:
+class _IncrementalSolver:
+    """The marginals of an online solver whose ISAM2 is ``self.isam2()``."""
+
+    def joint(self, keys):
+        """The joint marginal covariance of ``keys``, their blocks in that order."""
+        return self.isam2().jointMarginalCovariance(list(keys)).fullMatrix()
+
+    def covariances(self, keys):
+        """Each key's marginal covariance, the diagonal blocks of their joint marginal: one
+        marginalization for the keys of a keyframe instead of one per key, a fifth of the time
+        at the fixed-lag smoother's lagged keyframe, deep in the Bayes tree (the same to 1e-9)."""
+        joint = self.isam2().jointMarginalCovariance(list(keys))
+        return [joint.at(key, key) for key in keys]
+
+
+class _Isam2(_IncrementalSolver):
     """Full-history ISAM2 as an online solver of :class:`_OnlineLoop` (wildfire off: only the
     newest keyframe's estimate is kept up to date, see :func:`isam2_params`)."""
 
@@ -411,11 +425,14 @@ class _Isam2:
     def rebase_if_due(k):
         return None
 
+    def isam2(self):
+        return self.isam
+
+    def estimate(self, k):
+        return _estimate(self.isam, k)
+
     def marginal(self, key):
         return self.isam.marginalCovariance(key)
-
-    def joint(self, keys):
-        return self.isam.jointMarginalCovariance(list(keys)).fullMatrix()
 
     def vector(self, key):
         return self.isam.calculateEstimateVector(key)
@@ -431,7 +448,7 @@ class _Isam2Run:
 
     def __init__(self, builder, progress=None):
         self.builder, self.solver, self.causal = builder, _Isam2(builder.config), TrackRecorder()
-        self.loop = _OnlineLoop(builder, self.solver, lambda k: _record(self.causal, self.solver.isam, builder, k),
+        self.loop = _OnlineLoop(builder, self.solver, lambda k: _record(self.causal, self.solver, builder, k),
                                 progress, keep=True)
 
     def finish(self):
@@ -494,8 +511,12 @@ class QRMarginals:
     def __init__(self, graph, values):
         self.tree = _eliminate(graph, values)
 
-    def marginalCovariance(self, key):  # noqa: N802 (the name ISAM2 gives it, for _record)
+    def marginalCovariance(self, key):  # noqa: N802 (GTSAM's name)
         return np.linalg.inv(self.tree.marginalFactor(key, gtsam.EliminateQR).information())
+
+    def covariances(self, keys):
+        """Each key's marginal covariance (for :func:`_record`)."""
+        return [self.marginalCovariance(key) for key in keys]
 
 
 def _eliminate(graph, values):
@@ -602,7 +623,7 @@ def _set_all_gravitation(builder, imu_params, values):
         builder.set_gravitation(k, params, values.atPose3(X(k)).translation(), values.atPose3(X(k + 1)).translation())
 
 
-class _FixedLag:
+class _FixedLag(_IncrementalSolver):
     """GTSAM's IncrementalFixedLagSmoother as an online solver of :class:`_OnlineLoop`."""
 
     def __init__(self, builder):
@@ -671,11 +692,14 @@ class _FixedLag:
         self.smoother.update(graph, old.getLinearizationPoint(), old.timestamps())
         return dict(zip(kept, self.smoother.getISAM2Result().getNewFactorsIndices()))
 
+    def isam2(self):
+        return self.smoother.getISAM2()
+
+    def estimate(self, k):
+        return _estimate(self.smoother, k)
+
     def marginal(self, key):
         return self.smoother.marginalCovariance(key)
-
-    def joint(self, keys):
-        return self.smoother.getISAM2().jointMarginalCovariance(list(keys)).fullMatrix()
 
     def vector(self, key):
         return self.smoother.calculateEstimateVector(key)
@@ -703,15 +727,15 @@ class _FixedLagRun:
         solver, builder = self.solver, self.builder
         # after a restart, keyframes that left the old smoother un-reported are not reported
         if k - self.lag_kf >= solver.first:
-            _record(self.lagged, solver.smoother, builder, k - self.lag_kf)
-        return _record(self.causal, solver.smoother, builder, k)
+            _record(self.lagged, solver, builder, k - self.lag_kf)
+        return _record(self.causal, solver, builder, k)
 
     def finish(self):
         """(tracks ``causal`` and ``lagged``, latencies, info); the last keyframes are
         reported with the lag they reached."""
         builder, solver = self.builder, self.solver
         for j in range(max(solver.first, builder.n_kf - self.lag_kf), builder.n_kf):
-            _record(self.lagged, solver.smoother, builder, j)
+            _record(self.lagged, solver, builder, j)
         smoother = solver.smoother
         info = {"graph_factors": int(smoother.getFactors().nrFactors()),
                 "graph_variables": int(smoother.calculateEstimate().size()),

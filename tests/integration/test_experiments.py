@@ -25,6 +25,7 @@ SHORTER = {
     "ekf_vs_smoother.py": ["--estimators", "ekf,fixed-lag", "--study-dir", "{tmp}/study", "--out", "{tmp}/report"],
     "fault_table.py": ["--only", "gravimeter_outlier", "--estimators", "ekf,fixed-lag", "--out", "{tmp}/fault_table.md"],
     "fixed_lag_sweep.py": ["--lags", "30", "--study-dir", "{tmp}/study", "--out", "{tmp}"],
+    "keyframe_sweep.py": ["--estimators", "ekf,fixed-lag", "--study-dir", "{tmp}/study", "--out", "{tmp}"],
     "long_run_memory.py": ["--hours", "2.2"],
     "map_error_budget.py": [],
     "map_error_field.py": ["--runs", "1", "--survey-minutes", "40", "--straight-minutes", "10", "--out", "{tmp}"],
