@@ -1,5 +1,6 @@
 """What every experiment script shares: the checkout on ``sys.path``, its paths, the common
-command-line options, best-of timing and ``figure:`` lines.
+command-line options, best-of timing, numba's kernels compiled before a measured study, and
+``figure:`` lines.
 
 Import it before the package: ``from _common import ROOT, argument_parser, ...`` (the
 script's own directory is on ``sys.path``), so that a script runs from a checkout whether or
@@ -17,9 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from gravnav_fg.estimators import AIDED  # noqa: E402
 from gravnav_fg.report.console import print_figure, print_study  # noqa: E402
 from gravnav_fg.report.study import publish_report  # noqa: E402
-from gravnav_fg.estimators import AIDED  # noqa: E402
 from gravnav_fg.study import QUICK_DURATION_S, run_study  # noqa: E402
 
 #: The shipped scenarios.

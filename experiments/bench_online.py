@@ -38,7 +38,7 @@ latency, and its memory over a long run fed sample block by sample block.
    resident set of its workers.
 
 Parts 3 and 4 first run a one-run, 3-min study, unmeasured, so that numba's kernels are in its
-cache (:func:`compile_kernels`): their figures are those of an installed package, not of a
+cache (:func:`_common.compile_kernels`): their figures are those of an installed package, not of a
 fresh checkout's first study, whose first tasks compile the kernels (an EKF's worker then
 takes about 30 s more and starts at about 390 MB).
 

@@ -83,12 +83,12 @@ class GraphConfig:
 
     ``dt_kf_s``: the keyframe interval. Every mode's cost is per keyframe (an update, the
     marginals, the factors), while its information is not: gravity enters once per
-    ``gravity_interval_s`` and a keyframe's log readings are averaged. On seeded paper streams
-    5-s keyframes keep the 1-s accuracy (horizontal RMS within 0.4 %, the same NEES;
-    ``tests/unit/test_graph_modes.py``) at about a quarter of the smoothers' cost (300-min
-    paper runs of ``experiments/bench_online.py --parts study``: fixed-lag 14.6 against
-    58.1 s per run, isam2 15.7 against 55.9 s). The default stays 1 s, at which the
-    project's figures were measured.
+    ``gravity_interval_s`` and a keyframe's log readings are averaged. On 20 seeded 300-min
+    paper runs (``experiments/keyframe_sweep.py``, paired), 5-s keyframes cost isam2 0.22 % of
+    its position RMS and the fixed-lag smoother 0.62 % of its velocity RMS, at a fifth of the
+    smoothers' time (isam2 3.9 against 22.1 s per run, fixed-lag 3.4 against 18.5 s) and with
+    whole-run graphs of a third of the memory (isam2's worker 335 against 895 MB). The default
+    stays 1 s, the better estimate, at which the project's figures were measured.
 
     ``linearization``: how the online modes linearize: ``"once"`` (default) freezes every
     measurement factor at the keyframe's prediction (:func:`.factors.freeze`) and runs ISAM2
@@ -130,8 +130,9 @@ class GraphConfig:
     grows to 2x the log-only error over 15 min; see the EKF's module docstring).
 
     ``covariance_stride``: marginal covariances (the tracks' 1-sigma and position
-    covariance) every N keyframes and at the last one, NaN in between; 1 = every keyframe at
-    about twice the fixed-lag cost (see :mod:`.modes`).
+    covariance) every N keyframes and at the last one, NaN in between, and the log innovations
+    every N keyframes; 1 = every keyframe at about three times the fixed-lag cost (60-min paper
+    stream: 10.8 against 3.8 s of CPU; see :mod:`.modes`).
 
     ``innovations``: the online modes record gravity and log innovations
     (:class:`.modes.InnovationRecorder`).
