@@ -42,10 +42,10 @@ cache (:func:`_common.compile_kernels`): their figures are those of an installed
 fresh checkout's first study, whose first tasks compile the kernels (an EKF's worker then
 takes about 30 s more and starts at about 390 MB).
 
-``--keyframe-s`` runs the smoothers of parts 2-4 with that keyframe interval
-(``[estimator.graph] dt_kf_s``; default the package's, 1 s; the live part keeps the default):
-the smoothers' cost and the whole-run graphs' memory are per keyframe, and 5-s keyframes keep
-the 1-s accuracy (``tests/unit/test_graph_modes.py``).
+``--keyframe-s`` runs the smoothers of every part with that keyframe interval
+(``[estimator.graph] dt_kf_s``; default the scenario's, 5 s; the package's default is 1 s): the
+smoothers' cost and the whole-run graphs' memory are per keyframe (see
+``experiments/keyframe_sweep.py`` for what 5-s keyframes cost in accuracy).
 
 ``--parts`` runs some of them (default all). Exits 1 when a figure could not be measured.
 """
@@ -68,10 +68,11 @@ from gravnav_fg.simulation import simulate
 from gravnav_fg.start import estimator_scenario
 
 
-def live_figures(stream, map_db):
-    """(realtime ratio, p99 latency ms, estimates equal to the file runner's)."""
+def live_figures(stream, map_db, config=None):
+    """(realtime ratio, p99 latency ms, estimates equal to the file runner's); ``config``:
+    ``[estimator.*]`` tables laid over the stream's."""
     out, bound = io.StringIO(), queue.Queue()
-    run = LiveRun("fixed-lag", estimator_scenario(stream), map_db, out, flush_s=np.inf)
+    run = LiveRun("fixed-lag", estimator_scenario(stream, config), map_db, out, flush_s=np.inf)
     server = threading.Thread(target=serve, args=(run, ("127.0.0.1", 0)), kwargs={"on_listening": bound.put})
     server.start()
     address = bound.get(timeout=60)
@@ -80,7 +81,7 @@ def live_figures(stream, map_db):
     server.join()
     wall = time.perf_counter() - started
     duration = float(stream.imu_t[-1] - stream.nav_init.t0)
-    want = run_estimator("fixed-lag", stream, map_db).tracks["lagged"]
+    want = run_estimator("fixed-lag", stream, map_db, config=config).tracks["lagged"]
     rows = [line.split(",") for line in out.getvalue().splitlines()[1:] if line.startswith("lagged,")]
     got_t = np.array([float(r[1]) for r in rows])
     got_lat = np.array([float(r[2]) for r in rows])
@@ -131,7 +132,7 @@ def simulated_files(seconds, seed, directory, truth=True):
 def worker(path, map_path, name, keyframe_s=None):
     """(RSS after the imports MB, lifetime peak RSS MB, run wall s) of a fresh process running
     estimator ``name`` on a stream file (smoother keyframes every ``keyframe_s``, default the
-    package's); NaN (and the error printed) if it failed."""
+    scenario's); NaN (and the error printed) if it failed."""
     import subprocess
 
     done = subprocess.run([sys.executable, "-c", WORKER, str(path), str(map_path), name,
@@ -148,7 +149,7 @@ STUDY_RUNS = 20
 
 def study_figures(runs, minutes, seed, directory, keyframe_s=None):
     """(wall time s of the headline study, {estimator: (mean task wall s per run, largest
-    worker peak RSS MB)}); the smoothers' keyframes every ``keyframe_s`` (default the package's)."""
+    worker peak RSS MB)}); the smoothers' keyframes every ``keyframe_s`` (default the scenario's)."""
     from gravnav_fg.study import run_study
 
     config = keyframes_config(keyframe_s, directory)
@@ -169,8 +170,8 @@ def main(argv=None):
     parser.add_argument("--worker-minutes", type=float, help="stream length of the worker-memory runs "
                                                              "(default 300, --quick 30)")
     parser.add_argument("--study-runs", type=int, help=f"runs of the study (default {STUDY_RUNS}, --quick 2)")
-    parser.add_argument("--keyframe-s", type=float, help="the smoothers' keyframe interval in the long, worker "
-                                                         "and study parts, s (default the package's, 1 s)")
+    parser.add_argument("--keyframe-s", type=float, help="the smoothers' keyframe interval, s (default the "
+                                                         "scenario's, 5 s)")
     parser.add_argument("--parts", default=",".join(PARTS), help=f"what to run, of {','.join(PARTS)}")
     args = parser.parse_args(argv)
     parts = args.parts.split(",")
@@ -192,10 +193,12 @@ def live_part(args):
     live_s = 600.0 if args.quick else 3600.0
     text = PAPER_SCENARIO.read_text()
     stream, map_db = simulate(parse_scenario(with_duration(text, live_s, str(PAPER_SCENARIO))), seed=args.seed)
-    ratio, p99, equal = live_figures(stream, map_db)
+    config = {"graph": {"dt_kf_s": args.keyframe_s}} if args.keyframe_s is not None else None
+    ratio, p99, equal = live_figures(stream, map_db, config)
     ok = print_figure("live_realtime_ratio", ratio, "x")
     ok &= print_figure("live_p99_latency_ms", p99, "ms")
     print(f"live estimates equal to the file runner's: {equal}")
+    keyframes_said(args)
     return ok and bool(equal)
 
 
@@ -240,7 +243,7 @@ def workers_part(args):
 
 def keyframes_config(keyframe_s, directory):
     """A configuration file giving the smoothers' keyframe interval ``keyframe_s`` (in
-    ``directory``), or None for the package's default."""
+    ``directory``), or None for the scenario's."""
     if keyframe_s is None:
         return None
     config = Path(directory) / "keyframes.toml"
@@ -249,7 +252,7 @@ def keyframes_config(keyframe_s, directory):
 
 
 def keyframes_said(args):
-    """Say the smoothers' keyframe interval under the figures when it is not the default."""
+    """Say the smoothers' keyframe interval under the figures when it is not the scenario's."""
     if args.keyframe_s is not None:
         print(f"(the smoothers' keyframes every {args.keyframe_s:g} s)")
 

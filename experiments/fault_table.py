@@ -25,10 +25,10 @@ map_crop            out-and-back track (north 0.45 D, turn round, back); the map
 ==================  =============================================================================
 
 Writes ``experiments/results/fault_table.md`` (``--quick``: ``experiments/results/quick/``) and prints ``figure: ekf_pos_rms_<fault>_m``
-lines (and ``ekf_pos_rms_baseline_m``). Exits 1 if an EKF run could not be measured.
+lines (and ``ekf_pos_rms_baseline_m``). Exits 1 if an EKF run, or any estimator's run without a
+fault, could not be measured.
 """
 
-import dataclasses
 import json
 import multiprocessing
 import sys
@@ -98,19 +98,11 @@ def summarize(solution, stream):
     return {"finished": bool(np.isfinite(rms)), "rms_m": rms, "counters": shown, "wall_s": solution.wall_time_s}
 
 
-def with_robust_kernel(stream, kernel):
-    """The stream with ``[estimator.graph] robust = kernel`` added to its scenario text."""
-    if "[estimator" in stream.scenario_text:
-        raise ValueError("the scenario already has [estimator] tables; set robust there")
-    return dataclasses.replace(stream, scenario_text=stream.scenario_text + f'\n[estimator.graph]\nrobust = "{kernel}"\n')
-
-
 def _child(conn, name, stream, map_db):
     try:
-        estimator, _, kernel = name.partition("+")       # e.g. "batch+cauchy"
-        if kernel:
-            stream = with_robust_kernel(stream, kernel)
-        result = summarize(run_estimator(estimator, stream, map_db), stream)
+        estimator, _, kernel = name.partition("+")       # e.g. "batch+cauchy": [estimator.graph] robust = "cauchy"
+        config = {"graph": {"robust": kernel}} if kernel else None
+        result = summarize(run_estimator(estimator, stream, map_db, config=config), stream)
     except Exception as exc:  # noqa: BLE001 -- reported in the table, with the traceback on stderr
         traceback.print_exc()
         result = {"finished": False, "error": f"crashed: {type(exc).__name__}: {exc}"}
@@ -239,6 +231,11 @@ def main(argv=None):
     print(f"wrote {args.out}")
 
     status = 0
+    for track, results in baselines.items():        # a crash without a fault is the script's, not a finding
+        for name, r in results.items():
+            if not r.get("finished"):
+                print(f"could not measure {name} on the {track} baseline: {r.get('error')}", file=sys.stderr)
+                status = 1
     if "ekf" in names:
         base = baselines.get("straight", {}).get("ekf")
         if base and base.get("finished"):

@@ -44,12 +44,13 @@ class KeepLast:
         return None
 
 
-def smoother_memory(stream, map_db, lag_s, probe_kf):
-    """Fixed-lag run with nothing recorded; returns (smoother MB at ``probe_kf``, at the last
-    keyframe, graph variables at the end)."""
+def smoother_memory(stream, map_db, lag_s, probe_s):
+    """Fixed-lag run with nothing recorded; returns (smoother MB at the keyframe nearest
+    ``probe_s`` into the run, at the last keyframe, graph variables at the end)."""
     scenario = parse_scenario(stream.scenario_text)
     config = graph_config_from_scenario(scenario, lag_s=lag_s, innovations=False)
     builder = GraphBuilder(stream, map_db, scenario, config)
+    probe_kf = int(round(probe_s / config.dt_kf_s))
     base = proc_status_mb("VmRSS")
     probes = {}
 
@@ -75,7 +76,7 @@ def main(argv=None):
     stream, map_db = simulate(parse_scenario(text, f"paper-nav-grade-{hours:g}h.toml"), args.seed)
     print(f"simulated {hours:g} h in {time.perf_counter() - tick:.0f} s; RSS {proc_status_mb('VmRSS'):.0f} MB",
           flush=True)
-    m2, m_end, n_end = smoother_memory(stream, map_db, args.lag, probe_kf=7200)
+    m2, m_end, n_end = smoother_memory(stream, map_db, args.lag, probe_s=7200.0)
     print(f"fixed-lag smoother memory (RSS above the loaded stream): 2 h {m2:.1f} MB,"
           f" {hours:g} h {m_end:.1f} MB ({n_end} variables in the window at the end)", flush=True)
     ok = print_figure("fixedlag_memory_2h_mb", m2, "MB")

@@ -23,7 +23,7 @@ SHORTER = {
     "bounds.py": ["--estimators", "ekf-full,batch", "--study-dir", "{tmp}/study", "--out", "{tmp}/report"],
     "capture_study.py": ["--estimators", "ekf,pmf", "--runs", "1", "--study-dir", "{tmp}/study", "--out", "{tmp}"],
     "ekf_vs_smoother.py": ["--estimators", "ekf,fixed-lag", "--study-dir", "{tmp}/study", "--out", "{tmp}/report"],
-    "fault_table.py": ["--only", "gravimeter_outlier", "--estimators", "ekf,fixed-lag", "--out", "{tmp}/fault_table.md"],
+    "fault_table.py": ["--only", "gravimeter_outlier", "--estimators", "ekf,fixed-lag,fixed-lag+cauchy", "--out", "{tmp}/fault_table.md"],
     "fixed_lag_sweep.py": ["--lags", "30", "--study-dir", "{tmp}/study", "--out", "{tmp}"],
     "keyframe_sweep.py": ["--estimators", "ekf,fixed-lag", "--study-dir", "{tmp}/study", "--out", "{tmp}"],
     "long_run_memory.py": ["--hours", "2.2"],
@@ -65,12 +65,12 @@ def test_a_study_out_of_time_starts_no_task_and_exits_non_zero(tmp_path):
 
 
 def test_a_study_script_lays_its_config_over_every_run(tmp_path):
-    """``--config`` reaches every run of a study script's study: with 5-s keyframes in the file,
-    each fixed-lag solution says it ran on them (the default is 1 s)."""
+    """``--config`` reaches every run of a study script's study: with 2-s keyframes in the file,
+    each fixed-lag solution says it ran on them (the paper scenario's are 5 s, the package's 1 s)."""
     from gravnav_fg.solution import read_solution
 
     config = tmp_path / "keyframes.toml"
-    config.write_text("[estimator.graph]\ndt_kf_s = 5.0\n")
+    config.write_text("[estimator.graph]\ndt_kf_s = 2.0\n")
     done = subprocess.run([sys.executable, str(ROOT / "experiments" / "ekf_vs_smoother.py"), "--quick", "--estimators",
                            "fixed-lag", "--config", str(config), "--study-dir", str(tmp_path / "study"), "--out",
                            str(tmp_path / "report")], cwd=tmp_path, capture_output=True, text=True, timeout=900,
@@ -78,4 +78,4 @@ def test_a_study_script_lays_its_config_over_every_run(tmp_path):
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     solutions = sorted((tmp_path / "study").rglob("solutions/*_fixed-lag.nc"))
     assert len(solutions) == 3
-    assert all(read_solution(path).meta["dt_kf_s"] == 5.0 for path in solutions)
+    assert all(read_solution(path).meta["dt_kf_s"] == 2.0 for path in solutions)

@@ -169,12 +169,13 @@ def test_causal_estimate_equals_the_ekf_without_gravity():
     from gravnav_fg.scenario import with_value
     from _paper import paper_text
 
-    off = "[estimator.ekf]\nuse_gravity = false\n[estimator.graph]\nuse_gravity = false\n"
+    off = "[estimator.ekf]\nuse_gravity = false\n"
     text = with_value(paper_text(180.0) + off, "uncertainty", "position_m", 10.0)
     stream, map_db = simulate(parse_scenario(text, "equal.toml"), seed=2024)
     ekf = run_ekf(stream, map_db).tracks["filtered"]
     for mode, linearization in itertools.product(("isam2", "fixed-lag"), ("relinearize", "once")):
-        config = graph_config_from_scenario(estimator_scenario(stream), linearization=linearization)
+        config = graph_config_from_scenario(estimator_scenario(stream), linearization=linearization, use_gravity=False,
+                                            dt_kf_s=1.0)        # a keyframe per 1-Hz log reading, as the EKF
         causal = modes.run(stream, map_db, config, mode=mode).tracks["causal"]
         i = np.searchsorted(causal.t, ekf.t)
         r_m, r_n = earth.radii(ekf.lat)
@@ -289,8 +290,9 @@ def test_online_innovations_match_the_ekf(map_error):
     stream, map_db = simulate(scenario, seed=2024)
     ekf_config = replace(ekf_config_from_scenario(scenario), map_error_state=map_error)
     ekf = run_ekf(stream, map_db, ekf_config).innovations
+    config = graph_config_from_scenario(scenario, dt_kf_s=1.0)      # a keyframe per 1-Hz log reading, as the EKF
     for mode in ("isam2", "fixed-lag"):
-        graph = modes.run(stream, map_db, mode=mode).innovations
+        graph = modes.run(stream, map_db, config, mode=mode).innovations
         for kind, dz_max in (("gravity", 1.0 * earth.MGAL), ("log", 0.01)):
             e, g = ekf[kind], graph[kind]
             _, ie, ig = np.intersect1d(np.round(e.t, 6), np.round(g.t, 6), return_indices=True)

@@ -21,11 +21,13 @@ def test_a_config_file_overrides_the_streams_tables_key_by_key(short_run):
     stream, _ = short_run
     tables = parse_estimator_config('[estimator.graph]\nlag_s = 120.0\n[estimator.map_error]\nsigma_mgal = 2.0\n')
     scenario = estimator_scenario(stream, tables)
-    assert scenario.estimator["graph"] == {"lag_s": 120.0}
-    # the stream's own map-error table keeps the keys the file does not set
-    own = estimator_scenario(stream).estimator["map_error"]
-    assert scenario.estimator["map_error"] == dict(own, sigma_mgal=2.0)
-    assert estimator_scenario(stream).estimator["map_error"] == own      # the stream's scenario is untouched
+    # the stream's own tables keep the keys the file does not set (its keyframe interval, its
+    # map-error length)
+    own = estimator_scenario(stream).estimator
+    assert own["graph"] == {"dt_kf_s": 5.0}
+    assert scenario.estimator["graph"] == dict(own["graph"], lag_s=120.0)
+    assert scenario.estimator["map_error"] == dict(own["map_error"], sigma_mgal=2.0)
+    assert estimator_scenario(stream).estimator == own      # the stream's scenario is untouched
 
 
 @pytest.mark.parametrize("text, key, message", [
