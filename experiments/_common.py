@@ -74,7 +74,7 @@ def add_study_options(parser, name, runs, estimators=None, lag=False, out=None, 
     if config:
         parser.add_argument("--config", type=Path, help="estimator configuration: a TOML file of [estimator.*] "
                                                         "tables laid over the scenario's, for every run and bound "
-                                                        "(e.g. [estimator.graph] dt_kf_s = 5.0; --lag overrides "
+                                                        "(e.g. [estimator.graph] dt_kf_s = 1.0; --lag overrides "
                                                         "its lag_s)")
     if out is not None:
         parser.add_argument("--out", type=Path, help=f"report directory (default {out.relative_to(ROOT)}, "

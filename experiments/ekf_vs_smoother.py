@@ -17,7 +17,10 @@ Usage::
 
     python experiments/ekf_vs_smoother.py                 # 20 runs, 300 min, all estimators
     python experiments/ekf_vs_smoother.py --quick         # 3 runs of 10 min
-    python experiments/ekf_vs_smoother.py --config k5.toml --out k5_report   # e.g. [estimator.graph] dt_kf_s = 5.0
+    python experiments/ekf_vs_smoother.py --config k1.toml --out k1_report   # e.g. [estimator.graph] dt_kf_s = 1.0
+
+The smoothers run at the scenario's 5-s keyframes (its ``[estimator.graph]`` table); a
+configuration file with ``dt_kf_s = 1.0``, as above, runs them at the package default.
 
 Prints per estimator ``figure: <estimator>_pos_rms_m``, velocity and attitude RMS, the NEES
 fractions of each state group (biases where the estimator has them) and the cost, and the paired tests' p-values

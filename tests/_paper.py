@@ -3,7 +3,7 @@
 import re
 from pathlib import Path
 
-from gravnav_fg.scenario import parse_scenario, with_duration
+from gravnav_fg.scenario import parse_scenario, with_duration, with_value
 
 PAPER_PATH = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "paper-nav-grade.toml"
 PAPER = PAPER_PATH.read_text()
@@ -13,11 +13,17 @@ ERROR_KEYS = ("bias_deg_h", "random_constant_deg_h", "markov_sigma_deg_h", "arw_
               "white_error_mgal")
 
 
-def paper_text(duration_s, error_free=False, map_error=True):
+def paper_text(duration_s, error_free=False, map_error=True, keyframe_s=1.0):
     """The paper-nav-grade text cut to ``duration_s``; error-free: no sensor errors and a
     vanishing initial uncertainty (the SINS starts on the truth); without ``map_error``, no
-    ``[estimator.map_error]`` table (the paper's white V_g in every estimator)."""
+    ``[estimator.map_error]`` table (the paper's white V_g in every estimator).
+
+    The smoothers' keyframes every ``keyframe_s``: the package default, 1 s, at which the
+    tests' figures were measured and their windows sized (``None``: the file's 5 s; the tests
+    that read the file itself run at 5 s)."""
     text = with_duration(PAPER, duration_s, str(PAPER_PATH))
+    if keyframe_s is not None:
+        text = with_value(text, "estimator.graph", "dt_kf_s", float(keyframe_s), str(PAPER_PATH))
     if not map_error:
         text = re.sub(r"^\[estimator\.map_error\].*\n(?:[^\[\n].*\n|\n)*", "", text, flags=re.M)
     if error_free:
@@ -28,6 +34,6 @@ def paper_text(duration_s, error_free=False, map_error=True):
     return text
 
 
-def paper_scenario(duration_s, error_free=False, extra="", map_error=True):
+def paper_scenario(duration_s, error_free=False, extra="", map_error=True, keyframe_s=1.0):
     """:func:`paper_text` (plus ``extra`` TOML) parsed."""
-    return parse_scenario(paper_text(duration_s, error_free, map_error) + extra, f"paper-{duration_s}.toml")
+    return parse_scenario(paper_text(duration_s, error_free, map_error, keyframe_s) + extra, f"paper-{duration_s}.toml")

@@ -83,13 +83,15 @@ class GraphConfig:
 
     ``dt_kf_s``: the keyframe interval. Every mode's cost is per keyframe (an update, the
     marginals, the factors), while its information is not: gravity enters once per
-    ``gravity_interval_s`` and a keyframe's log readings are averaged. On 20 seeded 300-min
-    paper runs (``experiments/keyframe_sweep.py``, paired), 5-s keyframes cost isam2 0.22 % of
-    its position RMS and the fixed-lag smoother 0.62 % of its velocity RMS, at a sixth of the
-    smoothers' time (isam2 3.9 against 22.1 s per run, fixed-lag 3.4 against 18.5 s) and with
+    ``gravity_interval_s`` and a keyframe's log readings are averaged. On two sets of 20 seeded
+    300-min paper runs (seeds 3 and 2026, ``experiments/keyframe_sweep.py``, paired), 5-s
+    keyframes cost isam2 0.19-0.22 % of its position RMS and the fixed-lag smoother 0.62 % of
+    its velocity RMS (0.09-0.28 % of its position RMS), at a fifth to a sixth of the smoothers'
+    time (isam2 3.9 against 22.1 s per run, fixed-lag 3.4 against 18.5 s) and with
     whole-run graphs of 0.37-0.42 of the memory (isam2's worker 335 against 895 MB, the batch's
-    312 against 741 MB). The default stays 1 s, the better estimate, at which the project's
-    figures were measured.
+    312 against 741 MB), which is why ``paper-nav-grade.toml`` sets 5 s. The default stays 1 s:
+    readings are attached to the nearest keyframe, so on a track that turns 1-s keyframes keep
+    them within half a second of their time, and an online smoother's output is 1 Hz.
 
     ``linearization``: how the online modes linearize: ``"once"`` (default) freezes every
     measurement factor at the keyframe's prediction (:func:`.factors.freeze`) and runs ISAM2
@@ -133,7 +135,7 @@ class GraphConfig:
     ``covariance_stride``: marginal covariances (the tracks' 1-sigma and position
     covariance) every N keyframes and at the last one, NaN in between, and the log innovations
     every N keyframes; 1 = every keyframe at about three times the fixed-lag cost (60-min paper
-    stream, the joint marginals of :mod:`.modes`: 10.8 against 3.8 s of CPU).
+    stream at 1-s keyframes, the joint marginals of :mod:`.modes`: 10.8 against 3.8 s of CPU).
 
     ``innovations``: the online modes record gravity and log innovations
     (:class:`.modes.InnovationRecorder`).

@@ -8,7 +8,8 @@ works on a whole stream). Tracks in the solution:
 - ``isam2``: ``causal`` (the estimate of each keyframe right after its own update, i.e.
   filtered) and ``smoothed`` (the whole trajectory at the end, refined by one Gauss-Newton
   step with every factor re-linearized there; primary).
-- ``fixed-lag``: ``causal`` and ``lagged`` (each keyframe's estimate ``lag_s`` after it, while
+- ``fixed-lag``: ``causal`` and ``lagged`` (each keyframe's estimate ``floor(lag_s / dt_kf_s)
+  - 1`` keyframes after it, 59 s at 1-s keyframes and 55 s at 5-s ones for a 60-s lag, while
   it is still in the window, which marginalizes in blocks of ``fixed_lag_block_s``; primary).
   The last keyframes of the run are reported with the lag they reached.
 - ``batch``: ``smoothed`` from Gauss-Newton with step control over the whole run (QR),
@@ -55,7 +56,8 @@ All solvers use QR factorization: Cholesky fails on navigation-grade noise
 (its information matrices span too many orders of magnitude).
 1-sigma values come from marginal covariances of a QR Bayes tree, rotated to ENU
 (:func:`.builder.enu_covariances`), every ``covariance_stride`` keyframes of every track and
-at its last keyframe (NaN in between; default 10, i.e. every 10 s): a marginal away from the
+at its last keyframe (NaN in between; default 10: every 10 s at 1-s keyframes, 50 s at 5-s
+ones): a marginal away from the
 Bayes tree's root costs more than the update itself.
 """
 
@@ -711,7 +713,8 @@ class _FixedLag(_IncrementalSolver):
 
 class _FixedLagRun:
     """GTSAM's IncrementalFixedLagSmoother, one update per keyframe; each keyframe's estimate
-    is recorded right after its update (``causal``) and ``lag_s`` after it (``lagged``;
+    is recorded right after its update (``causal``) and ``floor(lag_s / dt_kf_s) - 1``
+    keyframes after it (``lagged``;
     :class:`_FixedLag` marginalizes it up to a block later); ``recorder``: the class collecting
     each track (e.g. one that keeps nothing, to measure the smoother's own memory;
     experiments/long_run_memory.py)."""
