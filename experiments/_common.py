@@ -1,6 +1,6 @@
 """What every experiment script shares: the checkout on ``sys.path``, its paths, the common
-command-line options, best-of timing, numba's kernels compiled before a measured study, and
-``figure:`` lines.
+command-line options, best-of timing, the smoothers' keyframe interval as a configuration
+file, numba's kernels compiled before a measured study, and ``figure:`` lines.
 
 Import it before the package: ``from _common import ROOT, argument_parser, ...`` (the
 script's own directory is on ``sys.path``), so that a script runs from a checkout whether or
@@ -31,7 +31,7 @@ PAPER_SCENARIO = SCENARIOS / "paper-nav-grade.toml"
 RESULTS = ROOT / "experiments" / "results"
 
 __all__ = ["PAPER_SCENARIO", "RESULTS", "ROOT", "SCENARIOS", "add_study_options", "argument_parser", "best_time",
-           "compile_kernels", "parse", "print_figure", "report_line", "study_script"]
+           "compile_kernels", "keyframes_config", "parse", "print_figure", "report_line", "study_script"]
 
 
 @functools.cache
@@ -45,6 +45,16 @@ def compile_kernels(seed):
                           duration_s=180.0, progress=False)
     if study.failures:
         raise RuntimeError(f"could not measure: the study that compiles the kernels failed: {study.failures}")
+
+
+def keyframes_config(keyframe_s, directory):
+    """A configuration file in ``directory`` giving the smoothers' keyframe interval
+    ``keyframe_s`` (``[estimator.graph] dt_kf_s``), or None (the scenario's) if it is None."""
+    if keyframe_s is None:
+        return None
+    config = Path(directory) / "keyframes.toml"
+    config.write_text(f"[estimator.graph]\ndt_kf_s = {float(keyframe_s)!r}\n")
+    return config
 
 
 def argument_parser(doc, quick_help, seed=None):

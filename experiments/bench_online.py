@@ -59,7 +59,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import PAPER_SCENARIO, argument_parser, compile_kernels, print_figure
+from _common import PAPER_SCENARIO, argument_parser, compile_kernels, keyframes_config, print_figure
 
 from gravnav_fg.estimators import AIDED, run_estimator
 from gravnav_fg.live import LiveRun, replay, serve
@@ -115,7 +115,6 @@ print(libs, proc_status_mb("VmHWM"), time.perf_counter() - started)
 def simulated_files(seconds, seed, directory, truth=True):
     """(stream file, map file) of a ``seconds``-long paper run in ``directory`` (``gravnav simulate``)."""
     import subprocess
-    from pathlib import Path
 
     path, map_path = Path(directory) / f"stream_{seconds:g}.nc", Path(directory) / "map.nc"
     subprocess.run([sys.executable, "-m", "gravnav_fg.cli", "simulate", str(PAPER_SCENARIO), "--seed", str(seed),
@@ -239,16 +238,6 @@ def workers_part(args):
         print(f"(worker streams of {minutes:g} min; the figures are for 300 min by name)")
     keyframes_said(args)
     return ok
-
-
-def keyframes_config(keyframe_s, directory):
-    """A configuration file giving the smoothers' keyframe interval ``keyframe_s`` (in
-    ``directory``), or None for the scenario's."""
-    if keyframe_s is None:
-        return None
-    config = Path(directory) / "keyframes.toml"
-    config.write_text(f"[estimator.graph]\ndt_kf_s = {keyframe_s!r}\n")
-    return config
 
 
 def keyframes_said(args):

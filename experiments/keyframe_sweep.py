@@ -39,7 +39,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import PAPER_SCENARIO, RESULTS, add_study_options, argument_parser, compile_kernels, print_figure
+from _common import (PAPER_SCENARIO, RESULTS, add_study_options, argument_parser, compile_kernels,
+                     keyframes_config, print_figure)
 
 from gravnav_fg import metrics
 from gravnav_fg.errors import InputError
@@ -56,8 +57,7 @@ def keyframe_study(args, interval_s, runs, duration_s):
     """(study, wall s) of the headline study with keyframes every ``interval_s``."""
     directory = args.study_dir / f"keyframes_{interval_s:g}s" / ("quick" if args.quick else "full")
     directory.mkdir(parents=True, exist_ok=True)
-    config = directory.parent / "keyframes.toml"
-    config.write_text(f"[estimator.graph]\ndt_kf_s = {float(interval_s)!r}\n")
+    config = keyframes_config(interval_s, directory.parent)
     started = time.perf_counter()
     study = run_study(directory, estimators=args.estimators, scenario=PAPER_SCENARIO, runs=runs, seed=args.seed,
                       duration_s=duration_s, workers=args.workers, config=config, progress=not args.quick)

@@ -28,6 +28,7 @@ def test_a_config_file_overrides_the_streams_tables_key_by_key(short_run):
     assert set(own["graph"]) == {"dt_kf_s"}
     assert scenario.estimator["graph"] == dict(own["graph"], lag_s=120.0)
     assert scenario.estimator["map_error"] == dict(own["map_error"], sigma_mgal=2.0)
+    assert estimator_scenario(stream).estimator == own        # the stream's scenario is untouched
 
 
 @pytest.mark.parametrize("text, key, message", [
